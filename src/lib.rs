@@ -14,6 +14,7 @@ pub mod earth;
 pub mod eval;
 pub mod filter;
 pub mod fusion;
+pub mod gpstime;
 pub mod ins;
 pub mod measurement;
 pub mod output;
