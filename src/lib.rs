@@ -6,6 +6,7 @@
 //! on the same core.
 
 pub mod app;
+pub mod capture;
 pub mod attitude;
 pub mod config;
 pub mod datasets;

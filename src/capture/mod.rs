@@ -1,0 +1,80 @@
+//! Recorded captures: MCAP files holding exactly the bytes each device sent.
+//!
+//! One channel per device, raw bytes in read order, `log_time` = host receive time
+//! [ns since the Unix epoch, UTC]. Channels and encodings (the README lists them too):
+//!
+//! | topic | message encoding | schema | content |
+//! |---|---|---|---|
+//! | `/ln200/raw` | `x-ln200-hdlc` | – | LN-200 serial line bits, packed LSB first, as read |
+//! | `/ln200/raw` | `x-ln200-frame` | – | pre-deframed link: one frame (payload + FCS) per read |
+//! | `/gps/nmea` | `x-nmea0183` | – | NMEA 0183 bytes as received |
+//! | `/dmi/raw` | `x-candump` | – | DMI CAN frames as candump lines |
+//! | `/events/raw` | `x-candump` | – | tape-trigger CAN frames as candump lines |
+//! | `/camera/image` | `protobuf` | `foxglove.RawImage` | 1300×1030 `bayer_rggb8`, timestamp = exposure |
+//! | `/gps/fix` | `protobuf` | `foxglove.LocationFix` | decoded GNSS fixes, for viewing |
+//! | `/truth/nav` | `json` | – | simulator: truth per IMU epoch |
+//! | `/truth/imu` | `json` | – | simulator: error-free increments per epoch |
+//! | `/truth/tapes` | `json` | – | simulator: surveyed pose of each tape mark |
+//!
+//! Metadata records: `georef.devices` (device configuration and calibration as TOML),
+//! `georef.simulator` (scenario, seed and error draws) in simulated captures.
+
+pub mod foxglove;
+pub mod reader;
+pub mod writer;
+
+pub use reader::{CaptureItem, CaptureReader, CapturedMessage, ChannelInfo, ReadEnd};
+pub use writer::{CaptureOptions, CaptureWriter, ChannelId, ChunkCompression};
+
+use std::path::{Path, PathBuf};
+
+pub const TOPIC_LN200: &str = "/ln200/raw";
+pub const TOPIC_NMEA: &str = "/gps/nmea";
+pub const TOPIC_DMI: &str = "/dmi/raw";
+pub const TOPIC_EVENTS: &str = "/events/raw";
+pub const TOPIC_CAMERA: &str = "/camera/image";
+pub const TOPIC_GPS_FIX: &str = "/gps/fix";
+pub const TOPIC_TRUTH_NAV: &str = "/truth/nav";
+pub const TOPIC_TRUTH_IMU: &str = "/truth/imu";
+pub const TOPIC_TRUTH_TAPES: &str = "/truth/tapes";
+
+pub const ENC_LN200_HDLC: &str = "x-ln200-hdlc";
+pub const ENC_LN200_FRAME: &str = "x-ln200-frame";
+pub const ENC_NMEA: &str = "x-nmea0183";
+pub const ENC_CANDUMP: &str = "x-candump";
+
+pub const META_DEVICES: &str = "georef.devices";
+pub const META_SIMULATOR: &str = "georef.simulator";
+
+#[derive(Debug, thiserror::Error)]
+pub enum CaptureError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("reading the capture: {0}")]
+    Read(#[from] std::io::Error),
+    #[error("not an MCAP capture: {0}")]
+    NotMcap(String),
+    #[error("MCAP: {0}")]
+    Mcap(#[from] mcap::McapError),
+}
+
+impl CaptureError {
+    pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.to_owned(),
+            source,
+        }
+    }
+}
+
+/// Opens a capture file for a linear read.
+pub fn open(path: &Path) -> Result<CaptureReader<std::io::BufReader<std::fs::File>>, CaptureError> {
+    let f = std::fs::File::open(path).map_err(|e| CaptureError::io(path, e))?;
+    CaptureReader::new(std::io::BufReader::with_capacity(1 << 20, f))
+}
+
+#[cfg(test)]
+mod tests;
