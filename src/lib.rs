@@ -6,8 +6,8 @@
 //! on the same core.
 
 pub mod app;
-pub mod capture;
 pub mod attitude;
+pub mod capture;
 pub mod config;
 pub mod datasets;
 pub mod drivers;

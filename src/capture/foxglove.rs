@@ -85,11 +85,21 @@ pub struct LocationFix {
 /// `LocationFix.PositionCovarianceType.DIAGONAL_KNOWN`.
 pub const COVARIANCE_DIAGONAL_KNOWN: i32 = 2;
 
-fn field(name: &str, number: i32, ty: Type, type_name: Option<&str>, repeated: bool) -> FieldDescriptorProto {
+fn field(
+    name: &str,
+    number: i32,
+    ty: Type,
+    type_name: Option<&str>,
+    repeated: bool,
+) -> FieldDescriptorProto {
     FieldDescriptorProto {
         name: Some(name.to_owned()),
         number: Some(number),
-        label: Some(if repeated { Label::Repeated } else { Label::Optional } as i32),
+        label: Some(if repeated {
+            Label::Repeated
+        } else {
+            Label::Optional
+        } as i32),
         r#type: Some(ty as i32),
         type_name: type_name.map(str::to_owned),
         json_name: Some(name.to_owned()),
@@ -226,7 +236,10 @@ mod tests {
             ("frame_id", 7, Type::String),
         ];
         for (got, want) in f.iter().zip(want) {
-            assert_eq!((got.0.as_str(), got.1, got.2), (want.0, want.1, want.2 as i32));
+            assert_eq!(
+                (got.0.as_str(), got.1, got.2),
+                (want.0, want.1, want.2 as i32)
+            );
         }
         // Wire check: width is field 2, fixed32 → key 0x15 followed by 4 LE bytes.
         let img = RawImage {

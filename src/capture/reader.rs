@@ -162,7 +162,10 @@ impl<R: Read> CaptureReader<R> {
         if len > self.max_record_len {
             self.end = ReadEnd::Damaged {
                 offset: start,
-                reason: format!("record length {len} exceeds the {} limit", self.max_record_len),
+                reason: format!(
+                    "record length {len} exceeds the {} limit",
+                    self.max_record_len
+                ),
             };
             return Ok(None);
         }
@@ -171,7 +174,12 @@ impl<R: Read> CaptureReader<R> {
     }
 
     /// Parses a whole (or, for chunks, possibly cut) record body in `self.body`.
-    fn take_record(&mut self, opcode: u8, cut: bool, offset: u64) -> Result<Option<CaptureItem>, String> {
+    fn take_record(
+        &mut self,
+        opcode: u8,
+        cut: bool,
+        offset: u64,
+    ) -> Result<Option<CaptureItem>, String> {
         if opcode == op::CHUNK {
             return self.open_chunk(cut, offset).map(|()| None);
         }
@@ -212,7 +220,9 @@ impl<R: Read> CaptureReader<R> {
                     .channels
                     .get(&header.channel_id)
                     .cloned()
-                    .ok_or_else(|| format!("message on undeclared channel {}", header.channel_id))?;
+                    .ok_or_else(|| {
+                        format!("message on undeclared channel {}", header.channel_id)
+                    })?;
                 Some(CaptureItem::Message(CapturedMessage {
                     channel,
                     sequence: header.sequence,
@@ -269,7 +279,11 @@ impl<R: Read> CaptureReader<R> {
                 // A cut zstd frame: no whole message can be trusted from it.
                 self.chunk.clear();
             }
-            other => return Err(format!("chunk compression '{other}' is not supported (decompress the file with `mcap decompress`)")),
+            other => {
+                return Err(format!(
+                    "chunk compression '{other}' is not supported (decompress the file with `mcap decompress`)"
+                ));
+            }
         }
         self.chunk_pos = 0;
         Ok(())

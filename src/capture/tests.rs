@@ -3,8 +3,11 @@ use rand::{Rng, SeedableRng};
 use std::collections::BTreeMap;
 use std::io::Cursor;
 
+/// (topic, log time, data) of each message.
+type Sent = Vec<(String, u64, Vec<u8>)>;
+
 /// A capture with raw, JSON and image channels, messages over ~5 s of log time.
-fn sample_capture(compression: ChunkCompression) -> (Vec<u8>, Vec<(String, u64, Vec<u8>)>) {
+fn sample_capture(compression: ChunkCompression) -> (Vec<u8>, Sent) {
     let mut w = CaptureWriter::new(
         Cursor::new(Vec::new()),
         CaptureOptions {
@@ -14,7 +17,9 @@ fn sample_capture(compression: ChunkCompression) -> (Vec<u8>, Vec<(String, u64, 
     )
     .unwrap();
     let none = BTreeMap::new();
-    let imu = w.add_raw_channel(TOPIC_LN200, ENC_LN200_HDLC, &none).unwrap();
+    let imu = w
+        .add_raw_channel(TOPIC_LN200, ENC_LN200_HDLC, &none)
+        .unwrap();
     let gps = w.add_raw_channel(TOPIC_NMEA, ENC_NMEA, &none).unwrap();
     let cam = w.add_raw_image_channel(TOPIC_CAMERA, &none).unwrap();
     w.write_metadata(META_DEVICES, BTreeMap::from([("k".into(), "v".into())]))
@@ -42,7 +47,7 @@ fn sample_capture(compression: ChunkCompression) -> (Vec<u8>, Vec<(String, u64, 
     (bytes, sent)
 }
 
-fn read_all(bytes: &[u8]) -> (Vec<(String, u64, Vec<u8>)>, ReadEnd, usize) {
+fn read_all(bytes: &[u8]) -> (Sent, ReadEnd, usize) {
     let mut r = CaptureReader::new(Cursor::new(bytes)).unwrap();
     let mut got = Vec::new();
     let mut meta = 0;
@@ -76,7 +81,10 @@ fn the_mcap_crate_reads_our_files() {
     let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
     let stats = summary.stats.unwrap();
     assert_eq!(stats.message_count, sent.len() as u64);
-    assert!(summary.chunk_indexes.len() >= 4, "≥1 chunk per second of log time");
+    assert!(
+        summary.chunk_indexes.len() >= 4,
+        "≥1 chunk per second of log time"
+    );
 }
 
 /// Chunks are closed at least once per second of log time.
@@ -121,7 +129,10 @@ fn truncated_files_yield_everything_before_the_cut() {
         let whole = ends.iter().filter(|e| **e <= cut).count();
         assert_eq!(got.len(), whole, "cut at {cut} of {}: {end:?}", bytes.len());
         assert_eq!(&got[..], &sent[..whole]);
-        assert!(matches!(end, ReadEnd::Truncated { .. } | ReadEnd::Complete), "{end:?}");
+        assert!(
+            matches!(end, ReadEnd::Truncated { .. } | ReadEnd::Complete),
+            "{end:?}"
+        );
     }
 }
 

@@ -76,9 +76,15 @@ impl<const MAX: usize> Deframer<MAX> {
     /// Feeds line bytes (LSB-first bit order); calls `on_frame` with the payload of
     /// every frame whose FCS checks (the FCS itself stripped).
     pub fn push(&mut self, bytes: &[u8], mut on_frame: impl FnMut(&[u8])) {
-        for &byte in bytes {
+        self.push_indexed(bytes, |p, _| on_frame(p));
+    }
+
+    /// As [`push`](Self::push), also passing the index in `bytes` of the byte in
+    /// which the frame's closing flag ended (to time-tag the frame from the read).
+    pub fn push_indexed(&mut self, bytes: &[u8], mut on_frame: impl FnMut(&[u8], usize)) {
+        for (k, &byte) in bytes.iter().enumerate() {
             for i in 0..8 {
-                self.bit((byte >> i) & 1 == 1, &mut on_frame);
+                self.bit((byte >> i) & 1 == 1, &mut |p: &[u8]| on_frame(p, k));
             }
         }
     }
@@ -263,6 +269,12 @@ impl Framer {
             }
         }
         self.flag();
+    }
+
+    /// Takes the whole bytes written so far, keeping a partial last byte for the next
+    /// frame (a continuous line handed out read by read).
+    pub fn take_bytes(&mut self) -> Vec<u8> {
+        std::mem::take(&mut self.out)
     }
 
     /// The bytes so far, padding a partial last byte with idle ones.

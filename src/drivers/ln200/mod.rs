@@ -3,6 +3,9 @@
 
 pub mod hdlc;
 pub mod payload;
+pub mod stream;
+
+pub use stream::{FrameClock, LinkMode, Ln200Config, Ln200Decoder, Ln200Sample, Ln200Stats};
 
 /// Largest frame the receiver accepts (payload + FCS, with margin for other message
 /// types on the link).
