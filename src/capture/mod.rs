@@ -21,6 +21,7 @@
 
 pub mod foxglove;
 pub mod reader;
+pub mod truth;
 pub mod writer;
 
 pub use reader::{CaptureItem, CaptureReader, CapturedMessage, ChannelInfo, ReadEnd};

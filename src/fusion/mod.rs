@@ -57,6 +57,9 @@ pub struct NavStats {
     pub nhc_rejected: u64,
     /// IMU samples judged synthetic (exactly linear: interpolated by a logger).
     pub imu_untrusted: u64,
+    /// IMU intervals longer than 1.5 nominal periods: frames lost on the link, bridged
+    /// by the driver (the next frame's increments held over the gap).
+    pub imu_gaps: u64,
     /// Times the GNSS gate was forced open and the covariance inflated.
     pub gnss_recoveries: u64,
     pub zupt_updates: u64,
@@ -206,6 +209,14 @@ impl Navigator {
             self.stats.covariance_faults += 1;
             tracing::error!(t, "covariance unhealthy: {e}; repaired");
             filter.repair_covariance();
+        }
+        if raw.dt > 1.5 * self.params.imu_dt {
+            // The motion during the lost frames is unknown: the hold is as uncertain
+            // as an interpolated stretch of the same length.
+            self.stats.imu_gaps += 1;
+            tracing::warn!(t = raw.t, gap_s = raw.dt, "IMU gap bridged: covariance inflated");
+            let lost = raw.dt - self.params.imu_dt;
+            filter.add_untrusted_imu_noise(lost, UNTRUSTED_RATE_SIGMA, UNTRUSTED_ACCEL_SIGMA);
         }
         if untrusted {
             self.stats.imu_untrusted += 1;
