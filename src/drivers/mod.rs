@@ -2,4 +2,7 @@
 //! (tested without hardware); the tokio driver tasks that read the ports follow with the
 //! daemon issue.
 
+pub mod can;
+pub mod dmi;
+pub mod events;
 pub mod ln200;
