@@ -6,3 +6,4 @@ pub mod can;
 pub mod dmi;
 pub mod events;
 pub mod ln200;
+pub mod nmea;
