@@ -21,6 +21,7 @@
 mod error;
 mod gnss;
 mod imu_errors;
+mod nmea;
 mod outages;
 mod profile;
 mod route;
@@ -31,6 +32,7 @@ pub use gnss::{GnssSimConfig, simulate_gnss};
 pub use imu_errors::{
     G0, ImuErrorModel, ImuErrorSpec, ImuErrorTruth, LN200_ACCEL_QUANTUM_MPS, LN200_GYRO_QUANTUM_RAD,
 };
+pub use nmea::{EpochKind, NmeaSimConfig, NmeaSimEpoch, NmeaSimOutput, simulate_nmea};
 pub use outages::{
     AcceptanceOutages, LONG_CURVE_MIN_RADIUS_M, MAX_TANGENT_M, TIGHT_RADIUS_M, outage_windows_for,
 };
