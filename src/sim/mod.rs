@@ -18,6 +18,7 @@
 //! SI units (radians, metres, seconds). Everything is deterministic: the same inputs
 //! and seeds give bit-identical outputs.
 
+mod dmi;
 mod error;
 mod gnss;
 mod imu_errors;
@@ -27,6 +28,7 @@ mod profile;
 mod route;
 mod trajectory;
 
+pub use dmi::{DmiSimConfig, DmiSimOutput, simulate_dmi};
 pub use error::{SegmentProblem, SimError};
 pub use gnss::{GnssSimConfig, simulate_gnss};
 pub use imu_errors::{

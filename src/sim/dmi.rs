@@ -1,0 +1,223 @@
+//! DMI (wheel encoder) simulator: candump lines of the 0x310 frame
+//! ([`crate::drivers::dmi`]) from the truth along-track distance.
+//!
+//! * Latch times at whole multiples of 1/`rate_hz` in GPS seconds of week within the
+//!   trajectory; the distance there is the route's analytic along-track distance
+//!   ([`Trajectory::kinematics_at`], the same function `Trajectory::distance_m`
+//!   samples at the truth epochs).
+//! * Ticks = ⌊s·(1 + ε)·`ticks_per_m`⌋ (quantization: whole ticks, floor, as a counter
+//!   that has not yet seen the next edge), ε the scale-factor error: `scale_error_ppm`
+//!   when given, else drawn from N(0, `scale_sigma_ppm`²) with the seed (tyre wear,
+//!   pressure and load change the rolling radius by some 0.1 %). The count on the wire
+//!   is `initial_count` + ticks, wrapping in 32 bits.
+//! * Default 1000 ticks/m: a 1 mm resolution survey DMI (e.g. a 2000-line quadrature
+//!   encoder on a ≈ 2 m circumference wheel, counting both edges of one channel).
+//! * Each frame is sent after a latch age `latch_age_s` ± uniform
+//!   `latch_age_jitter_s` (quantized to the frame's 10 µs units) and received
+//!   `bus_latency_s` later; frames may be dropped with `drop_probability` (the
+//!   sequence counter still advances, so the decoder counts the gap).
+
+use super::trajectory::Trajectory;
+use crate::drivers::can::CandumpLine;
+use crate::drivers::dmi::{AGE_UNIT_NS, DmiFrame, STATUS_REVERSE};
+use crate::gpstime::GpsTime;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+/// DMI simulation settings (a scenario TOML's `[dmi]` table).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DmiSimConfig {
+    pub ticks_per_m: f64,
+    /// Scale-factor error [ppm]; `None` draws it from N(0, `scale_sigma_ppm`²).
+    pub scale_error_ppm: Option<f64>,
+    pub scale_sigma_ppm: f64,
+    /// Frame rate [Hz].
+    pub rate_hz: f64,
+    pub gps_week: u32,
+    pub leap_seconds: i32,
+    /// Latch-to-transmit age, mean and uniform ± jitter [s].
+    pub latch_age_s: f64,
+    pub latch_age_jitter_s: f64,
+    /// Transmit-to-receive-stamp latency [s] (the decoder's `bus_latency_ns`).
+    pub bus_latency_s: f64,
+    /// Probability that a frame is lost.
+    pub drop_probability: f64,
+    /// Counter value at the trajectory's zero distance.
+    pub initial_count: i32,
+    pub iface: String,
+}
+
+impl Default for DmiSimConfig {
+    fn default() -> Self {
+        Self {
+            ticks_per_m: 1000.0,
+            scale_error_ppm: None,
+            scale_sigma_ppm: 2000.0,
+            rate_hz: 100.0,
+            gps_week: 2390,
+            leap_seconds: crate::gpstime::LEAP_SECONDS_2017,
+            latch_age_s: 0.0005,
+            latch_age_jitter_s: 0.0003,
+            bus_latency_s: 0.0002,
+            drop_probability: 0.0,
+            initial_count: 0,
+            iface: "can0".into(),
+        }
+    }
+}
+
+/// The simulator's result.
+#[derive(Debug, Clone, Default)]
+pub struct DmiSimOutput {
+    /// `(log_time_unix_ns, candump line)`, one per frame sent.
+    pub frames: Vec<(i64, Vec<u8>)>,
+    /// Scale-factor error in force [ppm].
+    pub scale_error_ppm: f64,
+    /// Truth per latch (also of dropped frames): time [GPS s of week], truth
+    /// distance [m], ticks counted since zero distance.
+    pub latches: Vec<(f64, f64, i64)>,
+    /// Frames dropped.
+    pub dropped: u64,
+}
+
+/// Simulates the DMI's CAN output over the trajectory.
+pub fn simulate_dmi(tr: &Trajectory, cfg: &DmiSimConfig, seed: u64) -> DmiSimOutput {
+    let mut out = DmiSimOutput::default();
+    if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0) {
+        return out;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(4);
+    let drawn: f64 = rng.sample::<f64, _>(StandardNormal) * cfg.scale_sigma_ppm;
+    let eps_ppm = cfg.scale_error_ppm.unwrap_or(drawn);
+    out.scale_error_ppm = eps_ppm;
+    let scale = (1.0 + eps_ppm * 1e-6) * cfg.ticks_per_m;
+    let m_first = (tr.t0_sow * cfg.rate_hz - 1e-6).ceil() as i64;
+    let m_last = (tr.t_end_sow() * cfg.rate_hz + 1e-6).floor() as i64;
+    let (mut last_ticks, mut reverse) = (0i64, false);
+    for (seq, m) in (m_first..=m_last).enumerate() {
+        let t = m as f64 / cfg.rate_hz;
+        let s = tr.kinematics_at(t).distance_m;
+        let ticks = (s * scale).floor() as i64;
+        if ticks != last_ticks {
+            reverse = ticks < last_ticks;
+        }
+        last_ticks = ticks;
+        out.latches.push((t, s, ticks));
+        let jitter: f64 = rng.random_range(-1.0..1.0);
+        let drop = rng.random::<f64>() < cfg.drop_probability;
+        let age_units = ((cfg.latch_age_s + cfg.latch_age_jitter_s * jitter) * 1e5)
+            .round()
+            .clamp(0.0, 65535.0) as u16;
+        if drop {
+            out.dropped += 1;
+            continue;
+        }
+        let frame = DmiFrame {
+            count: cfg.initial_count.wrapping_add(ticks as i32),
+            latch_age_10us: age_units,
+            seq: seq as u8,
+            status: if reverse { STATUS_REVERSE } else { 0 },
+        };
+        let latch_ns = GpsTime {
+            week: cfg.gps_week,
+            sow: t,
+        }
+        .to_unix_ns(cfg.leap_seconds);
+        let rx = latch_ns
+            + i64::from(age_units) * AGE_UNIT_NS
+            + (cfg.bus_latency_s * 1e9).round() as i64;
+        let line = format!("{}\n", CandumpLine::new(None, &cfg.iface, frame.to_can()));
+        out.frames.push((rx, line.into_bytes()));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drivers::dmi::{DmiDecoder, DmiDecoderConfig};
+    use crate::sim::{Route, Segment, generate};
+
+    fn drive() -> Trajectory {
+        let route = Route {
+            name: "d".into(),
+            start_lat_deg: 29.65,
+            start_lon_deg: -82.32,
+            start_h_m: 30.0,
+            start_heading_deg: 10.0,
+            start_speed_mps: 0.0,
+            segments: vec![
+                Segment::Stop { duration_s: 3.0 },
+                Segment::Speed {
+                    to_mps: 20.0,
+                    accel_mps2: 1.5,
+                },
+                Segment::Straight { length_m: 2000.0 },
+                Segment::Speed {
+                    to_mps: 0.0,
+                    accel_mps2: 2.0,
+                },
+                Segment::Stop { duration_s: 2.0 },
+            ],
+        };
+        generate(&route, 100.0, 100_000.0).unwrap()
+    }
+
+    #[test]
+    fn distance_equals_truth_times_scale_within_a_tick() {
+        let tr = drive();
+        let cfg = DmiSimConfig {
+            initial_count: i32::MAX - 1_000_000, // wraps during the drive
+            drop_probability: 0.05,
+            ..DmiSimConfig::default()
+        };
+        let out = simulate_dmi(&tr, &cfg, 5);
+        let eps = out.scale_error_ppm * 1e-6;
+        assert!(eps != 0.0 && eps.abs() < 0.01, "{eps}");
+        let mut d = DmiDecoder::new(DmiDecoderConfig {
+            ticks_per_m: cfg.ticks_per_m,
+            bus_latency_ns: 200_000,
+        });
+        let mut samples = Vec::new();
+        for (t, b) in &out.frames {
+            d.push(*t, b, |s| samples.push(s));
+        }
+        assert_eq!(d.stats.frames as usize, out.frames.len());
+        assert_eq!(d.stats.lost, out.dropped, "gaps counted exactly");
+        assert!(out.dropped > 100);
+        let last = samples.last().unwrap();
+        let truth_s = *tr.distance_m.last().unwrap();
+        let ticks = (last.ticks - samples[0].ticks) as f64;
+        let expect = truth_s * (1.0 + eps) * cfg.ticks_per_m;
+        assert!((ticks - expect).abs() <= 1.0, "{ticks} vs {expect}");
+        eprintln!(
+            "DMI: {:.3} m driven, ε = {:.1} ppm, decoded {ticks} ticks, truth·(1+ε)·k = {expect:.3}",
+            truth_s, out.scale_error_ppm
+        );
+        // Sample times are the latch times (to the ns rounding of the GPS time).
+        let sent: Vec<&(f64, f64, i64)> = out.latches.iter().collect();
+        for s in &samples {
+            let sow = GpsTime::from_unix_ns(s.t_unix_ns, 18).sow;
+            let l = sent.iter().find(|l| (l.0 - sow).abs() < 1e-6).unwrap();
+            assert_eq!(s.ticks - samples[0].ticks, l.2 - sent[0].2);
+        }
+        assert!(samples.iter().all(|s| !s.reverse && !s.fault));
+        assert_eq!(simulate_dmi(&tr, &cfg, 5).frames, out.frames);
+    }
+
+    #[test]
+    fn configured_scale_and_toml() {
+        let c: DmiSimConfig = toml::from_str("scale_error_ppm = 1500.0\nrate_hz = 50.0").unwrap();
+        assert_eq!(c.scale_error_ppm, Some(1500.0));
+        assert!(toml::from_str::<DmiSimConfig>("tpm = 1").is_err());
+        let tr = drive();
+        let out = simulate_dmi(&tr, &c, 1);
+        assert_eq!(out.scale_error_ppm, 1500.0);
+        let (_, s, ticks) = *out.latches.last().unwrap();
+        assert_eq!(ticks, (s * 1.0015 * 1000.0).floor() as i64);
+    }
+}
