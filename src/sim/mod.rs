@@ -26,6 +26,7 @@ mod nmea;
 mod outages;
 mod profile;
 mod route;
+mod tapes;
 mod trajectory;
 
 pub use dmi::{DmiSimConfig, DmiSimOutput, simulate_dmi};
@@ -40,4 +41,5 @@ pub use outages::{
 };
 pub use profile::{Kinematics, Profile, SegmentSpan};
 pub use route::{MAX_GRADE, MAX_SUPERELEVATION, Route, SHIPPED_ROUTES, Segment, Turn};
+pub use tapes::{TapeLayout, TapeMark, TapeSeries, TapeSimConfig, TapeSimOutput, simulate_tapes};
 pub use trajectory::{Trajectory, generate};
