@@ -18,22 +18,28 @@
 //! SI units (radians, metres, seconds). Everything is deterministic: the same inputs
 //! and seeds give bit-identical outputs.
 
+mod dmi;
 mod error;
 mod gnss;
 mod imu_errors;
+mod nmea;
 mod outages;
 mod profile;
 mod route;
+mod tapes;
 mod trajectory;
 
+pub use dmi::{DmiSimConfig, DmiSimOutput, simulate_dmi};
 pub use error::{SegmentProblem, SimError};
 pub use gnss::{GnssSimConfig, simulate_gnss};
 pub use imu_errors::{
     G0, ImuErrorModel, ImuErrorSpec, ImuErrorTruth, LN200_ACCEL_QUANTUM_MPS, LN200_GYRO_QUANTUM_RAD,
 };
+pub use nmea::{EpochKind, NmeaSimConfig, NmeaSimEpoch, NmeaSimOutput, simulate_nmea};
 pub use outages::{
     AcceptanceOutages, LONG_CURVE_MIN_RADIUS_M, MAX_TANGENT_M, TIGHT_RADIUS_M, outage_windows_for,
 };
 pub use profile::{Kinematics, Profile, SegmentSpan};
 pub use route::{MAX_GRADE, MAX_SUPERELEVATION, Route, SHIPPED_ROUTES, Segment, Turn};
+pub use tapes::{TapeLayout, TapeMark, TapeSeries, TapeSimConfig, TapeSimOutput, simulate_tapes};
 pub use trajectory::{Trajectory, generate};
