@@ -55,14 +55,14 @@ pub enum SimError {
     #[error("route `{route}`: {reason}")]
     Route { route: String, reason: String },
     /// The route file could not be read.
-    #[error("reading route file {path}: {source}")]
+    #[error("reading {path}: {source}")]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
     /// The route TOML did not parse.
-    #[error("parsing route TOML: {0}")]
+    #[error("parsing TOML: {0}")]
     Parse(#[from] toml::de::Error),
     /// A generator parameter is invalid (IMU rate, start time, …).
     #[error("invalid parameter `{name}` = {value}: {reason}")]
@@ -71,6 +71,9 @@ pub enum SimError {
         value: f64,
         reason: &'static str,
     },
+    /// A scenario value is invalid.
+    #[error("{0}")]
+    Invalid(String),
     /// An acceptance outage window could not be placed on the trajectory.
     #[error("cannot place the `{which}` outage window: {reason}")]
     Outage { which: &'static str, reason: String },

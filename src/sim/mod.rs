@@ -26,6 +26,7 @@ mod nmea;
 mod outages;
 mod profile;
 mod route;
+pub mod scenario;
 mod tapes;
 mod trajectory;
 

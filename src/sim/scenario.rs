@@ -1,0 +1,224 @@
+//! A scenario: everything the simulator needs to produce a capture of every sensor
+//! (`config/scenarios/*.toml`, shipped ones embedded: [`Scenario::shipped`]).
+//!
+//! ```toml
+//! name = "seed-sr26"
+//! seed = 1                      # default; `--seed` overrides
+//! [route]                       # start pose and segments, as config/routes/*.toml
+//! [[outages]]                   # GPS outages, seconds from the start of the run
+//! start_s = 200.0
+//! duration_s = 60.0
+//! [imu]                         # LN-200 error model (datasheet units)
+//! [ln200]                       # the link: rate, scale factors, link mode, latency
+//! [ln200_sim]                   # receive-time jitter and read batching
+//! [gps]                         # the NMEA receiver: rate, noise, degradation, lever arm
+//! [dmi]                         # wheel encoder: ticks per metre, scale error, rate
+//! [tapes]                       # tape marks and the photo-eye trigger
+//! [camera]                      # trigger, mount (Table 8), scene
+//! ```
+//!
+//! Every section has defaults (the seed's hardware), so a scenario names only what
+//! differs. Times inside the device sections that the simulator fills in (GPS week,
+//! outage windows in seconds of week) are set from the run, not from the file.
+
+use super::dmi::DmiSimConfig;
+use super::nmea::NmeaSimConfig;
+use super::tapes::TapeSimConfig;
+use super::{ImuErrorSpec, Route, SimError};
+use crate::drivers::ln200::Ln200Config;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// A GPS outage window, relative to the start of the run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutageSpec {
+    /// Start [s after the first epoch].
+    pub start_s: f64,
+    pub duration_s: f64,
+}
+
+/// Receive-side behaviour of the LN-200 link in the simulator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Ln200SimConfig {
+    /// Receive-time jitter on top of `ln200.latency_s`, uniform in [0, this) [s].
+    pub receive_jitter_s: f64,
+    /// Probability that a frame waits for the next read (a busy host batches reads).
+    pub batch_probability: f64,
+    /// Idle ones after each frame on the line (varies the frames' bit offsets).
+    pub idle_bits: usize,
+    /// Fraction of frames lost on the link (counted by the receiver from the MUX id).
+    pub drop_probability: f64,
+    /// IMU case temperature reported on the MUX channel [°C].
+    pub temperature_c: f64,
+}
+
+impl Default for Ln200SimConfig {
+    fn default() -> Self {
+        Self {
+            receive_jitter_s: 1e-4,
+            batch_probability: 0.02,
+            idle_bits: 13,
+            drop_probability: 0.0,
+            temperature_c: 35.0,
+        }
+    }
+}
+
+/// Where captures go and how they are stored.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CaptureSimConfig {
+    pub compression: crate::capture::ChunkCompression,
+}
+
+fn one() -> u64 {
+    1
+}
+
+/// A complete simulated run description.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Seed used when the command line gives none.
+    #[serde(default = "one")]
+    pub seed: u64,
+    pub route: Route,
+    #[serde(default)]
+    pub outages: Vec<OutageSpec>,
+    #[serde(default = "ImuErrorSpec::ln200")]
+    pub imu: ImuErrorSpec,
+    #[serde(default)]
+    pub ln200: Ln200Config,
+    #[serde(default)]
+    pub ln200_sim: Ln200SimConfig,
+    #[serde(default)]
+    pub gps: NmeaSimConfig,
+    #[serde(default)]
+    pub dmi: DmiSimConfig,
+    #[serde(default)]
+    pub tapes: TapeSimConfig,
+    #[serde(default)]
+    pub capture: CaptureSimConfig,
+}
+
+/// Scenarios shipped in `config/scenarios/` (embedded in the library).
+pub const SHIPPED_SCENARIOS: [(&str, &str); 3] = [
+    ("seed-sr26", include_str!("../../config/scenarios/seed-sr26.toml")),
+    ("seed-i4", include_str!("../../config/scenarios/seed-i4.toml")),
+    ("demo", include_str!("../../config/scenarios/demo.toml")),
+];
+
+impl Scenario {
+    /// Parses and validates scenario TOML.
+    pub fn from_toml_str(text: &str) -> Result<Scenario, SimError> {
+        let s: Scenario = toml::from_str(text)?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Reads a scenario file; a bare name (no `/`, no `.toml`) picks a shipped one.
+    pub fn load(path: &Path) -> Result<Scenario, SimError> {
+        if let Some(name) = path.to_str()
+            && !name.contains('/')
+            && !name.ends_with(".toml")
+            && let Some(s) = Self::shipped(name)
+        {
+            return s;
+        }
+        let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text)
+    }
+
+    /// A shipped scenario by name.
+    pub fn shipped(name: &str) -> Option<Result<Scenario, SimError>> {
+        SHIPPED_SCENARIOS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, text)| Self::from_toml_str(text))
+    }
+
+    /// Checks what serde cannot.
+    pub fn validate(&self) -> Result<(), SimError> {
+        self.route.validate()?;
+        self.ln200.validate().map_err(SimError::Invalid)?;
+        if !self.gps.outages.is_empty() {
+            return Err(SimError::Invalid(
+                "scenario: give GPS outages as [[outages]] (seconds from the start), not gps.outages".into(),
+            ));
+        }
+        for o in &self.outages {
+            if !(o.start_s >= 0.0 && o.duration_s > 0.0 && o.start_s.is_finite() && o.duration_s.is_finite()) {
+                return Err(SimError::Invalid(format!(
+                    "scenario outage {o:?}: start_s ≥ 0 and duration_s > 0 required"
+                )));
+            }
+        }
+        let p = self.ln200_sim.batch_probability;
+        let d = self.ln200_sim.drop_probability;
+        if !((0.0..1.0).contains(&p) && (0.0..1.0).contains(&d) && self.ln200_sim.receive_jitter_s >= 0.0) {
+            return Err(SimError::Invalid(
+                "ln200_sim: probabilities in [0, 1) and jitter ≥ 0 required".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Outage windows in seconds of week for a run starting at `t0_sow`.
+    pub fn outage_windows(&self, t0_sow: f64) -> Vec<(f64, f64)> {
+        self.outages
+            .iter()
+            .map(|o| (t0_sow + o.start_s, t0_sow + o.start_s + o.duration_s))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_scenarios_parse_and_generate() {
+        for (name, _) in SHIPPED_SCENARIOS {
+            let s = Scenario::shipped(name).unwrap().unwrap();
+            let tr = super::super::generate(&s.route, 200.0, 356_400.0).unwrap();
+            assert!(tr.t_end_sow() - 356_400.0 > 60.0, "{name}");
+            for (a, b) in s.outage_windows(356_400.0) {
+                assert!(b < tr.t_end_sow(), "{name}: outage after the end");
+                assert!(a > 356_400.0 + 60.0, "{name}: outage during alignment");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_scenarios_are_refused_with_the_reason() {
+        let base = SHIPPED_SCENARIOS[2].1;
+        let e = Scenario::from_toml_str(&base.replace("start_s = 75.0", "start_s = -5.0")).unwrap_err();
+        assert!(e.to_string().contains("start_s ≥ 0"), "{e}");
+        let e = Scenario::from_toml_str(&format!("{base}\n[ln200]\nrate_hz = 100.0\n")).unwrap_err();
+        assert!(e.to_string().contains("200 or 400"), "{e}");
+        let e = Scenario::from_toml_str(&format!("bogus = 1\n{base}")).unwrap_err();
+        assert!(e.to_string().contains("bogus"), "{e}");
+    }
+}
+#[cfg(test)]
+mod spans_dump {
+    #[test]
+    #[ignore]
+    fn dump() {
+        for (name, _) in super::SHIPPED_SCENARIOS {
+            let s = super::Scenario::shipped(name).unwrap().unwrap();
+            let tr = super::super::generate(&s.route, 200.0, 0.0).unwrap();
+            for sp in &tr.segment_spans {
+                println!("{name} {} {} {:.1}-{:.1} s {:.0}-{:.0} m", sp.index, sp.segment.kind(), sp.t_start, sp.t_end, sp.s_start_m, sp.s_end_m);
+            }
+        }
+    }
+}
