@@ -20,3 +20,4 @@ pub mod measurement;
 pub mod output;
 pub mod sim;
 pub mod timeline;
+pub mod vision;

@@ -18,6 +18,7 @@
 //! SI units (radians, metres, seconds). Everything is deterministic: the same inputs
 //! and seeds give bit-identical outputs.
 
+pub mod camera;
 mod error;
 mod gnss;
 mod imu_errors;

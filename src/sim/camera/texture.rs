@@ -1,0 +1,189 @@
+//! Procedural textures: integer hashing and band-limited value noise in world
+//! (surface) coordinates, so a surface point has the same appearance in every frame.
+//!
+//! Band-limiting: each octave fades out as the pixel footprint approaches its
+//! wavelength (`lod`), which keeps distant or compressed (lens-corner) texture from
+//! aliasing into frame-to-frame flicker that a tracker would take for corners.
+
+/// 64-bit mix (SplitMix64 finalizer).
+#[inline]
+pub fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// Hash of integer lattice coordinates and a seed.
+#[inline]
+pub fn hash3(x: i64, y: i64, z: i64, seed: u64) -> u64 {
+    mix64(
+        seed ^ mix64(
+            (x as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                ^ (y as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
+                ^ (z as u64).wrapping_mul(0x1656_67b1_9e37_79f9),
+        ),
+    )
+}
+
+/// Uniform in [0, 1) from a hash.
+#[inline]
+pub fn unit(h: u64) -> f64 {
+    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+#[inline]
+fn fade(t: f64) -> f64 {
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// 2-D value noise in [0, 1), lattice spacing 1.
+pub fn value2(x: f64, y: f64, seed: u64) -> f64 {
+    let (fx, fy) = (x.floor(), y.floor());
+    let (ix, iy) = (fx as i64, fy as i64);
+    let (tx, ty) = (fade(x - fx), fade(y - fy));
+    let v = |dx: i64, dy: i64| unit(hash3(ix + dx, iy + dy, 0, seed));
+    let a = v(0, 0) + (v(1, 0) - v(0, 0)) * tx;
+    let b = v(0, 1) + (v(1, 1) - v(0, 1)) * tx;
+    a + (b - a) * ty
+}
+
+/// 3-D value noise in [0, 1), lattice spacing 1.
+pub fn value3(x: f64, y: f64, z: f64, seed: u64) -> f64 {
+    let (fx, fy, fz) = (x.floor(), y.floor(), z.floor());
+    let (ix, iy, iz) = (fx as i64, fy as i64, fz as i64);
+    let (tx, ty, tz) = (fade(x - fx), fade(y - fy), fade(z - fz));
+    let v = |dx: i64, dy: i64, dz: i64| unit(hash3(ix + dx, iy + dy, iz + dz, seed));
+    let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
+    let z0 = lerp(
+        lerp(v(0, 0, 0), v(1, 0, 0), tx),
+        lerp(v(0, 1, 0), v(1, 1, 0), tx),
+        ty,
+    );
+    let z1 = lerp(
+        lerp(v(0, 0, 1), v(1, 0, 1), tx),
+        lerp(v(0, 1, 1), v(1, 1, 1), tx),
+        ty,
+    );
+    lerp(z0, z1, tz)
+}
+
+/// Weight of a texture feature of wavelength `lambda` seen with pixel footprint
+/// `footprint` (same unit): 1 while well resolved, 0 beyond the Nyquist limit.
+#[inline]
+pub fn lod(lambda: f64, footprint: f64) -> f64 {
+    (2.0 - 2.0 * footprint / lambda).clamp(0.0, 1.0)
+}
+
+/// Band-limited fractal value noise in 2-D: octaves of wavelength `lambda0`,
+/// `lambda0/2`, … down to `lambda_min`, amplitude ×`gain` per octave, each faded by
+/// [`lod`]; returns a zero-mean value (≈ ±0.5·Σamplitudes).
+pub fn fbm2(
+    x: f64,
+    y: f64,
+    lambda0: f64,
+    lambda_min: f64,
+    gain: f64,
+    footprint: f64,
+    seed: u64,
+) -> f64 {
+    let mut lambda = lambda0;
+    let mut amp = 1.0;
+    let mut sum = 0.0;
+    let mut k = 0u64;
+    while lambda >= lambda_min {
+        let w = lod(lambda, footprint);
+        if w <= 0.0 {
+            break;
+        }
+        sum += w * amp * (value2(x / lambda, y / lambda, seed.wrapping_add(k)) - 0.5);
+        lambda *= 0.5;
+        amp *= gain;
+        k += 1;
+    }
+    sum
+}
+
+/// Band-limited fractal value noise in 3-D (see [`fbm2`]).
+#[allow(clippy::too_many_arguments)]
+pub fn fbm3(
+    x: f64,
+    y: f64,
+    z: f64,
+    lambda0: f64,
+    lambda_min: f64,
+    gain: f64,
+    footprint: f64,
+    seed: u64,
+) -> f64 {
+    let mut lambda = lambda0;
+    let mut amp = 1.0;
+    let mut sum = 0.0;
+    let mut k = 0u64;
+    while lambda >= lambda_min {
+        let w = lod(lambda, footprint);
+        if w <= 0.0 {
+            break;
+        }
+        sum += w * amp * (value3(x / lambda, y / lambda, z / lambda, seed.wrapping_add(k)) - 0.5);
+        lambda *= 0.5;
+        amp *= gain;
+        k += 1;
+    }
+    sum
+}
+
+/// Fraction of the interval [x − fp/2, x + fp/2] inside the band [a, b]: an
+/// analytically box-filtered stripe (lane lines, window edges).
+#[inline]
+pub fn band_coverage(x: f64, a: f64, b: f64, footprint: f64) -> f64 {
+    let h = 0.5 * footprint.max(1e-6);
+    let lo = (x - h).max(a);
+    let hi = (x + h).min(b);
+    ((hi - lo) / (2.0 * h)).clamp(0.0, 1.0)
+}
+
+/// Box-filtered periodic pulse: fraction of [x ± fp/2] inside the "on" part
+/// [0, duty·period) of each period.
+pub fn pulse_coverage(x: f64, period: f64, duty: f64, footprint: f64) -> f64 {
+    let fp = footprint.max(1e-6);
+    if fp >= period {
+        return duty;
+    }
+    // Integral of the pulse train from 0 to x.
+    let integral = |x: f64| {
+        let n = (x / period).floor();
+        let r = x - n * period;
+        n * duty * period + r.min(duty * period)
+    };
+    ((integral(x + 0.5 * fp) - integral(x - 0.5 * fp)) / fp).clamp(0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noise_is_continuous_bounded_and_deterministic() {
+        for i in 0..1000 {
+            let x = i as f64 * 0.137 - 50.0;
+            let y = i as f64 * -0.291 + 7.0;
+            let a = value2(x, y, 3);
+            assert!((0.0..1.0).contains(&a));
+            assert_eq!(a, value2(x, y, 3));
+            assert!((a - value2(x + 1e-7, y, 3)).abs() < 1e-5);
+            let b = value3(x, y, 0.5 * x, 9);
+            assert!((0.0..1.0).contains(&b));
+        }
+        assert_ne!(value2(0.5, 0.5, 1), value2(0.5, 0.5, 2));
+    }
+
+    #[test]
+    fn coverages_integrate_correctly() {
+        assert_eq!(band_coverage(0.0, -1.0, 1.0, 0.1), 1.0);
+        assert!((band_coverage(1.0, -1.0, 1.0, 0.2) - 0.5).abs() < 1e-12);
+        assert!((pulse_coverage(3.0, 12.0, 0.25, 0.2) - 0.5).abs() < 1e-12);
+        assert!((pulse_coverage(1.5, 12.0, 0.25, 0.2) - 1.0).abs() < 1e-12);
+        assert!((pulse_coverage(7.0, 12.0, 0.25, 0.2)).abs() < 1e-12);
+        assert!((pulse_coverage(7.0, 12.0, 0.25, 100.0) - 0.25).abs() < 1e-12);
+    }
+}
