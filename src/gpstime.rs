@@ -32,7 +32,8 @@ impl GpsTime {
     pub fn to_unix_ns(self, leap_s: i32) -> i64 {
         let whole = self.sow.floor();
         let frac_ns = ((self.sow - whole) * 1e9).round() as i64;
-        let s = GPS_EPOCH_UNIX_S + i64::from(self.week) * 604_800 + whole as i64 - i64::from(leap_s);
+        let s =
+            GPS_EPOCH_UNIX_S + i64::from(self.week) * 604_800 + whole as i64 - i64::from(leap_s);
         s * NS_PER_S + frac_ns
     }
 
@@ -82,7 +83,10 @@ mod tests {
     /// i.e. 2025-10-25 23:59:42 UTC (1980-01-06 + 2390 × 7 days, 18 leap seconds).
     #[test]
     fn week_2390_starts_on_the_right_day() {
-        let t = GpsTime { week: 2390, sow: 0.0 };
+        let t = GpsTime {
+            week: 2390,
+            sow: 0.0,
+        };
         let (d, tod) = t.to_utc(18);
         assert_eq!(d, NaiveDate::from_ymd_opt(2025, 10, 25).unwrap());
         assert_eq!(tod, NaiveTime::from_hms_opt(23, 59, 42).unwrap());

@@ -247,7 +247,7 @@ mod tests {
         (0..w * h)
             .map(|i| {
                 let (x, y) = (i % w, i / w);
-                if ((x / sq) + (y / sq)) % 2 == 0 {
+                if ((x / sq) + (y / sq)).is_multiple_of(2) {
                     200.0
                 } else {
                     30.0

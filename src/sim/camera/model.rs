@@ -218,7 +218,7 @@ impl CameraModel {
     /// `None` behind or on the camera plane, where the lens model cannot be
     /// inverted, or outside the image.
     pub fn project(&self, p_c: &Vector3<f64>) -> Option<Vector2<f64>> {
-        if !(p_c.z > 1e-9) || !p_c.iter().all(|c| c.is_finite()) {
+        if !p_c.iter().all(|c| c.is_finite()) || p_c.z <= 1e-9 {
             return None;
         }
         let ideal = Vector2::new(p_c.x / p_c.z, p_c.y / p_c.z);

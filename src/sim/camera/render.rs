@@ -816,7 +816,7 @@ impl FrameCtx<'_> {
             Material::Paint { rgb } => ([rgb[0] as f64, rgb[1] as f64, rgb[2] as f64], n),
             Material::DarkGlass => ([0.05, 0.06, 0.07], n),
         };
-        let light = 0.45 + 0.7 * (-normal).dot(&prim.sun_o).max(0.0).min(1.5);
+        let light = 0.45 + 0.7 * (-normal).dot(&prim.sun_o).clamp(0.0, 1.5);
         let up = -n.z;
         scale3(albedo, light * (0.9 + 0.1 * up))
     }
