@@ -513,7 +513,7 @@ impl FrameCtx<'_> {
         let up = -r.dot(&self.down_c);
         if up < 0.0 {
             // Beyond the modelled ground: distant fields in haze.
-            return [0.45, 0.5, 0.46];
+            return [0.2, 0.28, 0.14];
         }
         let k = up.min(1.0).powf(0.6);
         let base = lerp3([0.78, 0.82, 0.86], [0.36, 0.52, 0.82], k);
@@ -588,7 +588,8 @@ impl FrameCtx<'_> {
             sig_hi
         };
         let f0 = f(s0);
-        let step0 = 2.0 / ds;
+        // The tangent-plane guess is usually within centimetres; the bracket doubles.
+        let step0 = 0.1 / ds;
         let (mut a, mut fa, mut b, mut fb);
         if f0 > 0.0 {
             (b, fb) = (s0, f0);
@@ -631,7 +632,7 @@ impl FrameCtx<'_> {
                 x = (a * fb - b * fa) / (fb - fa);
             }
             let fx = f(x);
-            if fx.abs() < 2e-5 || (b - a) * ds < 1e-5 {
+            if fx.abs() < 1e-4 || (b - a) * ds < 1e-5 {
                 break;
             }
             if fx > 0.0 {
@@ -802,7 +803,7 @@ impl FrameCtx<'_> {
             Material::Foliage { seed } => {
                 let a = fbm3(p.x, p.y, p.z, 1.2, 0.03, 0.75, fp, seed);
                 let gap = ((a + 0.1) * 4.0).clamp(0.0, 1.0);
-                let k = 0.25 + 0.9 * gap;
+                let k = 0.35 + 1.1 * gap;
                 let hue = unit(seed) * 0.08;
                 (
                     [(0.08 + hue) * k, 0.22 * k, 0.06 * k],

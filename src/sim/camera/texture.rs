@@ -16,12 +16,12 @@ pub fn mix64(mut z: u64) -> u64 {
 /// Hash of integer lattice coordinates and a seed.
 #[inline]
 pub fn hash3(x: i64, y: i64, z: i64, seed: u64) -> u64 {
+    // One finalizer over odd-multiplier-spread coordinates: plenty for textures.
     mix64(
-        seed ^ mix64(
-            (x as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
-                ^ (y as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
-                ^ (z as u64).wrapping_mul(0x1656_67b1_9e37_79f9),
-        ),
+        seed.wrapping_mul(0xd6e8_feb8_6659_fd93)
+            ^ (x as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
+            ^ (y as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
+            ^ (z as u64).wrapping_mul(0x1656_67b1_9e37_79f9),
     )
 }
 
