@@ -273,7 +273,10 @@ mod tests {
                 // Corners lie between pixels sq·i − 1 and sq·i.
                 let ex = ((k.x + 0.5) / sq as f32).round() * sq as f32 - 0.5;
                 let ey = ((k.y + 0.5) / sq as f32).round() * sq as f32 - 0.5;
-                assert!((k.x - ex).abs() <= 1.0 && (k.y - ey).abs() <= 1.0, "{k:?}");
+                // The response is flat over block_size − 1 pixels around an ideal
+                // corner; the first pixel of the plateau wins the tie.
+                let tol = (block_size / 2) as f32;
+                assert!((k.x - ex).abs() <= tol && (k.y - ey).abs() <= tol, "{k:?}");
             }
         }
         // Limits and ordering.
