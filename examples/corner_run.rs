@@ -1,0 +1,50 @@
+//! Shi–Tomasi corner counts (quality 0.01, min distance 10 px, 3×3 window) and render
+//! speed over a whole shipped route, one frame every `step` seconds while moving.
+//!
+//! `cargo run --release --example corner_run [-- <route> <step s>]`
+
+use georef::sim::camera::{CameraModel, CameraMount, Renderer, Scene, SceneParams, camera_pose};
+use georef::sim::{Route, generate};
+use georef::vision::{GoodFeatures, ShiTomasi, bayer_rggb_to_gray};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn main() -> anyhow::Result<()> {
+    let name = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "highway-a".into());
+    let step: f64 = std::env::args().nth(2).map_or(Ok(20.0), |s| s.parse())?;
+    let route = Route::shipped(&name).ok_or(anyhow::anyhow!("no route {name}"))??;
+    let traj = generate(&route, 200.0, 356_400.0)?;
+    let params = SceneParams::default();
+    let scene = Scene::from_trajectory(&traj, &params, 1)?;
+    let mount = CameraMount::survey_van(params.imu_height_m);
+    let mut r = Renderer::new(CameraModel::dvc1310c());
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let (mut st, mut gray, mut counts) = (ShiTomasi::new(), Vec::new(), Vec::new());
+    let mut render_s = 0.0;
+    let mut t = 0.0;
+    while let Some(k) = traj.epoch_index(traj.t0_sow + t) {
+        t += step;
+        let s = &traj.truth[k];
+        let pose = camera_pose(s, &mount, &scene.frame);
+        let t0 = std::time::Instant::now();
+        let img = r.render(&scene, &pose, s.t, &mut rng);
+        render_s += t0.elapsed().as_secs_f64();
+        bayer_rggb_to_gray(img, 1300, 1030, &mut gray);
+        counts.push(st.detect(&gray, 1300, 1030, &GoodFeatures::default()).len());
+    }
+    let n = counts.len();
+    let mut sorted = counts.clone();
+    sorted.sort_unstable();
+    println!("{name}: {n} frames, corners {counts:?}");
+    println!(
+        "median {} min {} max {}; render {:.2} frames/s ({} threads)",
+        sorted[n / 2],
+        sorted[0],
+        sorted[n - 1],
+        n as f64 / render_s,
+        r.config.threads
+    );
+    Ok(())
+}
