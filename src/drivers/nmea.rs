@@ -353,7 +353,7 @@ pub struct NmeaStats {
     pub overlong: u64,
     /// Sentences cut short by a new `$` or a non-printable byte.
     pub truncated: u64,
-    /// Bytes outside any sentence.
+    /// Bytes outside any sentence (line ends excepted).
     pub garbage_bytes: u64,
     /// Timed sentences with an empty time field (cannot be grouped), dropped.
     pub untimed: u64,
@@ -461,6 +461,7 @@ impl NmeaDecoder {
                     self.sentence(n, log_time_ns, &mut on_epoch);
                 }
                 (b'\r' | b'\n', Framing::Skip) => self.framing = Framing::Idle,
+                (b'\r' | b'\n', Framing::Idle) => {} // line ends, also the LF of CRLF
                 (_, Framing::Idle) => self.stats.garbage_bytes += 1,
                 (_, Framing::Skip) => {}
                 (0x20..=0x7E, Framing::Sentence) => {

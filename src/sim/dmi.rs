@@ -220,4 +220,69 @@ mod tests {
         let (_, s, ticks) = *out.latches.last().unwrap();
         assert_eq!(ticks, (s * 1.0015 * 1000.0).floor() as i64);
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(16))]
+        /// DMI lines with garbage lines between them, cut anywhere: the same samples
+        /// as from the clean stream; every garbage line is counted.
+        #[test]
+        fn round_trip_through_garbage_and_chunking(
+            garbage in proptest::collection::vec(proptest::collection::vec(proptest::prelude::any::<u8>(), 1..100), 1..6),
+            cuts in proptest::collection::vec(1usize..90, 1..16),
+        ) {
+            let tr = {
+                let route = Route {
+                    name: "p".into(),
+                    start_lat_deg: 29.65,
+                    start_lon_deg: -82.32,
+                    start_h_m: 30.0,
+                    start_heading_deg: 0.0,
+                    start_speed_mps: 10.0,
+                    segments: vec![Segment::Straight { length_m: 30.0 }],
+                };
+                generate(&route, 100.0, 0.0).unwrap()
+            };
+            let out = simulate_dmi(&tr, &DmiSimConfig::default(), 2);
+            let decode = |chunks: &[(i64, Vec<u8>)]| {
+                let mut d = DmiDecoder::new(DmiDecoderConfig::default());
+                let mut v = Vec::new();
+                for (t, b) in chunks {
+                    d.push(*t, b, |s| v.push(s));
+                }
+                (v, d.stats)
+            };
+            let (clean, _) = decode(&out.frames);
+            // Stream of (time, byte); garbage lines start with `!` and hold no newline.
+            let mut stream = Vec::new();
+            let mut n_garbage = 0;
+            for (k, (t, line)) in out.frames.iter().enumerate() {
+                if k % 7 == 0 {
+                    let g = &garbage[k % garbage.len()];
+                    stream.push((*t, b'!'));
+                    stream.extend(g.iter().map(|&c| (*t, if c == b'\n' { b'x' } else { c })));
+                    stream.push((*t, b'\n'));
+                    n_garbage += 1;
+                }
+                stream.extend(line.iter().map(|&c| (*t, c)));
+            }
+            let mut chunks = Vec::new();
+            let (mut i, mut k) = (0, 0);
+            while i < stream.len() {
+                let n = cuts[k % cuts.len()].min(stream.len() - i);
+                // A chunk is stamped with the time of its last byte, as a read is.
+                chunks.push((stream[i + n - 1].0, stream[i..i + n].iter().map(|x| x.1).collect::<Vec<u8>>()));
+                i += n;
+                k += 1;
+            }
+            let (got, st) = decode(&chunks);
+            // Counts come back exactly; a compact line takes the stamp of the read
+            // that completed it, which is never earlier than its own.
+            proptest::prop_assert_eq!(got.len(), clean.len());
+            for (g, c) in got.iter().zip(&clean) {
+                proptest::prop_assert_eq!((g.ticks, g.reverse, g.fault), (c.ticks, c.reverse, c.fault));
+                proptest::prop_assert!(g.t_unix_ns >= c.t_unix_ns);
+            }
+            proptest::prop_assert_eq!(st.malformed_lines, n_garbage);
+        }
+    }
 }

@@ -532,4 +532,72 @@ mod tests {
         assert_eq!(cfg.outage_at(130.0), Some(EpochKind::NoFix));
         assert_eq!(cfg.outage_at(140.0), None);
     }
+
+    /// Interleaves `garbage` (with `$` removed, so it cannot start a sentence) between
+    /// the bursts and splits the stream at `cuts`.
+    fn garbled(
+        bursts: &[(i64, Vec<u8>)],
+        garbage: &[Vec<u8>],
+        cuts: &[usize],
+    ) -> Vec<(i64, Vec<u8>)> {
+        let mut stream = Vec::new();
+        for (k, (t, b)) in bursts.iter().enumerate() {
+            if let Some(g) = garbage.get(k % garbage.len().max(1)) {
+                // Garbage ends in a newline so it cannot glue onto the next sentence
+                // as a tail (real noise between sentences sits after their CRLF).
+                stream.extend(g.iter().filter(|&&c| c != b'$').map(|&c| (*t, c)));
+                stream.push((*t, b'\n'));
+            }
+            stream.extend(b.iter().map(|&c| (*t, c)));
+        }
+        let mut out = Vec::new();
+        let mut i = 0;
+        let mut k = 0;
+        while i < stream.len() {
+            let n = cuts[k % cuts.len()].clamp(1, stream.len() - i);
+            let chunk: Vec<u8> = stream[i..i + n].iter().map(|x| x.1).collect();
+            out.push((stream[i + n - 1].0, chunk));
+            i += n;
+            k += 1;
+        }
+        out
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+        /// Simulated bytes with garbage between sentences, cut anywhere: the same
+        /// epochs come out as from the clean stream, and the garbage is counted.
+        #[test]
+        fn round_trip_through_garbage_and_chunking(
+            seed in 0u64..1000,
+            garbage in proptest::collection::vec(proptest::collection::vec(proptest::prelude::any::<u8>(), 0..40), 0..8),
+            cuts in proptest::collection::vec(1usize..200, 1..20),
+        ) {
+            let tr = straight(12.0, 10.0);
+            let cfg = NmeaSimConfig {
+                outages: vec![(tr.t0_sow + 4.0, tr.t0_sow + 6.0)],
+                degrade_before_s: 2.0,
+                degrade_after_s: 2.0,
+                ..NmeaSimConfig::default()
+            };
+            let out = simulate_nmea(&tr.truth, &cfg, seed);
+            let (clean, _) = decode(&out);
+            let noisy = NmeaSimOutput {
+                bursts: garbled(&out.bursts, &garbage, &cuts),
+                epochs: Vec::new(),
+            };
+            let (got, d) = decode(&noisy);
+            let strip = |e: &crate::drivers::nmea::NmeaEpoch| crate::drivers::nmea::NmeaEpoch { rx_unix_ns: 0, ..*e };
+            let a: Vec<_> = clean.iter().map(strip).collect();
+            let b: Vec<_> = got.iter().map(strip).collect();
+            proptest::prop_assert_eq!(a, b);
+            let st = d.stats;
+            proptest::prop_assert_eq!(st.checksum_errors + st.malformed + st.overlong, 0);
+            let n_garbage: usize = (0..out.bursts.len())
+                .filter_map(|k| garbage.get(k % garbage.len().max(1)))
+                .map(|g| g.iter().filter(|&&c| c != b'$' && c != b'\r' && c != b'\n').count())
+                .sum();
+            proptest::prop_assert_eq!(st.garbage_bytes as usize, n_garbage);
+        }
+    }
 }
