@@ -27,8 +27,12 @@ struct Cli {
 enum Command {
     /// Replay recorded IMU and GNSS files through the navigation filter.
     Replay(ReplayArgs),
-    /// Simulate a run on a route and write it in KF-GINS text formats.
+    /// Simulate a run: with --scenario, a capture (MCAP) of every sensor; with
+    /// --route, IMU and GNSS in KF-GINS text formats.
     Simulate(SimulateArgs),
+    /// Inspect or convert a capture (MCAP).
+    #[command(subcommand)]
+    Capture(CaptureCommand),
     /// Compare a solution with a reference trajectory.
     Eval(EvalArgs),
     /// The built-in demonstration: simulate a highway run, replay it with and without
@@ -50,10 +54,40 @@ enum Command {
     },
 }
 
+#[derive(Subcommand, Debug)]
+enum CaptureCommand {
+    /// Channels, message counts, time span, gaps and decoder errors per device.
+    Info {
+        file: PathBuf,
+        /// Also count Shi–Tomasi corners in every camera frame (median, min, max).
+        #[arg(long)]
+        corners: bool,
+    },
+    /// Decoded IMU, GNSS (and truth, frames) for other tools.
+    Export {
+        file: PathBuf,
+        #[arg(long, value_enum)]
+        to: ExportFormat,
+        /// Output folder.
+        dir: PathBuf,
+    },
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum ExportFormat {
+    /// imu.txt, gnss.txt, truth.nav, georef.toml (KF-GINS).
+    KfGins,
+    /// mav0/{imu0,cam0,gnss0,state_groundtruth_estimate0} (EuRoC / ASL, for OpenVINS and evo).
+    Euroc,
+}
+
 #[derive(Args, Debug)]
 struct ReplayArgs {
-    #[arg(long)]
-    imu: PathBuf,
+    /// A capture (MCAP) to replay: IMU from /ln200/raw, GNSS from /gps/nmea.
+    #[arg(conflicts_with_all = ["imu", "gnss"])]
+    capture: Option<PathBuf>,
+    #[arg(long, required_unless_present = "capture")]
+    imu: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "kf-gins")]
     imu_format: ImuFormat,
     /// Nominal IMU rate [Hz] (default: from the config, 100 for kitti00).
@@ -76,8 +110,9 @@ struct ReplayArgs {
     /// Configuration file (TOML); defaults are the LN-200 land-vehicle setup.
     #[arg(long)]
     config: Option<PathBuf>,
-    #[arg(long)]
-    out: PathBuf,
+    /// Solution file (default for a capture: FILE with extension .nav).
+    #[arg(long, required_unless_present = "capture")]
+    out: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "kf-gins")]
     out_format: OutputFormat,
     /// Output rate [Hz] (default: every IMU epoch).
@@ -87,14 +122,26 @@ struct ReplayArgs {
 
 #[derive(Args, Debug)]
 struct SimulateArgs {
-    /// Route description (TOML) or the name of a shipped route (highway-a|b|c).
-    #[arg(long, default_value = "highway-a")]
-    route: String,
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// Scenario (TOML, or the name of a shipped one: seed-sr26, seed-i4, demo): write
+    /// a capture of every sensor to --out FILE.mcap.
+    #[arg(long, conflicts_with = "route")]
+    scenario: Option<PathBuf>,
+    /// Route description (TOML) or the name of a shipped route (highway-a|b|c): write
+    /// KF-GINS text files to the folder --out.
+    #[arg(long)]
+    route: Option<String>,
+    /// Seed (default: the scenario's, or 1).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Cut the scenario after this many seconds.
+    #[arg(long, requires = "scenario")]
+    duration: Option<f64>,
+    /// Leave the camera out of the capture.
+    #[arg(long, requires = "scenario")]
+    no_camera: bool,
     #[arg(long, default_value_t = 200.0)]
     imu_rate: f64,
-    /// Output folder for imu.txt, gnss.txt, truth.nav and outages.txt.
+    /// Output: FILE.mcap with --scenario, a folder with --route.
     #[arg(long)]
     out: PathBuf,
 }
@@ -158,6 +205,7 @@ fn main() {
     let result = match cli.command {
         Command::Replay(a) => cmd_replay(a),
         Command::Simulate(a) => cmd_simulate(a),
+        Command::Capture(c) => cmd_capture(c),
         Command::Eval(a) => cmd_eval(a),
         Command::Demo(a) => cmd_demo(a),
         Command::EvalKitti00 {
@@ -205,6 +253,12 @@ fn record(week: u32, s: &georef::fusion::Solution) -> SolutionRecord {
 }
 
 fn cmd_replay(a: ReplayArgs) -> Result<()> {
+    if let Some(file) = &a.capture {
+        return cmd_replay_capture(file, &a);
+    }
+    let (Some(imu_path), Some(out_path)) = (a.imu.as_deref(), a.out.as_deref()) else {
+        bail!("--imu and --out are needed unless a capture is given");
+    };
     // A config error is reported once (the error's own text already includes its
     // source, which `{:#}` would print a second time) and names the file, which
     // validation errors (a value out of range) do not do by themselves.
@@ -231,7 +285,7 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
     // Without an explicit rate the first interval comes from the data, and a file whose
     // rate differs from the configuration wins (with a warning): the detector, ZUPT
     // and NHC schedules depend on it.
-    let imu = datasets::read_imu(&a.imu, a.imu_format, explicit_rate)?;
+    let imu = datasets::read_imu(imu_path, a.imu_format, explicit_rate)?;
     if explicit_rate.is_none()
         && let Some(dt) = median_interval(&imu)
         && (dt * cfg.imu.rate_hz - 1.0).abs() > 0.05
@@ -240,7 +294,7 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
             file_hz = 1.0 / dt,
             config_hz = cfg.imu.rate_hz,
             "{}: the IMU runs at {:.2} Hz, not the configured {} Hz: using the file's rate (set imu.rate_hz or --imu-rate)",
-            a.imu.display(),
+            imu_path.display(),
             1.0 / dt,
             cfg.imu.rate_hz
         );
@@ -277,8 +331,8 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
         out_rate: a.out_rate,
         progress: true,
     };
-    let mut writer = georef::output::create_writer(&a.out, a.out_format)
-        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let mut writer = georef::output::create_writer(out_path, a.out_format)
+        .with_context(|| format!("cannot create {}", out_path.display()))?;
     let wall = std::time::Instant::now();
     let report = replay(&imu, &gnss, &params, &opts, |s| {
         writer.write(&record(week, s))
@@ -294,7 +348,7 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
         late = report.late_measurements,
         wall_s = wall.elapsed().as_secs_f64(),
         "replay finished: {}",
-        a.out.display()
+        out_path.display()
     );
     if report.solutions == 0 {
         bail!(
@@ -312,11 +366,15 @@ fn route_from(arg: &str) -> Result<georef::sim::Route> {
 }
 
 fn cmd_simulate(a: SimulateArgs) -> Result<()> {
-    let route = route_from(&a.route)?;
+    if let Some(path) = &a.scenario {
+        return cmd_simulate_capture(path, &a);
+    }
+    let route = route_from(a.route.as_deref().unwrap_or("highway-a"))?;
+    let seed = a.seed.unwrap_or(1);
     let run = simulate::simulate(
         &route,
         &SimOptions {
-            seed: a.seed,
+            seed,
             imu_rate_hz: a.imu_rate,
             ..Default::default()
         },
@@ -325,7 +383,7 @@ fn cmd_simulate(a: SimulateArgs) -> Result<()> {
     println!(
         "simulated {} (seed {}): {} IMU samples, {} GNSS fixes, motion starts at {:.3} s; files in {}",
         route.name,
-        a.seed,
+        seed,
         run.imu.len(),
         run.gnss.len(),
         run.motion_start,
@@ -373,6 +431,68 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
         georef::eval::plot::position_errors(&path, "Position error", &errors, &a.outage)
             .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
         println!("plot: {}", path.display());
+    }
+    Ok(())
+}
+
+fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
+    let cfg = match &a.config {
+        Some(p) => Some(Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?),
+        None => None,
+    };
+    let out = a.out.clone().unwrap_or_else(|| file.with_extension("nav"));
+    let mut writer = georef::output::create_writer(&out, a.out_format)
+        .with_context(|| format!("cannot create {}", out.display()))?;
+    let opts = ReplayOptions {
+        outages: a.outage.clone(),
+        start: a.start,
+        end: a.end,
+        out_rate: a.out_rate,
+        progress: true,
+        ..Default::default()
+    };
+    let wall = std::time::Instant::now();
+    let decoded = georef::app::capture_replay::decode(file)?;
+    let week = decoded.week.unwrap_or(0);
+    let run = georef::app::capture_replay::replay_capture(decoded, cfg, &opts, |s| {
+        writer.write(&record(week, s))
+    })?;
+    writer.finish()?;
+    print!(
+        "{}",
+        georef::app::capture_tools::describe_replay(file, &run, &out, wall.elapsed().as_secs_f64())
+    );
+    Ok(())
+}
+
+fn cmd_simulate_capture(path: &Path, a: &SimulateArgs) -> Result<()> {
+    use georef::app::capture_sim::{CaptureSimOptions, simulate_capture};
+    let scenario = georef::sim::scenario::Scenario::load(path)?;
+    tracing::info!(scenario = %scenario.name, "{}", scenario.description);
+    let opts = CaptureSimOptions {
+        seed: a.seed,
+        duration_s: a.duration,
+        no_camera: a.no_camera,
+        progress: true,
+    };
+    let r = simulate_capture(&scenario, &opts, &a.out)?;
+    println!("{}", georef::app::capture_tools::describe_simulation(&scenario, &r, &a.out));
+    Ok(())
+}
+
+fn cmd_capture(c: CaptureCommand) -> Result<()> {
+    use georef::app::capture_tools;
+    match c {
+        CaptureCommand::Info { file, corners } => {
+            print!("{}", capture_tools::info(&file, corners)?);
+        }
+        CaptureCommand::Export { file, to, dir } => {
+            let summary = match to {
+                ExportFormat::KfGins => capture_tools::export_kfgins(&file, &dir)?,
+                ExportFormat::Euroc => capture_tools::export_euroc(&file, &dir)?,
+            };
+            println!("{summary}");
+        }
     }
     Ok(())
 }

@@ -2,6 +2,10 @@
 //! tests and benchmarks run exactly what the command line runs.
 
 pub mod kitti;
+pub mod capture_replay;
+pub mod capture_sim;
+pub mod capture_tools;
+pub mod euroc_export;
 pub mod replay;
 pub mod scenario;
 pub mod simulate;

@@ -120,7 +120,7 @@ pub fn replay(
     Ok(report)
 }
 
-fn progress_bar(wanted: bool, len: u64) -> Option<indicatif::ProgressBar> {
+pub(crate) fn progress_bar(wanted: bool, len: u64) -> Option<indicatif::ProgressBar> {
     use std::io::IsTerminal;
     if !wanted || !std::io::stderr().is_terminal() {
         return None;

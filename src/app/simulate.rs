@@ -102,10 +102,32 @@ pub fn installation_config(run: &SimRun) -> crate::config::Config {
 /// Writes `imu.txt`, `gnss.txt`, `truth.nav` (KF-GINS formats), `outages.txt` and the
 /// matching `georef.toml` into `dir`.
 pub fn write_kfgins(run: &SimRun, dir: &Path) -> io::Result<()> {
+    let cfg = toml::to_string(&installation_config(run)).map_err(io::Error::other)?;
+    write_kfgins_parts(
+        dir,
+        &run.imu,
+        &run.gnss,
+        &run.truth,
+        SIM_WEEK,
+        &format!("# Configuration matching this simulated run (IMU rate, antenna lever arm).\n{cfg}"),
+    )?;
+    write_outages(dir, &run.outages)
+}
+
+/// Writes `imu.txt`, `gnss.txt`, `truth.nav` (when `truth` is not empty) and
+/// `georef.toml` (`config_toml`) into `dir`.
+pub fn write_kfgins_parts(
+    dir: &Path,
+    imu_samples: &[ImuSample],
+    fixes: &[GnssFix],
+    truth_states: &[NavState],
+    week: u32,
+    config_toml: &str,
+) -> io::Result<()> {
     std::fs::create_dir_all(dir)?;
     let mut line = Vec::with_capacity(160);
     let mut imu = BufWriter::with_capacity(1 << 18, std::fs::File::create(dir.join("imu.txt"))?);
-    for s in &run.imu {
+    for s in imu_samples {
         push_fixed(&mut line, s.t, 6);
         for v in s.dtheta_b.iter().chain(s.dvel_b.iter()) {
             line.push(b' ');
@@ -118,7 +140,7 @@ pub fn write_kfgins(run: &SimRun, dir: &Path) -> io::Result<()> {
     }
     imu.flush()?;
     let mut gnss = BufWriter::new(std::fs::File::create(dir.join("gnss.txt"))?);
-    for f in &run.gnss {
+    for f in fixes {
         push_fixed(&mut line, f.t, 6);
         for (v, d) in [
             (f.pos.lat.to_degrees(), 11),
@@ -137,28 +159,27 @@ pub fn write_kfgins(run: &SimRun, dir: &Path) -> io::Result<()> {
         line.clear();
     }
     gnss.flush()?;
-    let mut truth = KfGinsNavWriter::new(BufWriter::with_capacity(
-        1 << 18,
-        std::fs::File::create(dir.join("truth.nav"))?,
-    ));
-    for s in &run.truth {
-        truth.write(&SolutionRecord {
-            week: SIM_WEEK,
-            nav: *s,
-            sigma: None,
-        })?;
+    if !truth_states.is_empty() {
+        let mut truth = KfGinsNavWriter::new(BufWriter::with_capacity(
+            1 << 18,
+            std::fs::File::create(dir.join("truth.nav"))?,
+        ));
+        for s in truth_states {
+            truth.write(&SolutionRecord {
+                week,
+                nav: *s,
+                sigma: None,
+            })?;
+        }
+        truth.finish()?;
     }
-    truth.finish()?;
-    let cfg = toml::to_string(&installation_config(run)).map_err(io::Error::other)?;
-    std::fs::write(
-        dir.join("georef.toml"),
-        format!(
-            "# Configuration matching this simulated run (IMU rate, antenna lever arm).\n{cfg}"
-        ),
-    )?;
+    std::fs::write(dir.join("georef.toml"), config_toml)
+}
+
+fn write_outages(dir: &Path, outages: &[(f64, f64)]) -> io::Result<()> {
     let mut o =
         String::from("# GNSS outage windows used by the acceptance runs (start end, s of week)\n");
-    for (a, b) in &run.outages {
+    for (a, b) in outages {
         o.push_str(&format!("{a:.3} {b:.3}\n"));
     }
     std::fs::write(dir.join("outages.txt"), o)

@@ -19,6 +19,8 @@
 //! Metadata records: `georef.devices` (device configuration and calibration as TOML),
 //! `georef.simulator` (scenario, seed and error draws) in simulated captures.
 
+pub mod decode;
+pub mod devices;
 pub mod foxglove;
 pub mod reader;
 pub mod truth;
@@ -46,6 +48,8 @@ pub const ENC_CANDUMP: &str = "x-candump";
 
 pub const META_DEVICES: &str = "georef.devices";
 pub const META_SIMULATOR: &str = "georef.simulator";
+/// The navigation configuration (georef.toml) matching the installation.
+pub const META_CONFIG: &str = "georef.config";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CaptureError {

@@ -66,6 +66,50 @@ impl Default for Ln200SimConfig {
     }
 }
 
+/// What fires the camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraSimConfig {
+    pub enabled: bool,
+    /// Trigger every this many metres of travel (the seed's 5 ft = 1.524 m); used
+    /// when `rate_hz` is 0.
+    pub trigger_distance_m: f64,
+    /// Trigger at this fixed rate instead [Hz] (0: by distance).
+    pub rate_hz: f64,
+    /// The camera's readout limit [frames/s]: a trigger sooner than 1/this after the
+    /// last frame is missed (counted), as on the real camera.
+    pub max_rate_hz: f64,
+    /// Exposure time [s]; the frame's time stamp is the middle of the exposure.
+    pub exposure_s: f64,
+    /// From the end of the exposure to the host's receive time [s] (readout and
+    /// transfer of 1.3 MB).
+    pub transfer_latency_s: f64,
+    /// Camera → body rotation, Table 8 roll, pitch, yaw [rad].
+    pub mount_rpy_rad: [f64; 3],
+    /// Optical centre in the IMU body frame [m].
+    pub lever_b_m: [f64; 3],
+    /// The 3-D scene.
+    pub scene: super::camera::SceneParams,
+}
+
+impl Default for CameraSimConfig {
+    fn default() -> Self {
+        let mount = super::camera::CameraMount::default();
+        let (r, p, y) = super::camera::TABLE8_RPY_RAD;
+        Self {
+            enabled: true,
+            trigger_distance_m: 1.524,
+            rate_hz: 0.0,
+            max_rate_hz: 3.3,
+            exposure_s: 0.002,
+            transfer_latency_s: 0.06,
+            mount_rpy_rad: [r, p, y],
+            lever_b_m: mount.lever_b.into(),
+            scene: super::camera::SceneParams::default(),
+        }
+    }
+}
+
 /// Where captures go and how they are stored.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -102,6 +146,8 @@ pub struct Scenario {
     pub dmi: DmiSimConfig,
     #[serde(default)]
     pub tapes: TapeSimConfig,
+    #[serde(default)]
+    pub camera: CameraSimConfig,
     #[serde(default)]
     pub capture: CaptureSimConfig,
 }
@@ -160,6 +206,17 @@ impl Scenario {
                     "scenario outage {o:?}: start_s ≥ 0 and duration_s > 0 required"
                 )));
             }
+        }
+        let c = &self.camera;
+        if c.enabled
+            && !(c.max_rate_hz > 0.0
+                && c.exposure_s >= 0.0
+                && c.transfer_latency_s >= 0.0
+                && (c.rate_hz > 0.0 || c.trigger_distance_m > 0.0))
+        {
+            return Err(SimError::Invalid(
+                "camera: max_rate_hz > 0, exposure and latency ≥ 0, and a rate or a trigger distance required".into(),
+            ));
         }
         let p = self.ln200_sim.batch_probability;
         let d = self.ln200_sim.drop_probability;

@@ -5,7 +5,9 @@ pub mod hdlc;
 pub mod payload;
 pub mod stream;
 
-pub use stream::{FrameClock, LinkMode, Ln200Config, Ln200Decoder, Ln200Sample, Ln200Stats};
+pub use stream::{
+    FrameClock, LinkMode, Ln200Config, Ln200Decoder, Ln200Sample, Ln200Stats, Ln200Transmitter,
+};
 
 /// Largest frame the receiver accepts (payload + FCS, with margin for other message
 /// types on the link).

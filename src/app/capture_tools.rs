@@ -1,0 +1,215 @@
+//! `georef capture info|export`, and the text the simulate and replay commands print
+//! for captures. Library functions so tests check exactly what users see.
+
+use super::capture_replay::CaptureRun;
+use super::capture_sim::CaptureSimReport;
+use crate::capture::decode::{DecodeOptions, Decoded, decode_capture};
+use crate::capture::reader::ReadEnd;
+use crate::sim::scenario::Scenario;
+use crate::vision::{GoodFeatures, ShiTomasi, bayer_rggb_to_gray};
+use std::fmt::Write as _;
+use std::path::Path;
+
+fn secs(ns: u64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+/// The summary `georef simulate --scenario` prints.
+pub fn describe_simulation(s: &Scenario, r: &CaptureSimReport, out: &Path) -> String {
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "Simulated scenario {} (seed {}), {:.1} s → {} ({:.1} MB, {} messages)",
+        s.name,
+        r.seed,
+        r.duration_s,
+        out.display(),
+        r.bytes as f64 / 1e6,
+        r.messages
+    );
+    let _ = writeln!(
+        t,
+        "  LN-200 {} frames ({} dropped on the link) · NMEA {} bursts · DMI {} frames (scale error {:+.0} ppm) · {} tape events",
+        r.imu_frames, r.imu_frames_dropped, r.nmea_bursts, r.dmi_frames, r.dmi_scale_error_ppm, r.tape_events
+    );
+    if r.camera_frames > 0 {
+        let _ = writeln!(
+            t,
+            "  camera {} frames ({} triggers missed at the readout limit), rendered at {:.2} frames/s",
+            r.camera_frames,
+            r.camera_triggers_missed,
+            r.camera_frames as f64 / r.render_s.max(1e-9)
+        );
+    }
+    for (a, b) in &r.outages {
+        let _ = writeln!(t, "  GPS outage {a:.1}–{b:.1} s of week ({:.0} s)", b - a);
+    }
+    t
+}
+
+/// The summary `georef replay FILE.mcap` prints.
+pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -> String {
+    let d = &run.decoded;
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "Replayed {}: {} IMU samples, {} GNSS fixes ({} NMEA epochs refused), {} solutions in {:.2} s → {}",
+        file.display(),
+        d.imu.len(),
+        d.gnss.len(),
+        d.fix_rejections.values().sum::<u64>(),
+        run.report.solutions,
+        wall_s,
+        out.display()
+    );
+    let s = &run.report.stats;
+    let _ = writeln!(
+        t,
+        "  GNSS used {} rejected {} · NHC {} · ZUPT {} · IMU gaps {} · covariance faults {}",
+        s.gnss_used, s.gnss_rejected, s.nhc_updates, s.zupt_updates, s.imu_gaps, s.covariance_faults
+    );
+    if let Some(a) = &run.accuracy {
+        let line = |label: &str, m: &crate::eval::Summary| {
+            format!(
+                "  {label:<30} horizontal RMS {:>6.3} m  max {:>6.3} m | vertical RMS {:>6.3} m | yaw RMS {:>7.4}° | mean NEES {:.2}\n",
+                m.horizontal_rms,
+                m.horizontal_max,
+                m.vertical_rms,
+                m.yaw_rms.to_degrees(),
+                m.mean_pos_nees
+            )
+        };
+        t.push_str("Accuracy against the capture's truth (after the initial stop):\n");
+        t.push_str(&line("GNSS-aided (from +60 s, no outages)", &a.aided));
+        t.push_str(&line("whole run", &a.overall));
+        for (s, e, h) in &a.outages {
+            let _ = writeln!(t, "  outage {s:.1}–{e:.1} s ({:.0} s): horizontal error at its end {h:.3} m", e - s);
+        }
+    }
+    t
+}
+
+/// `georef capture info`.
+pub fn info(path: &Path, corners: bool) -> Result<String, crate::capture::CaptureError> {
+    let mut detector = ShiTomasi::new();
+    let params = GoodFeatures::default();
+    let mut gray = Vec::new();
+    let mut counts: Vec<usize> = Vec::new();
+    let d = decode_capture(path, &DecodeOptions::default(), |_, img| {
+        if corners && img.encoding == "bayer_rggb8" {
+            let (w, h) = (img.width as usize, img.height as usize);
+            if img.data.len() >= w * h {
+                bayer_rggb_to_gray(&img.data, w, h, &mut gray);
+                counts.push(detector.detect(&gray, w, h, &params).len());
+            }
+        }
+    })?;
+    let mut t = describe_capture(path, &d);
+    if corners && !counts.is_empty() {
+        counts.sort_unstable();
+        let _ = writeln!(
+            t,
+            "Shi–Tomasi corners per frame ({} frames, quality {}, min distance {} px): median {}, min {}, max {}",
+            counts.len(),
+            params.quality_level,
+            params.min_distance,
+            counts[counts.len() / 2],
+            counts[0],
+            counts[counts.len() - 1]
+        );
+    }
+    Ok(t)
+}
+
+/// The channel table and per-device decoder counters.
+pub fn describe_capture(path: &Path, d: &Decoded) -> String {
+    let mut t = String::new();
+    let _ = writeln!(t, "{}", path.display());
+    let end = match &d.end {
+        ReadEnd::Complete => "complete".to_owned(),
+        ReadEnd::Truncated { offset } => format!("TRUNCATED at byte {offset} (everything before was read)"),
+        ReadEnd::Damaged { offset, reason } => format!("DAMAGED at byte {offset}: {reason}"),
+        ReadEnd::NotYet => "not read".to_owned(),
+    };
+    let _ = writeln!(t, "  file: {end}");
+    let span = d
+        .channels
+        .iter()
+        .filter_map(|c| Some((c.first_ns?, c.last_ns?)))
+        .fold(None, |acc: Option<(u64, u64)>, (a, b)| {
+            Some(acc.map_or((a, b), |(x, y)| (x.min(a), y.max(b))))
+        });
+    if let Some((a, b)) = span {
+        let _ = writeln!(t, "  time span: {:.3} s (log time {:.3} … {:.3} s since the Unix epoch)", secs(b - a), secs(a), secs(b));
+    }
+    let _ = writeln!(
+        t,
+        "  {:<15} {:<14} {:<20} {:>9} {:>11} {:>10} {:>5} {:>12}",
+        "channel", "encoding", "schema", "messages", "bytes", "median dt", "gaps", "longest gap"
+    );
+    for c in &d.channels {
+        let _ = writeln!(
+            t,
+            "  {:<15} {:<14} {:<20} {:>9} {:>11} {:>8.2}ms {:>5} {:>10.3} s",
+            c.topic,
+            c.message_encoding,
+            if c.schema.is_empty() { "-" } else { &c.schema },
+            c.messages,
+            c.bytes,
+            c.median_interval_ns as f64 * 1e-6,
+            c.gaps,
+            secs(c.longest_gap_ns)
+        );
+    }
+    let l = &d.ln200;
+    let _ = writeln!(
+        t,
+        "  LN-200: {} samples · FCS errors {} · aborted {} · oversize {} · runts {} · word-checksum/length errors {} · bad reads {} · status flagged {} · lost frames {} · clock restarts {}",
+        l.samples, l.link.fcs_errors, l.link.aborted, l.link.oversize, l.link.runts, l.checksum_errors, l.bad_reads, l.status_flagged, l.lost_frames, l.clock_restarts
+    );
+    let n = &d.nmea;
+    let _ = writeln!(
+        t,
+        "  GPS NMEA: {} sentences ok · checksum errors {} · malformed {} · unknown {} · overlong {} · {} epochs ({} without fix) · {} fixes used; refused: {:?}",
+        n.sentences_ok, n.checksum_errors, n.malformed, n.unknown_types, n.overlong, n.epochs, n.epochs_without_fix, d.gnss.len(), d.fix_rejections
+    );
+    let m = &d.dmi_stats;
+    let _ = writeln!(t, "  DMI: {} samples · {m:?}", d.dmi.len());
+    let e = &d.event_stats;
+    let _ = writeln!(t, "  tape events: {} · {e:?}", d.events.len());
+    let _ = writeln!(
+        t,
+        "  camera: {} frames ({} undecodable) · truth: {} epochs, {} tape marks",
+        d.frames.len(),
+        d.frames_undecodable,
+        d.truth.len(),
+        d.truth_tapes.len()
+    );
+    t
+}
+
+/// `georef capture export --to kf-gins`.
+pub fn export_kfgins(path: &Path, dir: &Path) -> anyhow::Result<String> {
+    let d = decode_capture(path, &DecodeOptions::default(), |_, _| {})?;
+    let mut config = d.config_toml.clone().unwrap_or_default();
+    if config.is_empty() {
+        let mut c = crate::config::Config::default();
+        c.imu.rate_hz = d.devices.ln200.rate_hz;
+        c.gnss.lever_arm_m = d.devices.gps.lever_b_m;
+        config = toml::to_string(&c)?;
+    }
+    super::simulate::write_kfgins_parts(dir, &d.imu, &d.gnss, &d.truth, d.week.unwrap_or(0), &config)?;
+    Ok(format!(
+        "{} → {}/{{imu.txt,gnss.txt{},georef.toml}} ({} IMU samples, {} GNSS fixes)",
+        path.display(),
+        dir.display(),
+        if d.truth.is_empty() { "" } else { ",truth.nav" },
+        d.imu.len(),
+        d.gnss.len()
+    ))
+}
+
+/// `georef capture export --to euroc`: the ASL/EuRoC folder layout.
+pub fn export_euroc(path: &Path, dir: &Path) -> anyhow::Result<String> {
+    super::euroc_export::export(path, dir)
+}

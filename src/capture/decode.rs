@@ -1,0 +1,302 @@
+//! Decoding a capture back into what the estimator and the tools consume: IMU
+//! samples from the LN-200 bytes, GNSS fixes from the NMEA bytes, DMI samples, tape
+//! events, camera frame times, and (in simulated captures) the truth. Every device
+//! decoder's error counters and every channel's time gaps are kept, for
+//! `georef capture info` and the replay log.
+
+use super::devices::DeviceConfig;
+use super::foxglove::RawImage;
+use super::reader::{CaptureItem, ReadEnd};
+use super::truth::TruthNav;
+use super::{CaptureError, CapturedMessage};
+use crate::drivers::dmi::{DmiDecoder, DmiDecoderConfig, DmiSample, DmiStats};
+use crate::drivers::events::{EventDecoder, EventStats, TapeEvent};
+use crate::drivers::ln200::{Ln200Decoder, Ln200Stats};
+use crate::drivers::nmea::{FixPolicy, NmeaDecoder, NmeaStats};
+use crate::gpstime::GpsTime;
+use crate::ins::{ImuSample, NavState};
+use crate::measurement::GnssFix;
+use prost::Message as _;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Time statistics of one channel.
+#[derive(Debug, Clone, Default)]
+pub struct ChannelSummary {
+    pub topic: String,
+    pub message_encoding: String,
+    pub schema: String,
+    pub messages: u64,
+    pub bytes: u64,
+    pub first_ns: Option<u64>,
+    pub last_ns: Option<u64>,
+    /// Median spacing of receive times [ns].
+    pub median_interval_ns: u64,
+    /// Spacings longer than `max(3 × 90th percentile, 0.2 s)`: count and the
+    /// longest, with where it started.
+    pub gaps: u64,
+    pub longest_gap_ns: u64,
+    pub longest_gap_at_ns: u64,
+    /// (start, length) of every spacing, until `finish`.
+    intervals: Vec<(u64, u64)>,
+}
+
+/// A camera frame's timing and size (the pixels go to the frame callback).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameInfo {
+    /// Middle of the exposure [GPS s of week].
+    pub t: f64,
+    pub log_time_ns: u64,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// A decoded capture.
+#[derive(Debug, Clone, Default)]
+pub struct Decoded {
+    /// The device configuration used (from the capture, unless overridden).
+    pub devices: DeviceConfig,
+    pub devices_from_capture: bool,
+    /// The navigation configuration the capture carries (`georef.config`), if any.
+    pub config_toml: Option<String>,
+    /// `georef.simulator` entries (simulated captures).
+    pub simulator: BTreeMap<String, String>,
+    pub imu: Vec<ImuSample>,
+    pub gnss: Vec<GnssFix>,
+    pub dmi: Vec<DmiSample>,
+    pub events: Vec<TapeEvent>,
+    pub frames: Vec<FrameInfo>,
+    pub truth: Vec<NavState>,
+    /// Simulator tape marks as recorded (JSON).
+    pub truth_tapes: Vec<serde_json::Value>,
+    /// GPS week of the data (from NMEA dates or the truth).
+    pub week: Option<u32>,
+    pub ln200: Ln200Stats,
+    pub nmea: NmeaStats,
+    pub dmi_stats: DmiStats,
+    pub event_stats: EventStats,
+    /// NMEA epochs refused as fixes, by reason.
+    pub fix_rejections: BTreeMap<String, u64>,
+    pub frames_undecodable: u64,
+    pub truth_undecodable: u64,
+    pub channels: Vec<ChannelSummary>,
+    pub end: ReadEnd,
+    /// IMU samples whose interval bridges lost frames.
+    pub imu_bridged: u64,
+}
+
+/// How to decode.
+#[derive(Debug, Clone, Default)]
+pub struct DecodeOptions {
+    /// Use these devices instead of the capture's `georef.devices`.
+    pub devices: Option<DeviceConfig>,
+    pub fix_policy: FixPolicy,
+}
+
+/// Reads and decodes `path`; `on_frame` receives every camera frame's pixels.
+pub fn decode_capture(
+    path: &Path,
+    opts: &DecodeOptions,
+    mut on_frame: impl FnMut(&FrameInfo, &RawImage),
+) -> Result<Decoded, CaptureError> {
+    let mut reader = super::open(path)?;
+    let mut d = Decoded {
+        devices: opts.devices.clone().unwrap_or_default(),
+        ..Default::default()
+    };
+    let mut decoders: Option<Decoders> = None;
+    let mut by_topic: BTreeMap<String, ChannelSummary> = BTreeMap::new();
+    while let Some(item) = reader.next_item()? {
+        let m = match item {
+            CaptureItem::Metadata { name, entries } => {
+                match name.as_str() {
+                    super::META_DEVICES if opts.devices.is_none() && decoders.is_none() => {
+                        if let Some(t) = entries.get("toml") {
+                            match DeviceConfig::from_toml(t) {
+                                Ok(dev) => {
+                                    d.devices = dev;
+                                    d.devices_from_capture = true;
+                                }
+                                Err(e) => tracing::warn!("{}: {e}; using defaults", path.display()),
+                            }
+                        }
+                    }
+                    super::META_CONFIG => d.config_toml = entries.get("toml").cloned(),
+                    super::META_SIMULATOR => d.simulator = entries,
+                    _ => {}
+                }
+                continue;
+            }
+            CaptureItem::Message(m) => m,
+        };
+        let dec = decoders.get_or_insert_with(|| Decoders::new(&d.devices));
+        let c = by_topic
+            .entry(m.channel.topic.clone())
+            .or_insert_with(|| ChannelSummary {
+                topic: m.channel.topic.clone(),
+                message_encoding: m.channel.message_encoding.clone(),
+                schema: m.channel.schema_name.clone(),
+                ..Default::default()
+            });
+        c.messages += 1;
+        c.bytes += m.data.len() as u64;
+        if let Some(last) = c.last_ns {
+            c.intervals.push((last, m.log_time.saturating_sub(last)));
+        }
+        c.first_ns.get_or_insert(m.log_time);
+        c.last_ns = Some(m.log_time);
+        dec.message(&m, &mut d, &opts.fix_policy, &mut on_frame);
+    }
+    if let Some(dec) = decoders.as_mut() {
+        let policy = opts.fix_policy;
+        let mut epochs = Vec::new();
+        dec.nmea.flush(|e| epochs.push(e));
+        for e in epochs {
+            dec.take_epoch(&e, &mut d, &policy);
+        }
+        d.ln200 = dec.ln200.stats;
+        d.nmea = dec.nmea.stats;
+        d.dmi_stats = dec.dmi.stats;
+        d.event_stats = dec.events.stats;
+    }
+    d.end = reader.end.clone();
+    d.channels = by_topic.into_values().map(ChannelSummary::finish).collect();
+    Ok(d)
+}
+
+impl ChannelSummary {
+    /// Median spacing and the gaps against it.
+    fn finish(mut self) -> Self {
+        let iv = std::mem::take(&mut self.intervals);
+        if iv.is_empty() {
+            return self;
+        }
+        let mut sorted: Vec<u64> = iv.iter().map(|x| x.1).collect();
+        sorted.sort_unstable();
+        self.median_interval_ns = sorted[sorted.len() / 2];
+        // Bursty devices (a GPS epoch is several reads a few ms apart, once a second)
+        // have a short median: the 90th percentile is the device's real cadence.
+        let p90 = sorted[(sorted.len() * 9 / 10).min(sorted.len() - 1)];
+        let limit = (3 * p90).max(200_000_000);
+        for (at, dt) in iv {
+            if dt > limit {
+                self.gaps += 1;
+                if dt > self.longest_gap_ns {
+                    self.longest_gap_ns = dt;
+                    self.longest_gap_at_ns = at;
+                }
+            }
+        }
+        self
+    }
+}
+
+/// The device decoders of one capture.
+struct Decoders {
+    ln200: Ln200Decoder,
+    period: f64,
+    nmea: NmeaDecoder,
+    dmi: DmiDecoder,
+    events: EventDecoder,
+}
+
+impl Decoders {
+    fn new(dev: &DeviceConfig) -> Self {
+        Self {
+            ln200: Ln200Decoder::new(dev.ln200.clone()),
+            period: dev.ln200.period_s(),
+            nmea: NmeaDecoder::new(dev.nmea_decoder()),
+            dmi: DmiDecoder::new(DmiDecoderConfig {
+                ticks_per_m: dev.dmi.ticks_per_m,
+                bus_latency_ns: (dev.dmi.bus_latency_s * 1e9).round() as i64,
+            }),
+            events: EventDecoder::new((dev.events.bus_latency_s * 1e9).round() as i64),
+        }
+    }
+
+    fn take_epoch(&mut self, e: &crate::drivers::nmea::NmeaEpoch, d: &mut Decoded, policy: &FixPolicy) {
+        if d.week.is_none() {
+            d.week = e.gps.map(|g| g.week);
+        }
+        match e.fix(policy) {
+            Ok(f) => d.gnss.push(f),
+            Err(r) => {
+                let key = format!("{r:?}");
+                let key = key.split('(').next().unwrap_or("other").to_owned();
+                *d.fix_rejections.entry(key).or_default() += 1;
+            }
+        }
+    }
+
+    fn message(
+        &mut self,
+        m: &CapturedMessage,
+        d: &mut Decoded,
+        policy: &FixPolicy,
+        on_frame: &mut impl FnMut(&FrameInfo, &RawImage),
+    ) {
+        let t_ns = m.log_time as i64;
+        match m.channel.topic.as_str() {
+            super::TOPIC_LN200 => {
+                let period = self.period;
+                let imu = &mut d.imu;
+                let bridged = &mut d.imu_bridged;
+                self.ln200.push(&m.data, m.log_time, |s| {
+                    // Lost frames: the next frame's increments held over the gap (the
+                    // navigator sees the long interval and distrusts it).
+                    let n = f64::from(s.lost_before) + 1.0;
+                    if s.lost_before > 0 {
+                        *bridged += 1;
+                    }
+                    imu.push(ImuSample {
+                        t: s.t,
+                        dt: period * n,
+                        dtheta_b: s.dtheta_b * n,
+                        dvel_b: s.dvel_b * n,
+                    });
+                });
+            }
+            super::TOPIC_NMEA => {
+                let mut epochs = Vec::new();
+                self.nmea.push(t_ns, &m.data, |e| epochs.push(e));
+                for e in epochs {
+                    self.take_epoch(&e, d, policy);
+                }
+            }
+            super::TOPIC_DMI => {
+                let out = &mut d.dmi;
+                self.dmi.push(t_ns, &m.data, |s| out.push(s));
+            }
+            super::TOPIC_EVENTS => {
+                let out = &mut d.events;
+                self.events.push(t_ns, &m.data, |e| out.push(e));
+            }
+            super::TOPIC_CAMERA => match RawImage::decode(m.data.as_slice()) {
+                Ok(img) => {
+                    let stamp = img.timestamp.map_or(m.publish_time, |t| t.to_unix_ns());
+                    let info = FrameInfo {
+                        t: GpsTime::from_unix_ns(stamp as i64, d.devices.gps.leap_seconds).sow,
+                        log_time_ns: m.log_time,
+                        width: img.width,
+                        height: img.height,
+                    };
+                    on_frame(&info, &img);
+                    d.frames.push(info);
+                }
+                Err(_) => d.frames_undecodable += 1,
+            },
+            super::TOPIC_TRUTH_NAV => match serde_json::from_slice::<TruthNav>(&m.data) {
+                Ok(t) => {
+                    d.week.get_or_insert(t.week);
+                    d.truth.push(t.to_state());
+                }
+                Err(_) => d.truth_undecodable += 1,
+            },
+            super::TOPIC_TRUTH_TAPES => match serde_json::from_slice(&m.data) {
+                Ok(v) => d.truth_tapes.push(v),
+                Err(_) => d.truth_undecodable += 1,
+            },
+            _ => {}
+        }
+    }
+}

@@ -1,0 +1,164 @@
+//! The device configuration a capture carries in its `georef.devices` metadata
+//! record (as TOML), so a capture can be decoded without the vehicle's config file:
+//! link settings, scale factors, latencies, camera calibration and lever arms.
+
+use crate::drivers::ln200::Ln200Config;
+use serde::{Deserialize, Serialize};
+
+/// GPS receiver (NMEA) settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GpsDevice {
+    /// Sentences the receiver sends every epoch (GGA, RMC, GST, VTG).
+    pub sentences: Vec<String>,
+    /// GPS − UTC [s].
+    pub leap_seconds: i32,
+    /// Antenna phase centre in the IMU body frame (forward, right, down) [m].
+    pub lever_b_m: [f64; 3],
+    /// Receiver UERE for σ from HDOP when GST is absent [m].
+    pub uere_m: f64,
+}
+
+impl Default for GpsDevice {
+    fn default() -> Self {
+        Self {
+            sentences: ["RMC", "VTG", "GGA", "GST"].map(String::from).to_vec(),
+            leap_seconds: crate::gpstime::LEAP_SECONDS_2017,
+            lever_b_m: [0.0; 3],
+            uere_m: 1.0,
+        }
+    }
+}
+
+/// DMI (wheel encoder on CAN).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DmiDevice {
+    pub ticks_per_m: f64,
+    pub bus_latency_s: f64,
+}
+
+impl Default for DmiDevice {
+    fn default() -> Self {
+        Self {
+            ticks_per_m: 1000.0,
+            bus_latency_s: 0.0002,
+        }
+    }
+}
+
+/// Tape-event trigger (photo-eye on CAN).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EventDevice {
+    pub bus_latency_s: f64,
+    /// Photo-eye spot in the IMU body frame [m] (on the road surface).
+    pub trigger_lever_b_m: [f64; 3],
+}
+
+impl Default for EventDevice {
+    fn default() -> Self {
+        Self {
+            bus_latency_s: 0.0002,
+            trigger_lever_b_m: [2.5, 0.0, 1.0],
+        }
+    }
+}
+
+/// Camera calibration (pixels) and mounting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraDevice {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// Brown–Conrady coefficients on normalized coordinates (corrected = distorted + D).
+    pub k1: f64,
+    pub k2: f64,
+    pub p1: f64,
+    pub p2: f64,
+    /// Camera → body rotation as roll, pitch, yaw of the vision frame [rad] (Table 8).
+    pub mount_rpy_rad: [f64; 3],
+    /// Optical centre in the IMU body frame [m].
+    pub lever_b_m: [f64; 3],
+    pub exposure_s: f64,
+}
+
+impl Default for CameraDevice {
+    fn default() -> Self {
+        let m = crate::sim::camera::CameraModel::dvc1310c();
+        let mount = crate::sim::camera::CameraMount::default();
+        let (r, p, y) = crate::sim::camera::TABLE8_RPY_RAD;
+        Self {
+            width: crate::sim::camera::DVC1310C_SIZE_PX.0 as u32,
+            height: crate::sim::camera::DVC1310C_SIZE_PX.1 as u32,
+            fx: m.fx,
+            fy: m.fy,
+            cx: m.cx,
+            cy: m.cy,
+            k1: m.k1,
+            k2: m.k2,
+            p1: m.p1,
+            p2: m.p2,
+            mount_rpy_rad: [r, p, y],
+            lever_b_m: mount.lever_b.into(),
+            exposure_s: 0.002,
+        }
+    }
+}
+
+/// Everything `georef.devices` holds.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DeviceConfig {
+    pub ln200: Ln200Config,
+    pub gps: GpsDevice,
+    pub dmi: DmiDevice,
+    pub events: EventDevice,
+    pub camera: CameraDevice,
+}
+
+impl DeviceConfig {
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        toml::from_str(text).map_err(|e| format!("georef.devices: {e}"))
+    }
+
+    /// The NMEA decoder settings these devices imply.
+    pub fn nmea_decoder(&self) -> crate::drivers::nmea::NmeaDecoderConfig {
+        use crate::drivers::nmea::SentenceSet;
+        let mut expect = SentenceSet::NONE;
+        for s in &self.gps.sentences {
+            expect.insert(match s.as_str() {
+                "GGA" => SentenceSet::GGA,
+                "RMC" => SentenceSet::RMC,
+                "GST" => SentenceSet::GST,
+                "VTG" => SentenceSet::VTG,
+                _ => SentenceSet::NONE,
+            });
+        }
+        crate::drivers::nmea::NmeaDecoderConfig {
+            expect,
+            leap_seconds: self.gps.leap_seconds,
+            date: None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_round_trip() {
+        let d = DeviceConfig::default();
+        assert_eq!(DeviceConfig::from_toml(&d.to_toml()).unwrap(), d);
+        assert!(DeviceConfig::from_toml("[ln200]\nbogus = 1\n").unwrap_err().contains("bogus"));
+    }
+}
