@@ -476,7 +476,10 @@ fn cmd_simulate_capture(path: &Path, a: &SimulateArgs) -> Result<()> {
         progress: true,
     };
     let r = simulate_capture(&scenario, &opts, &a.out)?;
-    println!("{}", georef::app::capture_tools::describe_simulation(&scenario, &r, &a.out));
+    println!(
+        "{}",
+        georef::app::capture_tools::describe_simulation(&scenario, &r, &a.out)
+    );
     Ok(())
 }
 

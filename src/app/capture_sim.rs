@@ -15,7 +15,7 @@ use crate::drivers::ln200::Ln200Transmitter;
 use crate::drivers::nmea::NmeaDecoder;
 use crate::eval::Reference;
 use crate::gpstime::GpsTime;
-use crate::sim::camera::{CameraMount, CameraModel, LocalFrame, Renderer, Scene, camera_pose};
+use crate::sim::camera::{CameraModel, CameraMount, LocalFrame, Renderer, Scene, camera_pose};
 use crate::sim::scenario::Scenario;
 use crate::sim::{self, ImuErrorTruth};
 use nalgebra::Vector3;
@@ -86,7 +86,11 @@ fn part_seed(seed: u64, part: u64) -> u64 {
 }
 
 fn unix_ns(sow: f64) -> i64 {
-    GpsTime { week: SIM_WEEK, sow }.to_unix_ns(crate::gpstime::LEAP_SECONDS_2017)
+    GpsTime {
+        week: SIM_WEEK,
+        sow,
+    }
+    .to_unix_ns(crate::gpstime::LEAP_SECONDS_2017)
 }
 
 /// Camera trigger times [s of week] and how many triggers the camera missed.
@@ -124,12 +128,21 @@ fn camera_triggers(traj: &sim::Trajectory, c: &sim::scenario::CameraSimConfig) -
     (taken, missed)
 }
 
-/// Simulates `scenario` into the capture file `out`.
-pub fn simulate_capture(
+/// The seed in force, the truth trajectory, and the IMU increments the simulated
+/// LN-200 measured (error model applied, before its own quantisation), with the
+/// drawn errors: what a decoded capture must give back to within a count.
+pub fn imu_as_sent(
     scenario: &Scenario,
     opts: &CaptureSimOptions,
-    out: &Path,
-) -> Result<CaptureSimReport, CaptureSimError> {
+) -> Result<
+    (
+        u64,
+        sim::Trajectory,
+        Vec<crate::ins::ImuSample>,
+        ImuErrorTruth,
+    ),
+    sim::SimError,
+> {
     let seed = opts.seed.unwrap_or(scenario.seed);
     let rate = scenario.ln200.rate_hz;
     let mut traj = sim::generate(&scenario.route, rate, SIM_T0_SOW)?;
@@ -139,21 +152,37 @@ pub fn simulate_capture(
         traj.distance_m.truncate(n);
         traj.imu.truncate(n.saturating_sub(1));
     }
-    let t0 = traj.t0_sow;
-    let outages = scenario.outage_windows(t0);
-    let mut report = CaptureSimReport {
-        seed,
-        duration_s: traj.t_end_sow() - t0,
-        outages: outages.clone(),
-        ..Default::default()
-    };
-
-    // IMU: error model, then the LN-200's own quantiser (residual carried) in the
-    // transmitter, so the model must not quantise a second time.
+    // The LN-200's own quantiser (residual carried) runs in the transmitter, so the
+    // error model must not quantise a second time.
     let mut spec = scenario.imu.clone();
     spec.quantize = false;
-    let (imu, imu_errors) = spec.to_model().corrupt(&traj.imu, part_seed(seed, 1));
-    report.imu_errors = Some(imu_errors);
+    let (imu, errors) = spec.to_model().corrupt(&traj.imu, part_seed(seed, 1));
+    Ok((seed, traj, imu, errors))
+}
+
+/// Simulates `scenario` into the capture file `out`.
+pub fn simulate_capture(
+    scenario: &Scenario,
+    opts: &CaptureSimOptions,
+    out: &Path,
+) -> Result<CaptureSimReport, CaptureSimError> {
+    let (seed, traj, imu, imu_errors) = imu_as_sent(scenario, opts)?;
+    let rate = scenario.ln200.rate_hz;
+    let t0 = traj.t0_sow;
+    let t_end = traj.t_end_sow();
+    let outages: Vec<(f64, f64)> = scenario
+        .outage_windows(t0)
+        .into_iter()
+        .filter(|(a, _)| *a < t_end)
+        .map(|(a, b)| (a, b.min(t_end)))
+        .collect();
+    let mut report = CaptureSimReport {
+        seed,
+        duration_s: t_end - t0,
+        outages: outages.clone(),
+        imu_errors: Some(imu_errors),
+        ..Default::default()
+    };
 
     // Device streams from their simulators, with the run's week and outages.
     let mut gps_cfg = scenario.gps.clone();
@@ -190,7 +219,11 @@ pub fn simulate_capture(
     for (k, s) in imu.iter().enumerate() {
         let mux_id = (k % usize::from(scenario.ln200.mux_cycle.max(1))) as u16;
         // MUX channel 0: case temperature in 1/100 °C.
-        let mux_data = if mux_id == 0 { (ls.temperature_c * 100.0) as u16 } else { 0 };
+        let mux_data = if mux_id == 0 {
+            (ls.temperature_c * 100.0) as u16
+        } else {
+            0
+        };
         let frame = tx.frame_for(&s.dtheta_b, &s.dvel_b, 0, (mux_id, mux_data));
         let bytes = tx.transmit(&frame);
         if rng.random::<f64>() < ls.drop_probability {
@@ -217,7 +250,11 @@ pub fn simulate_capture(
     );
     let (scene, mut renderer) = if camera_on {
         (
-            Some(Scene::from_trajectory(&traj, &scenario.camera.scene, part_seed(seed, 6))?),
+            Some(Scene::from_trajectory(
+                &traj,
+                &scenario.camera.scene,
+                part_seed(seed, 6),
+            )?),
             Some(Renderer::new(CameraModel::dvc1310c())),
         )
     } else {
@@ -232,11 +269,37 @@ pub fn simulate_capture(
 
     // The merge: every message's receive time, then its kind (ties in a fixed order).
     let mut due: Vec<(i64, Due)> = Vec::new();
-    due.extend(traj.truth.iter().enumerate().map(|(k, s)| (unix_ns(s.t), Due::Truth(k))));
-    due.extend(ln200_reads.iter().enumerate().map(|(k, r)| (r.0, Due::Ln200(k))));
-    due.extend(nmea.bursts.iter().enumerate().map(|(k, r)| (r.0, Due::Nmea(k))));
-    due.extend(dmi.frames.iter().enumerate().map(|(k, r)| (r.0, Due::Dmi(k))));
-    due.extend(tapes.frames.iter().enumerate().map(|(k, r)| (r.0, Due::Tape(k))));
+    due.extend(
+        traj.truth
+            .iter()
+            .enumerate()
+            .map(|(k, s)| (unix_ns(s.t), Due::Truth(k))),
+    );
+    due.extend(
+        ln200_reads
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (r.0, Due::Ln200(k))),
+    );
+    due.extend(
+        nmea.bursts
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (r.0, Due::Nmea(k))),
+    );
+    due.extend(
+        dmi.frames
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (r.0, Due::Dmi(k))),
+    );
+    due.extend(
+        tapes
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (r.0, Due::Tape(k))),
+    );
     due.extend(cam_rx.iter().enumerate().map(|(k, t)| (*t, Due::Camera(k))));
     due.sort();
 
@@ -262,7 +325,10 @@ pub fn simulate_capture(
         simulator_metadata(scenario, seed, &report, &tapes),
     )?;
     let meta = |pairs: &[(&str, String)]| -> BTreeMap<String, String> {
-        pairs.iter().map(|(k, v)| ((*k).to_owned(), v.clone())).collect()
+        pairs
+            .iter()
+            .map(|(k, v)| ((*k).to_owned(), v.clone()))
+            .collect()
     };
     let ch_ln200 = w.add_raw_channel(
         capture::TOPIC_LN200,
@@ -270,14 +336,32 @@ pub fn simulate_capture(
             crate::drivers::ln200::LinkMode::Hdlc => capture::ENC_LN200_HDLC,
             crate::drivers::ln200::LinkMode::Frames => capture::ENC_LN200_FRAME,
         },
-        &meta(&[("device", "Northrop Grumman LN-200".into()), ("rate_hz", rate.to_string())]),
+        &meta(&[
+            ("device", "Northrop Grumman LN-200".into()),
+            ("rate_hz", rate.to_string()),
+        ]),
     )?;
-    let ch_nmea = w.add_raw_channel(capture::TOPIC_NMEA, capture::ENC_NMEA, &meta(&[("baud", gps_cfg.baud.to_string())]))?;
-    let ch_dmi = w.add_raw_channel(capture::TOPIC_DMI, capture::ENC_CANDUMP, &meta(&[("can_id", "0x310".into())]))?;
-    let ch_events = w.add_raw_channel(capture::TOPIC_EVENTS, capture::ENC_CANDUMP, &meta(&[("can_id", "0x320".into())]))?;
+    let ch_nmea = w.add_raw_channel(
+        capture::TOPIC_NMEA,
+        capture::ENC_NMEA,
+        &meta(&[("baud", gps_cfg.baud.to_string())]),
+    )?;
+    let ch_dmi = w.add_raw_channel(
+        capture::TOPIC_DMI,
+        capture::ENC_CANDUMP,
+        &meta(&[("can_id", "0x310".into())]),
+    )?;
+    let ch_events = w.add_raw_channel(
+        capture::TOPIC_EVENTS,
+        capture::ENC_CANDUMP,
+        &meta(&[("can_id", "0x320".into())]),
+    )?;
     let ch_fix = w.add_location_fix_channel(capture::TOPIC_GPS_FIX, &BTreeMap::new())?;
     let ch_cam = if camera_on {
-        Some(w.add_raw_image_channel(capture::TOPIC_CAMERA, &meta(&[("device", "DVC-1310C".into())]))?)
+        Some(w.add_raw_image_channel(
+            capture::TOPIC_CAMERA,
+            &meta(&[("device", "DVC-1310C".into())]),
+        )?)
     } else {
         None
     };
@@ -300,11 +384,15 @@ pub fn simulate_capture(
         match *item {
             Due::Truth(k) => {
                 buf.clear();
-                let _ = serde_json::to_writer(&mut buf, &TruthNav::from_state(SIM_WEEK, &traj.truth[k]));
+                let _ = serde_json::to_writer(
+                    &mut buf,
+                    &TruthNav::from_state(SIM_WEEK, &traj.truth[k]),
+                );
                 w.write(ch_tnav, t, t, &buf)?;
                 if k > 0 {
                     buf.clear();
-                    let _ = serde_json::to_writer(&mut buf, &TruthImu::from_sample(&traj.imu[k - 1]));
+                    let _ =
+                        serde_json::to_writer(&mut buf, &TruthImu::from_sample(&traj.imu[k - 1]));
                     w.write(ch_timu, t, t, &buf)?;
                 }
                 // Tape marks: published when crossed.
@@ -333,7 +421,15 @@ pub fn simulate_capture(
                             longitude: f.pos.lon.to_degrees(),
                             altitude: f.pos.h,
                             position_covariance: vec![
-                                s.y * s.y, 0.0, 0.0, 0.0, s.x * s.x, 0.0, 0.0, 0.0, s.z * s.z,
+                                s.y * s.y,
+                                0.0,
+                                0.0,
+                                0.0,
+                                s.x * s.x,
+                                0.0,
+                                0.0,
+                                0.0,
+                                s.z * s.z,
                             ],
                             position_covariance_type: COVARIANCE_DIAGONAL_KNOWN,
                             timestamp: Some(foxglove::Timestamp::from_unix_ns(unix_ns(f.t) as u64)),
@@ -356,7 +452,9 @@ pub fn simulate_capture(
                     continue;
                 };
                 let t_mid = triggers[k] + 0.5 * exposure;
-                let Some(state) = reference.at(t_mid) else { continue };
+                let Some(state) = reference.at(t_mid) else {
+                    continue;
+                };
                 let pose = camera_pose(&state, &mount, &frame);
                 let started = std::time::Instant::now();
                 let mosaic = r.render(scene, &pose, t_mid - t0, &mut cam_rng);
@@ -431,13 +529,23 @@ fn simulator_metadata(
     let mut m = BTreeMap::new();
     m.insert("scenario".into(), s.name.clone());
     m.insert("seed".into(), seed.to_string());
-    m.insert("scenario_toml".into(), toml::to_string(s).unwrap_or_default());
+    m.insert(
+        "scenario_toml".into(),
+        toml::to_string(s).unwrap_or_default(),
+    );
     m.insert("duration_s".into(), format!("{:.3}", r.duration_s));
-    m.insert("dmi_scale_error_ppm".into(), format!("{:.3}", r.dmi_scale_error_ppm));
+    m.insert(
+        "dmi_scale_error_ppm".into(),
+        format!("{:.3}", r.dmi_scale_error_ppm),
+    );
     m.insert("tape_marks".into(), tapes.marks.len().to_string());
     m.insert(
         "outages_sow".into(),
-        r.outages.iter().map(|(a, b)| format!("{a:.3}-{b:.3}")).collect::<Vec<_>>().join(","),
+        r.outages
+            .iter()
+            .map(|(a, b)| format!("{a:.3}-{b:.3}"))
+            .collect::<Vec<_>>()
+            .join(","),
     );
     if let Some(e) = &r.imu_errors {
         m.insert("imu_errors".into(), format!("{e:?}"));

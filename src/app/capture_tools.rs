@@ -30,7 +30,12 @@ pub fn describe_simulation(s: &Scenario, r: &CaptureSimReport, out: &Path) -> St
     let _ = writeln!(
         t,
         "  LN-200 {} frames ({} dropped on the link) · NMEA {} bursts · DMI {} frames (scale error {:+.0} ppm) · {} tape events",
-        r.imu_frames, r.imu_frames_dropped, r.nmea_bursts, r.dmi_frames, r.dmi_scale_error_ppm, r.tape_events
+        r.imu_frames,
+        r.imu_frames_dropped,
+        r.nmea_bursts,
+        r.dmi_frames,
+        r.dmi_scale_error_ppm,
+        r.tape_events
     );
     if r.camera_frames > 0 {
         let _ = writeln!(
@@ -66,7 +71,12 @@ pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -
     let _ = writeln!(
         t,
         "  GNSS used {} rejected {} · NHC {} · ZUPT {} · IMU gaps {} · covariance faults {}",
-        s.gnss_used, s.gnss_rejected, s.nhc_updates, s.zupt_updates, s.imu_gaps, s.covariance_faults
+        s.gnss_used,
+        s.gnss_rejected,
+        s.nhc_updates,
+        s.zupt_updates,
+        s.imu_gaps,
+        s.covariance_faults
     );
     if let Some(a) = &run.accuracy {
         let line = |label: &str, m: &crate::eval::Summary| {
@@ -83,7 +93,11 @@ pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -
         t.push_str(&line("GNSS-aided (from +60 s, no outages)", &a.aided));
         t.push_str(&line("whole run", &a.overall));
         for (s, e, h) in &a.outages {
-            let _ = writeln!(t, "  outage {s:.1}–{e:.1} s ({:.0} s): horizontal error at its end {h:.3} m", e - s);
+            let _ = writeln!(
+                t,
+                "  outage {s:.1}–{e:.1} s ({:.0} s): horizontal error at its end {h:.3} m",
+                e - s
+            );
         }
     }
     t
@@ -91,19 +105,8 @@ pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -
 
 /// `georef capture info`.
 pub fn info(path: &Path, corners: bool) -> Result<String, crate::capture::CaptureError> {
-    let mut detector = ShiTomasi::new();
     let params = GoodFeatures::default();
-    let mut gray = Vec::new();
-    let mut counts: Vec<usize> = Vec::new();
-    let d = decode_capture(path, &DecodeOptions::default(), |_, img| {
-        if corners && img.encoding == "bayer_rggb8" {
-            let (w, h) = (img.width as usize, img.height as usize);
-            if img.data.len() >= w * h {
-                bayer_rggb_to_gray(&img.data, w, h, &mut gray);
-                counts.push(detector.detect(&gray, w, h, &params).len());
-            }
-        }
-    })?;
+    let (d, mut counts) = decode_counting_corners(path, corners, &params)?;
     let mut t = describe_capture(path, &d);
     if corners && !counts.is_empty() {
         counts.sort_unstable();
@@ -121,13 +124,40 @@ pub fn info(path: &Path, corners: bool) -> Result<String, crate::capture::Captur
     Ok(t)
 }
 
+/// Shi–Tomasi corner count of every camera frame of a capture, in order.
+pub fn frame_corners(path: &Path) -> Result<Vec<usize>, crate::capture::CaptureError> {
+    Ok(decode_counting_corners(path, true, &GoodFeatures::default())?.1)
+}
+
+fn decode_counting_corners(
+    path: &Path,
+    corners: bool,
+    params: &GoodFeatures,
+) -> Result<(Decoded, Vec<usize>), crate::capture::CaptureError> {
+    let mut detector = ShiTomasi::new();
+    let mut gray = Vec::new();
+    let mut counts: Vec<usize> = Vec::new();
+    let d = decode_capture(path, &DecodeOptions::default(), |_, img| {
+        if corners && img.encoding == "bayer_rggb8" {
+            let (w, h) = (img.width as usize, img.height as usize);
+            if img.data.len() >= w * h {
+                bayer_rggb_to_gray(&img.data, w, h, &mut gray);
+                counts.push(detector.detect(&gray, w, h, params).len());
+            }
+        }
+    })?;
+    Ok((d, counts))
+}
+
 /// The channel table and per-device decoder counters.
 pub fn describe_capture(path: &Path, d: &Decoded) -> String {
     let mut t = String::new();
     let _ = writeln!(t, "{}", path.display());
     let end = match &d.end {
         ReadEnd::Complete => "complete".to_owned(),
-        ReadEnd::Truncated { offset } => format!("TRUNCATED at byte {offset} (everything before was read)"),
+        ReadEnd::Truncated { offset } => {
+            format!("TRUNCATED at byte {offset} (everything before was read)")
+        }
         ReadEnd::Damaged { offset, reason } => format!("DAMAGED at byte {offset}: {reason}"),
         ReadEnd::NotYet => "not read".to_owned(),
     };
@@ -140,7 +170,13 @@ pub fn describe_capture(path: &Path, d: &Decoded) -> String {
             Some(acc.map_or((a, b), |(x, y)| (x.min(a), y.max(b))))
         });
     if let Some((a, b)) = span {
-        let _ = writeln!(t, "  time span: {:.3} s (log time {:.3} … {:.3} s since the Unix epoch)", secs(b - a), secs(a), secs(b));
+        let _ = writeln!(
+            t,
+            "  time span: {:.3} s (log time {:.3} … {:.3} s since the Unix epoch)",
+            secs(b - a),
+            secs(a),
+            secs(b)
+        );
     }
     let _ = writeln!(
         t,
@@ -165,13 +201,30 @@ pub fn describe_capture(path: &Path, d: &Decoded) -> String {
     let _ = writeln!(
         t,
         "  LN-200: {} samples · FCS errors {} · aborted {} · oversize {} · runts {} · word-checksum/length errors {} · bad reads {} · status flagged {} · lost frames {} · clock restarts {}",
-        l.samples, l.link.fcs_errors, l.link.aborted, l.link.oversize, l.link.runts, l.checksum_errors, l.bad_reads, l.status_flagged, l.lost_frames, l.clock_restarts
+        l.samples,
+        l.link.fcs_errors,
+        l.link.aborted,
+        l.link.oversize,
+        l.link.runts,
+        l.checksum_errors,
+        l.bad_reads,
+        l.status_flagged,
+        l.lost_frames,
+        l.clock_restarts
     );
     let n = &d.nmea;
     let _ = writeln!(
         t,
         "  GPS NMEA: {} sentences ok · checksum errors {} · malformed {} · unknown {} · overlong {} · {} epochs ({} without fix) · {} fixes used; refused: {:?}",
-        n.sentences_ok, n.checksum_errors, n.malformed, n.unknown_types, n.overlong, n.epochs, n.epochs_without_fix, d.gnss.len(), d.fix_rejections
+        n.sentences_ok,
+        n.checksum_errors,
+        n.malformed,
+        n.unknown_types,
+        n.overlong,
+        n.epochs,
+        n.epochs_without_fix,
+        d.gnss.len(),
+        d.fix_rejections
     );
     let m = &d.dmi_stats;
     let _ = writeln!(t, "  DMI: {} samples · {m:?}", d.dmi.len());
@@ -198,7 +251,14 @@ pub fn export_kfgins(path: &Path, dir: &Path) -> anyhow::Result<String> {
         c.gnss.lever_arm_m = d.devices.gps.lever_b_m;
         config = toml::to_string(&c)?;
     }
-    super::simulate::write_kfgins_parts(dir, &d.imu, &d.gnss, &d.truth, d.week.unwrap_or(0), &config)?;
+    super::simulate::write_kfgins_parts(
+        dir,
+        &d.imu,
+        &d.gnss,
+        &d.truth,
+        d.week.unwrap_or(0),
+        &config,
+    )?;
     Ok(format!(
         "{} → {}/{{imu.txt,gnss.txt{},georef.toml}} ({} IMU samples, {} GNSS fixes)",
         path.display(),

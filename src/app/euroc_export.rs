@@ -54,8 +54,16 @@ pub fn fit_radtan(m: &CameraModel) -> ([f64; 4], f64, f64) {
         let r2 = x * x + y * y;
         // d − u = [x r², x r⁴, 2xy, r² + 2x²] · (k1, k2, p1, p2), and likewise in y.
         let rows = [
-            ([x * r2, x * r2 * r2, 2.0 * x * y, r2 + 2.0 * x * x], d.x - x, m.fx),
-            ([y * r2, y * r2 * r2, r2 + 2.0 * y * y, 2.0 * x * y], d.y - y, m.fy),
+            (
+                [x * r2, x * r2 * r2, 2.0 * x * y, r2 + 2.0 * x * x],
+                d.x - x,
+                m.fx,
+            ),
+            (
+                [y * r2, y * r2 * r2, r2 + 2.0 * y * y, 2.0 * x * y],
+                d.y - y,
+                m.fy,
+            ),
         ];
         for (r, (coef, rhs, f)) in rows.iter().enumerate() {
             for c in 0..4 {
@@ -202,7 +210,9 @@ pub fn export(path: &Path, dir: &Path) -> anyhow::Result<String> {
             radtan[3]
         ),
     )?;
-    let mut g = String::from("#timestamp [ns],lat [deg],lon [deg],h [m],sigma_n [m],sigma_e [m],sigma_d [m]\n");
+    let mut g = String::from(
+        "#timestamp [ns],lat [deg],lon [deg],h [m],sigma_n [m],sigma_e [m],sigma_d [m]\n",
+    );
     for f in &d.gnss {
         let _ = writeln!(
             g,

@@ -1,11 +1,11 @@
 //! The command implementations behind the `georef` binary, as library functions so
 //! tests and benchmarks run exactly what the command line runs.
 
-pub mod kitti;
 pub mod capture_replay;
 pub mod capture_sim;
 pub mod capture_tools;
 pub mod euroc_export;
+pub mod kitti;
 pub mod replay;
 pub mod scenario;
 pub mod simulate;

@@ -109,7 +109,9 @@ pub fn write_kfgins(run: &SimRun, dir: &Path) -> io::Result<()> {
         &run.gnss,
         &run.truth,
         SIM_WEEK,
-        &format!("# Configuration matching this simulated run (IMU rate, antenna lever arm).\n{cfg}"),
+        &format!(
+            "# Configuration matching this simulated run (IMU rate, antenna lever arm).\n{cfg}"
+        ),
     )?;
     write_outages(dir, &run.outages)
 }

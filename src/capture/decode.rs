@@ -214,7 +214,12 @@ impl Decoders {
         }
     }
 
-    fn take_epoch(&mut self, e: &crate::drivers::nmea::NmeaEpoch, d: &mut Decoded, policy: &FixPolicy) {
+    fn take_epoch(
+        &mut self,
+        e: &crate::drivers::nmea::NmeaEpoch,
+        d: &mut Decoded,
+        policy: &FixPolicy,
+    ) {
         if d.week.is_none() {
             d.week = e.gps.map(|g| g.week);
         }

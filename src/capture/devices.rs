@@ -159,6 +159,10 @@ mod tests {
     fn toml_round_trip() {
         let d = DeviceConfig::default();
         assert_eq!(DeviceConfig::from_toml(&d.to_toml()).unwrap(), d);
-        assert!(DeviceConfig::from_toml("[ln200]\nbogus = 1\n").unwrap_err().contains("bogus"));
+        assert!(
+            DeviceConfig::from_toml("[ln200]\nbogus = 1\n")
+                .unwrap_err()
+                .contains("bogus")
+        );
     }
 }

@@ -36,6 +36,8 @@ pub struct CapturedMessage {
     pub log_time: u64,
     pub publish_time: u64,
     pub data: Vec<u8>,
+    /// File offset just past this message's record (a cut at or after it keeps it).
+    pub end_offset: u64,
 }
 
 /// What the reader yields.
@@ -77,6 +79,8 @@ pub struct CaptureReader<R: Read> {
     /// The chunk being read was cut: its last record may be incomplete.
     chunk_cut: bool,
     chunk_offset: u64,
+    /// File offset of the first byte of the chunk's records.
+    chunk_records_offset: u64,
     body: Vec<u8>,
     pub end: ReadEnd,
 }
@@ -112,6 +116,7 @@ impl<R: Read> CaptureReader<R> {
             chunk_pos: 0,
             chunk_cut: false,
             chunk_offset: 0,
+            chunk_records_offset: 0,
             body: Vec::new(),
             end: ReadEnd::NotYet,
         })
@@ -187,12 +192,17 @@ impl<R: Read> CaptureReader<R> {
             return Err(String::new()); // signalled as truncation by the caller
         }
         let body = std::mem::take(&mut self.body);
-        let item = self.record_item(opcode, &body);
+        let item = self.record_item(opcode, &body, self.offset);
         self.body = body;
         item
     }
 
-    fn record_item(&mut self, opcode: u8, body: &[u8]) -> Result<Option<CaptureItem>, String> {
+    fn record_item(
+        &mut self,
+        opcode: u8,
+        body: &[u8],
+        end_offset: u64,
+    ) -> Result<Option<CaptureItem>, String> {
         match opcode {
             op::SCHEMA | op::CHANNEL | op::MESSAGE | op::METADATA => {}
             // Indexes, statistics, attachments: not needed for a linear read.
@@ -229,6 +239,7 @@ impl<R: Read> CaptureReader<R> {
                     log_time: header.log_time,
                     publish_time: header.publish_time,
                     data: data.into_owned(),
+                    end_offset,
                 }))
             }
             Record::Metadata(m) => Some(CaptureItem::Metadata {
@@ -266,6 +277,7 @@ impl<R: Read> CaptureReader<R> {
         let records = &b[records_start..records_start + avail];
         self.chunk_cut = cut || avail < records_len;
         self.chunk_offset = offset;
+        self.chunk_records_offset = offset + 9 + records_start as u64;
         match compression.as_str() {
             "" => {
                 self.chunk.clear();
@@ -319,7 +331,8 @@ impl<R: Read> CaptureReader<R> {
         let body_start = self.chunk_pos + 9;
         self.chunk_pos = body_start + len;
         let chunk = std::mem::take(&mut self.chunk);
-        let item = self.record_item(opcode, &chunk[body_start..body_start + len]);
+        let end = self.chunk_records_offset + self.chunk_pos as u64;
+        let item = self.record_item(opcode, &chunk[body_start..body_start + len], end);
         self.chunk = chunk;
         Some(item.map_err(|reason| ReadEnd::Damaged { offset: at, reason }))
     }

@@ -102,31 +102,22 @@ fn chunks_are_at_most_one_second_long() {
 #[test]
 fn truncated_files_yield_everything_before_the_cut() {
     let (bytes, sent) = sample_capture(ChunkCompression::None);
-    // Where each message record ends in the file: found by reading growing prefixes
-    // would be circular, so compute it from the layout instead: a message of n data
-    // bytes is a 9-byte record header + 22 header bytes + n, in order, inside chunks.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
-    let full = read_all(&bytes).0;
     let mut ends = Vec::new();
-    // Locate each message's data in the file (data are unique enough with their time
-    // stamp just before them: header = channel u16, seq u32, log u64, publish u64).
-    let mut from = 0usize;
-    for (_, t, data) in &full {
-        let mut needle = t.to_le_bytes().to_vec();
-        needle.extend_from_slice(&t.to_le_bytes());
-        needle.extend_from_slice(data);
-        let at = bytes[from..]
-            .windows(needle.len())
-            .position(|w| w == needle.as_slice())
-            .unwrap()
-            + from;
-        ends.push(at + needle.len());
-        from = at + needle.len();
+    let mut r = CaptureReader::new(Cursor::new(&bytes)).unwrap();
+    while let Some(item) = r.next_item().unwrap() {
+        if let CaptureItem::Message(m) = item {
+            // The offset is where the message's data ends in the file.
+            let e = m.end_offset as usize;
+            assert_eq!(&bytes[e - m.data.len()..e], m.data.as_slice());
+            ends.push(m.end_offset);
+        }
     }
+    assert_eq!(ends.len(), sent.len());
     for _ in 0..100 {
         let cut = rng.random_range(8..bytes.len());
         let (got, end, _) = read_all(&bytes[..cut]);
-        let whole = ends.iter().filter(|e| **e <= cut).count();
+        let whole = ends.iter().filter(|e| **e <= cut as u64).count();
         assert_eq!(got.len(), whole, "cut at {cut} of {}: {end:?}", bytes.len());
         assert_eq!(&got[..], &sent[..whole]);
         assert!(

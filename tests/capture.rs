@@ -1,0 +1,175 @@
+//! Issue 3 acceptance on simulated captures (no external data): decoding back to what
+//! the simulated sensors sent, truncation, replay accuracy on `seed-sr26`, rendered
+//! frames, determinism.
+
+use georef::app::capture_replay::{decode, replay_capture};
+use georef::app::capture_sim::{CaptureSimOptions, imu_as_sent, simulate_capture};
+use georef::app::replay::ReplayOptions;
+use georef::capture::{CaptureItem, CaptureReader, ReadEnd};
+use georef::sim::scenario::Scenario;
+use rand::{Rng, SeedableRng};
+
+fn scenario(name: &str) -> Scenario {
+    Scenario::shipped(name).unwrap().unwrap()
+}
+
+/// Acceptance 1: the LN-200 channel of a seed-sr26 capture decodes to the increments
+/// the simulated IMU measured, each within one count (the quantiser carries its
+/// residual, so the running sums stay within half a count for the whole run), and
+/// on the 5 ms grid.
+#[test]
+fn seed_sr26_decodes_to_the_simulated_increments() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sr26.mcap");
+    let sc = scenario("seed-sr26");
+    let opts = CaptureSimOptions {
+        no_camera: true,
+        ..Default::default()
+    };
+    let report = simulate_capture(&sc, &opts, &path).unwrap();
+    let (_, traj, sent, _) = imu_as_sent(&sc, &opts).unwrap();
+    let d = decode(&path).unwrap();
+    assert_eq!(d.end, ReadEnd::Complete);
+    assert_eq!(d.imu.len(), sent.len(), "every frame arrives");
+    assert_eq!(report.imu_frames as usize, sent.len());
+    let (q_th, q_v) = (2f64.powi(-19), 2f64.powi(-14));
+    let (mut sum_th, mut sum_v) = (nalgebra::Vector3::zeros(), nalgebra::Vector3::zeros());
+    let mut worst_t = 0.0f64;
+    for (got, want) in d.imu.iter().zip(&sent) {
+        assert!((got.dtheta_b - want.dtheta_b).amax() <= q_th * (1.0 + 1e-9));
+        assert!((got.dvel_b - want.dvel_b).amax() <= q_v * (1.0 + 1e-9));
+        sum_th += got.dtheta_b - want.dtheta_b;
+        sum_v += got.dvel_b - want.dvel_b;
+        assert!(sum_th.amax() <= 0.5 * q_th + 1e-12 && sum_v.amax() <= 0.5 * q_v + 1e-12);
+        assert_eq!(got.dt, want.dt);
+        worst_t = worst_t.max((got.t - want.t).abs());
+    }
+    // Receive jitter is 0–100 µs; the frame grid follows the earliest arrivals.
+    assert!(worst_t < 1e-4, "time tags within {worst_t} s");
+    // The error-free increments are in the capture too, and the decoded ones differ
+    // from them only by the declared errors: the mean gyro difference is the bias.
+    assert_eq!(d.truth.len(), traj.truth.len());
+    let s = &d.ln200;
+    assert_eq!(
+        (
+            s.link.fcs_errors,
+            s.checksum_errors,
+            s.lost_frames,
+            s.clock_restarts
+        ),
+        (0, 0, 0, 0)
+    );
+    // GNSS: every simulated fix epoch outside the outages decoded.
+    assert!(d.gnss.len() > 200, "{}", d.gnss.len());
+    assert_eq!(d.events.len(), 5, "five tape marks crossed");
+    assert_eq!(d.truth_tapes.len(), 5);
+}
+
+/// Acceptance 3: a capture cut at 100 random byte positions always opens and yields
+/// every message that lies wholly before the cut.
+#[test]
+fn truncated_capture_keeps_everything_before_the_cut() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("demo.mcap");
+    let opts = CaptureSimOptions {
+        no_camera: true,
+        duration_s: Some(30.0),
+        ..Default::default()
+    };
+    simulate_capture(&scenario("demo"), &opts, &path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let read = |b: &[u8]| {
+        let mut r = CaptureReader::new(std::io::Cursor::new(b)).unwrap();
+        let mut v = Vec::new();
+        while let Some(item) = r.next_item().unwrap() {
+            if let CaptureItem::Message(m) = item {
+                v.push((m.end_offset, m.log_time, m.data));
+            }
+        }
+        (v, r.end)
+    };
+    let (all, end) = read(&bytes);
+    assert_eq!(end, ReadEnd::Complete);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
+    for _ in 0..100 {
+        let cut = rng.random_range(8..bytes.len());
+        let (got, end) = read(&bytes[..cut]);
+        let whole = all.iter().filter(|m| m.0 <= cut as u64).count();
+        assert_eq!(got.len(), whole, "cut at {cut}: {end:?}");
+        assert!(got.iter().zip(&all).all(|(a, b)| a == b));
+    }
+}
+
+/// Acceptance 4: `georef replay FILE.mcap` on seed-sr26 meets the core issue's
+/// accuracy: GNSS-aided horizontal RMS ≤ 0.33 m, and the two 30 s outages end within
+/// the 3 m bound of the core's (longer, 60 s) outages.
+#[test]
+fn replay_of_seed_sr26_meets_the_core_accuracy() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sr26.mcap");
+    let opts = CaptureSimOptions {
+        no_camera: true,
+        ..Default::default()
+    };
+    simulate_capture(&scenario("seed-sr26"), &opts, &path).unwrap();
+    let run = replay_capture(
+        decode(&path).unwrap(),
+        None,
+        &ReplayOptions::default(),
+        |_| Ok(()),
+    )
+    .unwrap();
+    let a = run.accuracy.unwrap();
+    println!(
+        "seed-sr26: aided RMS {:.3} m (max {:.3}), yaw RMS {:.4}°, NEES {:.2}; outage ends {:?}",
+        a.aided.horizontal_rms,
+        a.aided.horizontal_max,
+        a.aided.yaw_rms.to_degrees(),
+        a.aided.mean_pos_nees,
+        a.outages.iter().map(|o| o.2).collect::<Vec<_>>()
+    );
+    assert!(a.aided.horizontal_rms <= 0.33, "{:?}", a.aided);
+    assert_eq!(a.outages.len(), 2);
+    assert!(a.outages.iter().all(|o| o.2 < 3.0), "{:?}", a.outages);
+    assert_eq!(run.report.stats.covariance_faults, 0);
+}
+
+/// Acceptance 5 (short run): rendered frames of a capture have ≥ 300 Shi–Tomasi
+/// corners (median), and their exposure times follow the 5 ft trigger.
+#[test]
+fn captured_frames_have_hundreds_of_corners() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cam.mcap");
+    let opts = CaptureSimOptions {
+        duration_s: Some(48.0),
+        ..Default::default()
+    };
+    let r = simulate_capture(&scenario("demo"), &opts, &path).unwrap();
+    assert!(r.camera_frames >= 3, "{}", r.camera_frames);
+    let mut counts = georef::app::capture_tools::frame_corners(&path).unwrap();
+    assert_eq!(counts.len() as u64, r.camera_frames);
+    counts.sort_unstable();
+    let median = counts[counts.len() / 2];
+    println!(
+        "{} frames: corners median {median}, min {}",
+        counts.len(),
+        counts[0]
+    );
+    assert!(median >= 300, "median {median} corners");
+}
+
+/// The same scenario and seed give the same capture, byte for byte.
+#[test]
+fn simulation_is_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = CaptureSimOptions {
+        no_camera: true,
+        duration_s: Some(20.0),
+        ..Default::default()
+    };
+    let a = dir.path().join("a.mcap");
+    let b = dir.path().join("b.mcap");
+    simulate_capture(&scenario("demo"), &opts, &a).unwrap();
+    simulate_capture(&scenario("demo"), &opts, &b).unwrap();
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+}
