@@ -164,11 +164,16 @@ struct EvalArgs {
 
 #[derive(Args, Debug)]
 struct DemoArgs {
-    #[arg(long, default_value = "highway-a")]
-    route: String,
-    #[arg(long, default_value_t = 7)]
-    seed: u64,
-    /// Folder for the simulated files, solutions and plots.
+    /// Scenario to run (a shipped name or a TOML file).
+    #[arg(long, default_value = "demo")]
+    scenario: PathBuf,
+    /// Seed (default: the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Leave the camera out (faster, much smaller capture).
+    #[arg(long)]
+    no_camera: bool,
+    /// Folder for the capture, the solution and the plot.
     #[arg(long, default_value = "out/demo")]
     out: PathBuf,
 }
@@ -512,51 +517,36 @@ fn print_summary(label: &str, s: &georef::eval::Summary) {
 }
 
 fn cmd_demo(a: DemoArgs) -> Result<()> {
-    use georef::app::scenario::{self, Start, median};
-    let route = route_from(&a.route)?;
-    let cfg = load_config(None)?;
-    cfg.log();
-    let params = cfg.params()?;
-    let sim = SimOptions {
+    use georef::app::{capture_replay, capture_sim, capture_tools};
+    let scenario = georef::sim::scenario::Scenario::load(&a.scenario)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let capture = a.out.join(format!("{}.mcap", scenario.name));
+    let opts = capture_sim::CaptureSimOptions {
         seed: a.seed,
+        no_camera: a.no_camera,
+        progress: true,
         ..Default::default()
     };
-    let run = simulate::simulate(&route, &sim)?;
-    simulate::write_kfgins(&run, &a.out)?;
-    println!(
-        "Simulated {} (seed {}), 600 s at 200 Hz, LN-200 errors, 1 Hz GNSS σ 0.6/0.6/1.0 m",
-        route.name, a.seed
-    );
-    println!(
-        "Files: {}/{{imu.txt,gnss.txt,truth.nav,outages.txt,georef.toml}} (KF-GINS formats; replay with --config georef.toml)\n",
-        a.out.display()
-    );
-    let aided = scenario::replay_run(&run, &params, Start::SelfAlign, false);
-    let after = |r: &scenario::ScenarioResult| {
-        georef::eval::summarize(r.errors.iter().filter(|e| e.t >= r.run_start + 120.0))
-    };
-    print_summary("self-aligned, GNSS-aided", &after(&aided));
-    let outages = scenario::replay_run(&run, &params, Start::SelfAlign, true);
-    print_summary("with 3 × 60 s GNSS outages", &after(&outages));
-    for ((s, e), err) in outages
-        .outages
-        .iter()
-        .zip(&outages.end_of_outage_horizontal)
-    {
-        println!("  outage {s:.0}–{e:.0} s: horizontal error at its end {err:.3} m");
-    }
-    println!(
-        "  end-of-outage median {:.3} m (KF-GINS, which has no NHC, on the same kind of run: 5.4 m)",
-        median(&outages.end_of_outage_horizontal)
-    );
-    let plot = a.out.join("outage_errors.svg");
-    georef::eval::plot::position_errors(
-        &plot,
-        "Position error with GNSS outages (±3σ)",
-        &outages.errors,
-        &outages.outages,
-    )
-    .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    // 1. The van: every sensor's bytes into a capture.
+    let sim = capture_sim::simulate_capture(&scenario, &opts, &capture)?;
+    println!("{}", capture_tools::describe_simulation(&scenario, &sim, &capture));
+    // 2. The office: what the capture holds, then the navigation core on it.
+    let wall = std::time::Instant::now();
+    let decoded = capture_replay::decode(&capture)?;
+    print!("{}", capture_tools::describe_capture(&capture, &decoded));
+    let week = decoded.week.unwrap_or(0);
+    let nav = a.out.join(format!("{}.nav", scenario.name));
+    let mut writer = georef::output::create_writer(&nav, OutputFormat::KfGins)?;
+    let run = capture_replay::replay_capture(decoded, None, &ReplayOptions::default(), |s| {
+        writer.write(&record(week, s))
+    })?;
+    writer.finish()?;
+    println!();
+    print!("{}", capture_tools::describe_replay(&capture, &run, &nav, wall.elapsed().as_secs_f64()));
+    let plot = a.out.join("position_errors.svg");
+    let outages = run.accuracy.as_ref().map(|x| x.outages.iter().map(|o| (o.0, o.1)).collect::<Vec<_>>()).unwrap_or_default();
+    georef::eval::plot::position_errors(&plot, "Position error against the truth (±3σ)", &run.errors, &outages)
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
     println!("\nPlot: {}", plot.display());
     Ok(())
 }

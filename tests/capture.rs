@@ -10,7 +10,10 @@ use georef::sim::scenario::Scenario;
 use rand::{Rng, SeedableRng};
 
 fn scenario(name: &str) -> Scenario {
-    Scenario::shipped(name).unwrap().unwrap()
+    match Scenario::shipped(name) {
+        Some(Ok(s)) => s,
+        other => panic!("shipped scenario {name}: {other:?}"),
+    }
 }
 
 /// Acceptance 1: the LN-200 channel of a seed-sr26 capture decodes to the increments
