@@ -519,7 +519,8 @@ fn print_summary(label: &str, s: &georef::eval::Summary) {
 fn cmd_demo(a: DemoArgs) -> Result<()> {
     use georef::app::{capture_replay, capture_sim, capture_tools};
     let scenario = georef::sim::scenario::Scenario::load(&a.scenario)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
     let capture = a.out.join(format!("{}.mcap", scenario.name));
     let opts = capture_sim::CaptureSimOptions {
         seed: a.seed,
@@ -529,7 +530,10 @@ fn cmd_demo(a: DemoArgs) -> Result<()> {
     };
     // 1. The van: every sensor's bytes into a capture.
     let sim = capture_sim::simulate_capture(&scenario, &opts, &capture)?;
-    println!("{}", capture_tools::describe_simulation(&scenario, &sim, &capture));
+    println!(
+        "{}",
+        capture_tools::describe_simulation(&scenario, &sim, &capture)
+    );
     // 2. The office: what the capture holds, then the navigation core on it.
     let wall = std::time::Instant::now();
     let decoded = capture_replay::decode(&capture)?;
@@ -542,11 +546,23 @@ fn cmd_demo(a: DemoArgs) -> Result<()> {
     })?;
     writer.finish()?;
     println!();
-    print!("{}", capture_tools::describe_replay(&capture, &run, &nav, wall.elapsed().as_secs_f64()));
+    print!(
+        "{}",
+        capture_tools::describe_replay(&capture, &run, &nav, wall.elapsed().as_secs_f64())
+    );
     let plot = a.out.join("position_errors.svg");
-    let outages = run.accuracy.as_ref().map(|x| x.outages.iter().map(|o| (o.0, o.1)).collect::<Vec<_>>()).unwrap_or_default();
-    georef::eval::plot::position_errors(&plot, "Position error against the truth (±3σ)", &run.errors, &outages)
-        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    let outages = run
+        .accuracy
+        .as_ref()
+        .map(|x| x.outages.iter().map(|o| (o.0, o.1)).collect::<Vec<_>>())
+        .unwrap_or_default();
+    georef::eval::plot::position_errors(
+        &plot,
+        "Position error against the truth (±3σ)",
+        &run.errors,
+        &outages,
+    )
+    .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
     println!("\nPlot: {}", plot.display());
     Ok(())
 }

@@ -280,25 +280,3 @@ mod tests {
         assert!(e.to_string().contains("bogus"), "{e}");
     }
 }
-#[cfg(test)]
-mod spans_dump {
-    #[test]
-    #[ignore]
-    fn dump() {
-        for (name, _) in super::SHIPPED_SCENARIOS {
-            let s = super::Scenario::shipped(name).unwrap().unwrap();
-            let tr = super::super::generate(&s.route, 200.0, 0.0).unwrap();
-            for sp in &tr.segment_spans {
-                println!(
-                    "{name} {} {} {:.1}-{:.1} s {:.0}-{:.0} m",
-                    sp.index,
-                    sp.segment.kind(),
-                    sp.t_start,
-                    sp.t_end,
-                    sp.s_start_m,
-                    sp.s_end_m
-                );
-            }
-        }
-    }
-}
