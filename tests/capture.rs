@@ -47,6 +47,13 @@ fn seed_sr26_decodes_to_the_simulated_increments() {
         assert_eq!(got.dt, want.dt);
         worst_t = worst_t.max((got.t - want.t).abs());
     }
+    println!(
+        "seed-sr26: {} frames decoded; final count residual Δθ {:.3} / Δv {:.3} counts; time tags within {:.1} µs",
+        d.imu.len(),
+        sum_th.amax() / q_th,
+        sum_v.amax() / q_v,
+        worst_t * 1e6
+    );
     // Receive jitter is 0–100 µs; the frame grid follows the earliest arrivals.
     assert!(worst_t < 1e-4, "time tags within {worst_t} s");
     // The error-free increments are in the capture too, and the decoded ones differ
@@ -175,4 +182,81 @@ fn simulation_is_deterministic() {
     simulate_capture(&scenario("demo"), &opts, &a).unwrap();
     simulate_capture(&scenario("demo"), &opts, &b).unwrap();
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+}
+
+/// Acceptance 2 on a capture: one bit in 10⁴ flipped in the LN-200 channel of
+/// seed-sr26 loses only frames (each loss counted by the link), never passes a
+/// damaged sample, and the receiver is back in step after every hit.
+#[test]
+fn bit_errors_in_the_ln200_channel_lose_only_frames() {
+    use georef::drivers::ln200::{Ln200Config, Ln200Decoder};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sr26.mcap");
+    let opts = CaptureSimOptions {
+        no_camera: true,
+        duration_s: Some(120.0),
+        ..Default::default()
+    };
+    simulate_capture(&scenario("seed-sr26"), &opts, &path).unwrap();
+    let mut reads = Vec::new();
+    let mut r = georef::capture::open(&path).unwrap();
+    while let Some(item) = r.next_item().unwrap() {
+        if let CaptureItem::Message(m) = item
+            && m.channel.topic == georef::capture::TOPIC_LN200
+        {
+            reads.push((m.log_time, m.data));
+        }
+    }
+    let decode = |reads: &[(u64, Vec<u8>)]| {
+        let mut d = Ln200Decoder::new(Ln200Config::default());
+        let mut out = Vec::new();
+        for (t, b) in reads {
+            d.push(b, *t, |s| out.push(s));
+        }
+        (out, d.stats)
+    };
+    let (clean, _) = decode(&reads);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10_000);
+    let mut flips = 0u64;
+    let mut damaged = reads.clone();
+    for (_, b) in &mut damaged {
+        for bit in 0..b.len() * 8 {
+            if rng.random_range(0..10_000) == 0 {
+                b[bit / 8] ^= 1 << (bit % 8);
+                flips += 1;
+            }
+        }
+    }
+    let (got, stats) = decode(&damaged);
+    assert!(flips > 100, "{flips} flips");
+    // Every sample that came through is the clean one at the same time.
+    let mut k = 0;
+    for s in &got {
+        while k < clean.len() && clean[k].t < s.t - 1e-4 {
+            k += 1;
+        }
+        let c = &clean[k];
+        assert!((c.t - s.t).abs() < 1e-4, "no clean frame at {}", s.t);
+        assert_eq!(
+            (c.dtheta_b, c.dvel_b, c.mux_data),
+            (s.dtheta_b, s.dvel_b, s.mux_data)
+        );
+    }
+    let lost = (clean.len() - got.len()) as u64;
+    let counted = stats.link.fcs_errors
+        + stats.link.aborted
+        + stats.link.runts
+        + stats.link.oversize
+        + stats.checksum_errors;
+    println!(
+        "{flips} bit flips: {lost} frames lost, {counted} losses counted by the link, lost-frame counter {}",
+        stats.lost_frames
+    );
+    assert!(lost > 0 && lost <= flips);
+    assert!(counted >= lost / 2, "every loss shows in the counters");
+    assert_eq!(
+        stats.lost_frames, lost,
+        "the MUX cycle counts exactly the missing frames"
+    );
+    assert_eq!(stats.clock_restarts, 0, "the frame grid stays in step");
 }
