@@ -111,6 +111,10 @@ pub struct GnssConfig {
     /// Fixes rejected in a row after which the gate opens (the filter is the one
     /// that is wrong): protects against a stale, overconfident state.
     pub max_consecutive_rejections: u32,
+    /// Shortest spacing of the fixes used [s]; fixes in between are skipped (counted).
+    /// A receiver's errors are correlated over seconds (multipath, atmosphere, its own
+    /// filter), so 10 Hz fixes used as independent make the filter overconfident.
+    pub update_interval_s: f64,
 }
 
 impl Default for GnssConfig {
@@ -120,6 +124,7 @@ impl Default for GnssConfig {
             sigma_floor_m: [0.05, 0.05, 0.1],
             gate_probability: 0.9999,
             max_consecutive_rejections: 5,
+            update_interval_s: 0.95,
         }
     }
 }
@@ -261,6 +266,8 @@ pub struct FilterParams {
     pub gnss_sigma_floor: nalgebra::Vector3<f64>,
     pub gnss_gate_probability: f64,
     pub gnss_max_rejections: u32,
+    /// Shortest spacing of the GNSS fixes used [s].
+    pub gnss_update_interval: f64,
     pub nhc: Option<NhcParams>,
     pub zupt: Option<ZuptParams>,
     pub zupt_detector: DetectorParams,
@@ -349,6 +356,7 @@ impl Config {
         for v in self.gnss.sigma_floor_m {
             non_negative("gnss.sigma_floor_m", v)?;
         }
+        non_negative("gnss.update_interval_s", self.gnss.update_interval_s)?;
         let p = self.gnss.gate_probability;
         if !(p > 0.5 && p < 1.0) {
             return Err(ConfigError::Invalid(format!(
@@ -411,6 +419,7 @@ impl Config {
             gnss_sigma_floor: v3(self.gnss.sigma_floor_m),
             gnss_gate_probability: p,
             gnss_max_rejections: self.gnss.max_consecutive_rejections,
+            gnss_update_interval: self.gnss.update_interval_s,
             nhc: n.enabled.then(|| NhcParams {
                 interval_s: 1.0 / n.rate_hz,
                 sigma: nalgebra::Vector2::new(n.sigma_mps[0], n.sigma_mps[1]),

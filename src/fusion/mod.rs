@@ -60,6 +60,9 @@ pub struct NavStats {
     /// IMU intervals longer than 1.5 nominal periods: frames lost on the link, bridged
     /// by the driver (the next frame's increments held over the gap).
     pub imu_gaps: u64,
+    /// Fixes skipped because they came sooner than `gnss.update_interval_s` after the
+    /// last one used.
+    pub gnss_decimated: u64,
     /// Times the GNSS gate was forced open and the covariance inflated.
     pub gnss_recoveries: u64,
     pub zupt_updates: u64,
@@ -102,6 +105,8 @@ pub struct Navigator {
     recent_raw: [Option<ImuSample>; 2],
     linear_run: u32,
     last_untrusted_t: f64,
+    /// Time of the last fix offered to the filter (used or gated).
+    last_gnss_used: f64,
     mode: NavMode,
     pub stats: NavStats,
 }
@@ -133,6 +138,7 @@ impl Navigator {
             recent_raw: [None, None],
             linear_run: 0,
             last_untrusted_t: f64::NEG_INFINITY,
+            last_gnss_used: f64::NEG_INFINITY,
             mode: NavMode::Aligning,
             stats: NavStats::default(),
         }
@@ -288,6 +294,11 @@ impl Navigator {
             self.try_motion_alignment();
             return;
         };
+        if fix.t - self.last_gnss_used < self.params.gnss_update_interval {
+            self.stats.gnss_decimated += 1;
+            return;
+        }
+        self.last_gnss_used = fix.t;
         let m = measurements::gnss_position(
             filter.nav(),
             &self.params.gnss_lever_b,
