@@ -70,9 +70,10 @@ pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -
     let s = &run.report.stats;
     let _ = writeln!(
         t,
-        "  GNSS used {} rejected {} · NHC {} · ZUPT {} · IMU gaps {} · covariance faults {}",
+        "  GNSS used {} rejected {} skipped (rate) {} · NHC {} · ZUPT {} · IMU gaps {} · covariance faults {}",
         s.gnss_used,
         s.gnss_rejected,
+        s.gnss_decimated,
         s.nhc_updates,
         s.zupt_updates,
         s.imu_gaps,

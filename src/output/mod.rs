@@ -16,6 +16,7 @@ pub mod fixed;
 mod csv;
 mod geojson;
 mod kfgins;
+pub mod mcap;
 mod tum;
 
 pub use csv::{CSV_HEADER, CsvWriter};
@@ -77,6 +78,9 @@ pub enum OutputFormat {
     /// GeoJSON FeatureCollection with one LineString.
     #[value(name = "geojson")]
     Geojson,
+    /// MCAP for Foxglove: `/nav/fix` (foxglove.LocationFix) and `/nav/state` (JSON).
+    #[value(name = "mcap")]
+    Mcap,
 }
 
 impl OutputFormat {
@@ -87,6 +91,7 @@ impl OutputFormat {
             Self::Tum => "tum",
             Self::Csv => "csv",
             Self::Geojson => "geojson",
+            Self::Mcap => "mcap",
         }
     }
 }
@@ -98,6 +103,7 @@ impl fmt::Display for OutputFormat {
             Self::Tum => "tum",
             Self::Csv => "csv",
             Self::Geojson => "geojson",
+            Self::Mcap => "mcap",
         })
     }
 }
@@ -151,6 +157,7 @@ pub fn create_writer_with(
         OutputFormat::Geojson => {
             Box::new(GeojsonWriter::with_decimation(out, options.geojson_every))
         }
+        OutputFormat::Mcap => Box::new(mcap::McapSolutionWriter::new(out)?),
     })
 }
 
