@@ -264,7 +264,7 @@ pub(crate) mod tests {
             .iter()
             .map(|v| v.to_string())
             .collect();
-        assert_eq!(names, ["kf-gins", "tum", "csv", "geojson"]);
+        assert_eq!(names, ["kf-gins", "tum", "csv", "geojson", "mcap"]);
     }
 
     #[test]
@@ -280,6 +280,12 @@ pub(crate) mod tests {
             w.finish().unwrap();
             w.finish().unwrap();
             assert!(w.write(&record(3.0, 30.0, 114.0, 20.0, [0.0; 3])).is_err());
+            if *f == OutputFormat::Mcap {
+                let bytes = std::fs::read(&p).unwrap();
+                let n = ::mcap::MessageStream::new(&bytes).unwrap().count();
+                assert_eq!(n, 4, "two fixes and two states");
+                continue;
+            }
             let text = std::fs::read_to_string(&p).unwrap();
             assert!(text.ends_with('\n'), "{f}: {text:?}");
         }
