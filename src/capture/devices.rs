@@ -126,8 +126,19 @@ impl DeviceConfig {
         toml::to_string(self).unwrap_or_default()
     }
 
+    /// Parses and checks the values a decoder depends on.
     pub fn from_toml(text: &str) -> Result<Self, String> {
-        toml::from_str(text).map_err(|e| format!("georef.devices: {e}"))
+        let d: Self = toml::from_str(text).map_err(|e| format!("georef.devices: {e}"))?;
+        d.ln200
+            .validate()
+            .map_err(|e| format!("georef.devices: {e}"))?;
+        if !(d.dmi.ticks_per_m.is_finite() && d.dmi.ticks_per_m > 0.0) {
+            return Err(format!(
+                "georef.devices: dmi.ticks_per_m must be positive, not {}",
+                d.dmi.ticks_per_m
+            ));
+        }
+        Ok(d)
     }
 
     /// The NMEA decoder settings these devices imply.
