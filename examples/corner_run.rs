@@ -22,6 +22,8 @@ fn main() -> anyhow::Result<()> {
     let mut r = Renderer::new(CameraModel::dvc1310c());
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let (mut st, mut gray, mut counts) = (ShiTomasi::new(), Vec::new(), Vec::new());
+    // Corners in the lower third of the image (the road near the van).
+    let (mut low, mut total) = (0usize, 0usize);
     let mut render_s = 0.0;
     let mut t = 0.0;
     while let Some(k) = traj.epoch_index(traj.t0_sow + t) {
@@ -32,7 +34,10 @@ fn main() -> anyhow::Result<()> {
         let img = r.render(&scene, &pose, s.t, &mut rng);
         render_s += t0.elapsed().as_secs_f64();
         bayer_rggb_to_gray(img, 1300, 1030, &mut gray);
-        counts.push(st.detect(&gray, 1300, 1030, &GoodFeatures::default()).len());
+        let corners = st.detect(&gray, 1300, 1030, &GoodFeatures::default());
+        low += corners.iter().filter(|c| c.y >= 1030.0 * 2.0 / 3.0).count();
+        total += corners.len();
+        counts.push(corners.len());
     }
     let n = counts.len();
     let mut sorted = counts.clone();
@@ -45,6 +50,10 @@ fn main() -> anyhow::Result<()> {
         sorted[n - 1],
         n as f64 / render_s,
         r.config.threads
+    );
+    println!(
+        "lower third (road near the van): {:.1} % of {total} corners",
+        100.0 * low as f64 / total.max(1) as f64
     );
     Ok(())
 }

@@ -33,7 +33,11 @@ impl TruthNav {
             lon_deg: s.pos.lon.to_degrees(),
             h_m: s.pos.h,
             v_ned: s.v_n.into(),
-            rpy_deg: [e.roll.to_degrees(), e.pitch.to_degrees(), e.yaw.to_degrees()],
+            rpy_deg: [
+                e.roll.to_degrees(),
+                e.pitch.to_degrees(),
+                e.yaw.to_degrees(),
+            ],
         }
     }
 
@@ -79,12 +83,19 @@ mod tests {
     fn nav_json_round_trip_is_exact_enough() {
         let s = NavState {
             t: 356_400.005,
-            pos: Geodetic { lat: 0.5175, lon: -1.4368, h: 31.2 },
+            pos: Geodetic {
+                lat: 0.5175,
+                lon: -1.4368,
+                h: 31.2,
+            },
             v_n: Vector3::new(12.0, -3.0, 0.1),
             q_nb: Euler::from_degrees(1.0, -2.0, 135.0).to_quaternion(),
         };
         let j = serde_json::to_string(&TruthNav::from_state(2390, &s)).unwrap();
-        assert!(j.starts_with(r#"{"week":2390,"sow":356400.005,"lat_deg":"#), "{j}");
+        assert!(
+            j.starts_with(r#"{"week":2390,"sow":356400.005,"lat_deg":"#),
+            "{j}"
+        );
         let back: TruthNav = serde_json::from_str(&j).unwrap();
         let b = back.to_state();
         assert!((b.pos.lat - s.pos.lat).abs() < 1e-15 && (b.pos.h - s.pos.h).abs() < 1e-12);

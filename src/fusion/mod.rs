@@ -214,7 +214,11 @@ impl Navigator {
             // The motion during the lost frames is unknown: the hold is as uncertain
             // as an interpolated stretch of the same length.
             self.stats.imu_gaps += 1;
-            tracing::warn!(t = raw.t, gap_s = raw.dt, "IMU gap bridged: covariance inflated");
+            tracing::warn!(
+                t = raw.t,
+                gap_s = raw.dt,
+                "IMU gap bridged: covariance inflated"
+            );
             let lost = raw.dt - self.params.imu_dt;
             filter.add_untrusted_imu_noise(lost, UNTRUSTED_RATE_SIGMA, UNTRUSTED_ACCEL_SIGMA);
         }

@@ -108,8 +108,14 @@ pub struct Scenario {
 
 /// Scenarios shipped in `config/scenarios/` (embedded in the library).
 pub const SHIPPED_SCENARIOS: [(&str, &str); 3] = [
-    ("seed-sr26", include_str!("../../config/scenarios/seed-sr26.toml")),
-    ("seed-i4", include_str!("../../config/scenarios/seed-i4.toml")),
+    (
+        "seed-sr26",
+        include_str!("../../config/scenarios/seed-sr26.toml"),
+    ),
+    (
+        "seed-i4",
+        include_str!("../../config/scenarios/seed-i4.toml"),
+    ),
     ("demo", include_str!("../../config/scenarios/demo.toml")),
 ];
 
@@ -155,7 +161,11 @@ impl Scenario {
             ));
         }
         for o in &self.outages {
-            if !(o.start_s >= 0.0 && o.duration_s > 0.0 && o.start_s.is_finite() && o.duration_s.is_finite()) {
+            if !(o.start_s >= 0.0
+                && o.duration_s > 0.0
+                && o.start_s.is_finite()
+                && o.duration_s.is_finite())
+            {
                 return Err(SimError::Invalid(format!(
                     "scenario outage {o:?}: start_s ≥ 0 and duration_s > 0 required"
                 )));
@@ -163,7 +173,10 @@ impl Scenario {
         }
         let p = self.ln200_sim.batch_probability;
         let d = self.ln200_sim.drop_probability;
-        if !((0.0..1.0).contains(&p) && (0.0..1.0).contains(&d) && self.ln200_sim.receive_jitter_s >= 0.0) {
+        if !((0.0..1.0).contains(&p)
+            && (0.0..1.0).contains(&d)
+            && self.ln200_sim.receive_jitter_s >= 0.0)
+        {
             return Err(SimError::Invalid(
                 "ln200_sim: probabilities in [0, 1) and jitter ≥ 0 required".into(),
             ));
@@ -200,9 +213,11 @@ mod tests {
     #[test]
     fn bad_scenarios_are_refused_with_the_reason() {
         let base = SHIPPED_SCENARIOS[2].1;
-        let e = Scenario::from_toml_str(&base.replace("start_s = 75.0", "start_s = -5.0")).unwrap_err();
+        let e =
+            Scenario::from_toml_str(&base.replace("start_s = 75.0", "start_s = -5.0")).unwrap_err();
         assert!(e.to_string().contains("start_s ≥ 0"), "{e}");
-        let e = Scenario::from_toml_str(&format!("{base}\n[ln200]\nrate_hz = 100.0\n")).unwrap_err();
+        let e =
+            Scenario::from_toml_str(&format!("{base}\n[ln200]\nrate_hz = 100.0\n")).unwrap_err();
         assert!(e.to_string().contains("200 or 400"), "{e}");
         let e = Scenario::from_toml_str(&format!("bogus = 1\n{base}")).unwrap_err();
         assert!(e.to_string().contains("bogus"), "{e}");
@@ -217,7 +232,15 @@ mod spans_dump {
             let s = super::Scenario::shipped(name).unwrap().unwrap();
             let tr = super::super::generate(&s.route, 200.0, 0.0).unwrap();
             for sp in &tr.segment_spans {
-                println!("{name} {} {} {:.1}-{:.1} s {:.0}-{:.0} m", sp.index, sp.segment.kind(), sp.t_start, sp.t_end, sp.s_start_m, sp.s_end_m);
+                println!(
+                    "{name} {} {} {:.1}-{:.1} s {:.0}-{:.0} m",
+                    sp.index,
+                    sp.segment.kind(),
+                    sp.t_start,
+                    sp.t_end,
+                    sp.s_start_m,
+                    sp.s_end_m
+                );
             }
         }
     }

@@ -21,7 +21,7 @@
 use super::model::CameraModel;
 use super::mount::CameraPose;
 use super::scene::{Material, Primitive, Scene, Shape};
-use super::texture::{band_coverage, fbm2, fbm3, hash3, pulse_coverage, unit, value2};
+use super::texture::{band_coverage, fbm2, fbm3, floor_fast, hash3, pulse_coverage, unit, value2};
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::Rng;
 use std::sync::Mutex;
@@ -441,12 +441,33 @@ fn scale3(a: [f64; 3], k: f64) -> [f64; 3] {
     [a[0] * k, a[1] * k, a[2] * k]
 }
 
-/// Standard normal from a 64-bit hash (Box–Muller on its two 32-bit halves).
+/// Zero-mean, unit-variance, near-Gaussian deviate from a 64-bit hash: the
+/// Irwin–Hall sum of its four 16-bit quarters as uniforms (bounded at ±3.5σ, which
+/// is immaterial for sensor noise, and free of the `ln`/`cos` of Box–Muller).
 #[inline]
 fn gauss(h: u64) -> f64 {
-    let u1 = ((h >> 32) as f64 + 0.5) / 4_294_967_296.0;
-    let u2 = (h & 0xffff_ffff) as f64 / 4_294_967_296.0;
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    let s = (h & 0xffff) + ((h >> 16) & 0xffff) + ((h >> 32) & 0xffff) + (h >> 48);
+    // Σ of 4 U(0,1): mean 2, variance 1/3.
+    (s as f64 * (1.0 / 65_536.0) - 2.0 + 2.0 / 65_536.0) * 3f64.sqrt()
+}
+
+/// Warm start for the ground search: the previous pixel's root (window index) and
+/// how much it changed from the pixel before.
+#[derive(Debug, Clone, Copy, Default)]
+struct GroundHint {
+    sig: f64,
+    dsig: f64,
+    valid: bool,
+}
+
+/// A ground crossing: height below the surface, ray distance, lateral offset and
+/// the interpolated station.
+#[derive(Debug, Clone, Copy)]
+struct GroundEval {
+    h: f64,
+    tau: f64,
+    w: f64,
+    st: CamStation,
 }
 
 impl FrameCtx<'_> {
@@ -457,9 +478,12 @@ impl FrameCtx<'_> {
         let dn_per_e = 255.0 / cfg.full_well_e;
         for dv in 0..rows {
             let v = ty * TILE + dv;
+            // Ground root of the previous pixel in this row (rows are rendered left
+            // to right by one thread, so the warm start is thread-count independent).
+            let mut hint = GroundHint::default();
             for u in 0..w {
                 let tile = ty * self.tiles_x + u / TILE;
-                let rgb = self.shade_pixel(u, v, tile);
+                let rgb = self.shade_pixel(u, v, tile, &mut hint);
                 // RGGB: even row R G, odd row G B.
                 let ch = (v & 1) + (u & 1);
                 let radiance = rgb[ch].max(0.0);
@@ -467,12 +491,13 @@ impl FrameCtx<'_> {
                 let noise = (e + cfg.read_noise_e * cfg.read_noise_e).sqrt()
                     * gauss(hash3(u as i64, v as i64, 0x0b5e, self.frame_seed));
                 let dn = (e + noise) * dn_per_e + cfg.black_dn;
-                band[dv * w + u] = dn.round().clamp(0.0, 255.0) as u8;
+                // Round to nearest (the cast truncates the non-negative value).
+                band[dv * w + u] = (dn + 0.5).clamp(0.0, 255.0) as u8;
             }
         }
     }
 
-    fn shade_pixel(&self, u: usize, v: usize, tile: usize) -> [f64; 3] {
+    fn shade_pixel(&self, u: usize, v: usize, tile: usize, hint: &mut GroundHint) -> [f64; 3] {
         let ray = self.rays[v * self.cam.width + u];
         let r = Vector3::new(ray[0] as f64, ray[1] as f64, ray[2] as f64);
         let alpha = ray[3] as f64;
@@ -494,7 +519,7 @@ impl FrameCtx<'_> {
             }
         }
         let t_obj = best.map_or(f64::INFINITY, |b| b.t);
-        let (rgb, dist) = match self.ground(&r, t_obj) {
+        let (rgb, dist) = match self.ground(&r, t_obj, alpha, hint) {
             Some((tau, s, w, st_n, st_t, st_e)) => (
                 self.shade_ground(&r, tau, s, w, &st_n, &st_t, &st_e, alpha),
                 tau,
@@ -527,7 +552,8 @@ impl FrameCtx<'_> {
     fn station(&self, sig: f64) -> CamStation {
         let n = self.stations.len();
         let x = sig.clamp(0.0, (n - 1) as f64);
-        let i = (x.floor() as usize).min(n.saturating_sub(2));
+        // x ≥ 0: the cast is the floor.
+        let i = (x as usize).min(n.saturating_sub(2));
         let a = x - i as f64;
         let (p, q) = (&self.stations[i], &self.stations[(i + 1).min(n - 1)]);
         CamStation {
@@ -540,8 +566,10 @@ impl FrameCtx<'_> {
 
     /// Height of the ray below the ground surface where it crosses the
     /// cross-section plane at window index `sig` (> 0: below ground), with the
-    /// ray distance and lateral offset there. `None` if it does not cross ahead.
-    fn ground_f(&self, r: &Vector3<f64>, sig: f64) -> Option<(f64, f64, f64)> {
+    /// ray distance, lateral offset and station there. `None` if it does not cross
+    /// ahead.
+    #[inline]
+    fn ground_f(&self, r: &Vector3<f64>, sig: f64) -> Option<GroundEval> {
         let st = self.station(sig);
         let rt = r.dot(&st.t);
         if rt < 1e-3 {
@@ -554,25 +582,104 @@ impl FrameCtx<'_> {
         let d = r * tau - st.c;
         let w = d.dot(&st.e);
         let h = d.dot(&st.n) - self.scene.section.depth(w);
-        Some((h, tau, w))
+        Some(GroundEval { h, tau, w, st })
+    }
+
+    /// Height tolerance of the root: a few per cent of the pixel footprint (a
+    /// height error h shifts the texture lookup by at most h/(τ·α) pixels), never
+    /// finer than 0.1 mm.
+    #[inline]
+    fn ground_tol(tau: f64, alpha: f64) -> f64 {
+        (0.03 * tau * alpha).max(1e-4)
     }
 
     /// First ground hit along the ray nearer than `t_max`: (distance, s, w, and the
     /// station's normal, tangent and lateral axes in camera coordinates).
+    ///
+    /// Starts with a secant iteration from the previous pixel's root (`hint`),
+    /// which on the smooth road surface converges in one or two evaluations, and
+    /// falls back to the bracketed search from the camera's tangent plane.
     #[allow(clippy::type_complexity)]
     fn ground(
         &self,
         r: &Vector3<f64>,
         t_max: f64,
+        alpha: f64,
+        hint: &mut GroundHint,
     ) -> Option<(f64, f64, f64, Vector3<f64>, Vector3<f64>, Vector3<f64>)> {
         let n_st = self.stations.len();
         if n_st < 2 {
             return None;
         }
         let ds = self.scene.ds;
+        let root = match self.ground_warm(r, alpha, hint) {
+            Some(x) => Some(x),
+            None => self.ground_bracketed(r, alpha),
+        };
+        let Some((x, g)) = root else {
+            hint.valid = false;
+            return None;
+        };
+        *hint = GroundHint {
+            sig: x,
+            dsig: if hint.valid { x - hint.sig } else { 0.0 },
+            valid: true,
+        };
+        if g.tau >= t_max || g.w.abs() > self.scene.section.half_width {
+            return None;
+        }
+        Some((g.tau, self.s_win0 + x * ds, g.w, g.st.n, g.st.t, g.st.e))
+    }
+
+    /// Secant iteration from the previous pixel's root; `None` if it does not
+    /// converge quickly (then the caller brackets).
+    fn ground_warm(
+        &self,
+        r: &Vector3<f64>,
+        alpha: f64,
+        hint: &GroundHint,
+    ) -> Option<(f64, GroundEval)> {
+        if !hint.valid {
+            return None;
+        }
+        let sig_lo = self.sig_cam;
+        let sig_hi = (self.stations.len() - 1) as f64;
+        let (mut x0, mut x1) = (hint.sig, hint.sig + hint.dsig);
+        if hint.dsig.abs() < 1e-9 {
+            x1 = x0 + 0.01 / self.scene.ds;
+        }
+        x1 = x1.clamp(sig_lo, sig_hi);
+        let mut g1 = self.ground_f(r, x1)?;
+        if g1.h.abs() < Self::ground_tol(g1.tau, alpha) {
+            return Some((x1, g1));
+        }
+        let mut g0 = self.ground_f(r, x0)?;
+        for _ in 0..4 {
+            let den = g1.h - g0.h;
+            if den == 0.0 {
+                return None;
+            }
+            let x2 = (x1 - g1.h * (x1 - x0) / den).clamp(sig_lo, sig_hi);
+            if !x2.is_finite() {
+                return None;
+            }
+            let g2 = self.ground_f(r, x2)?;
+            if g2.h.abs() < Self::ground_tol(g2.tau, alpha) {
+                return Some((x2, g2));
+            }
+            (x0, g0, x1, g1) = (x1, g1, x2, g2);
+        }
+        None
+    }
+
+    /// Bracketed Illinois search starting at the camera's tangent plane.
+    fn ground_bracketed(&self, r: &Vector3<f64>, alpha: f64) -> Option<(f64, GroundEval)> {
+        let n_st = self.stations.len();
+        let ds = self.scene.ds;
         let sig_lo = self.sig_cam;
         let sig_hi = (n_st - 1) as f64;
-        let f = |sig: f64| self.ground_f(r, sig).map_or(-1.0, |x| x.0);
+        let f = |sig: f64| self.ground_f(r, sig);
+        let h = |g: &Option<GroundEval>| g.as_ref().map_or(-1.0, |x| x.h);
         // Initial guess: the tangent plane at the camera's station.
         let st = self.station(self.sig_cam);
         let rn = r.dot(&st.n);
@@ -587,16 +694,19 @@ impl FrameCtx<'_> {
         } else {
             sig_hi
         };
-        let f0 = f(s0);
+        let g0 = f(s0);
+        let f0 = h(&g0);
         // The tangent-plane guess is usually within centimetres; the bracket doubles.
         let step0 = 0.1 / ds;
         let (mut a, mut fa, mut b, mut fb);
+        let mut last = g0;
         if f0 > 0.0 {
             (b, fb) = (s0, f0);
             let mut step = step0;
             loop {
                 a = (b - step).max(sig_lo);
-                fa = f(a);
+                let ga = f(a);
+                fa = h(&ga);
                 if fa <= 0.0 {
                     break;
                 }
@@ -614,7 +724,8 @@ impl FrameCtx<'_> {
                     return None;
                 }
                 b = (a + step).min(sig_hi);
-                fb = f(b);
+                let gb = f(b);
+                fb = h(&gb);
                 if fb > 0.0 {
                     break;
                 }
@@ -631,8 +742,12 @@ impl FrameCtx<'_> {
             } else {
                 x = (a * fb - b * fa) / (fb - fa);
             }
-            let fx = f(x);
-            if fx.abs() < 1e-4 || (b - a) * ds < 1e-5 {
+            last = f(x);
+            let fx = h(&last);
+            let tol = last
+                .as_ref()
+                .map_or(1e-4, |g| Self::ground_tol(g.tau, alpha));
+            if fx.abs() < tol || (b - a) * ds < 1e-5 {
                 break;
             }
             if fx > 0.0 {
@@ -649,12 +764,7 @@ impl FrameCtx<'_> {
                 side = -1;
             }
         }
-        let (_, tau, w) = self.ground_f(r, x)?;
-        if tau >= t_max || w.abs() > self.scene.section.half_width {
-            return None;
-        }
-        let st = self.station(x);
-        Some((tau, self.s_win0 + x * ds, w, st.n, st.t, st.e))
+        last.map(|g| (x, g))
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -853,7 +963,7 @@ impl FrameCtx<'_> {
         };
         // "Lettering": a grid of 12-cm blocks, hashed on/off, in rows with gaps.
         let cell = 0.12;
-        let (cy, cz) = ((yb / cell).floor() as i64, (zb / cell).floor() as i64);
+        let (cy, cz) = (floor_fast(yb / cell) as i64, floor_fast(zb / cell) as i64);
         let inside = y > 0.12 && y < 0.88 && z > 0.15 && z < 0.85 && cz % 3 != 2;
         let on = inside && unit(hash3(cy, cz, 0, seed)) < 0.55;
         let mut col = if on { fg } else { bg };
@@ -897,8 +1007,8 @@ impl FrameCtx<'_> {
             return wall;
         }
         let (ix, iz) = (
-            ((along - 0.6) / pitch_h).floor() as i64,
-            ((height - sill) / pitch_v).floor() as i64,
+            floor_fast((along - 0.6) / pitch_h) as i64,
+            floor_fast((height - sill) / pitch_v) as i64,
         );
         let h = hash3(ix, iz, 1, seed);
         let glass = 0.05 + 0.25 * unit(h);

@@ -36,20 +36,47 @@ fn fade(t: f64) -> f64 {
     t * t * (3.0 - 2.0 * t)
 }
 
+/// `x.floor()` without the libm call (the baseline x86-64 target has no `roundsd`);
+/// exact for |x| < 2⁶³, saturating beyond.
+#[inline]
+pub fn floor_fast(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x { t - 1.0 } else { t }
+}
+
+/// Cheap lattice hash for the value noise: the coordinates are spread by odd
+/// multipliers (shared between the four corners of a cell) and finished by two
+/// multiply–xorshift rounds.
+#[inline]
+fn lattice(hx: u64, hy: u64) -> f64 {
+    let mut z = hx ^ hy;
+    z = (z ^ (z >> 32)).wrapping_mul(0xd6e8_feb8_6659_fd93);
+    z = (z ^ (z >> 32)).wrapping_mul(0xd6e8_feb8_6659_fd93);
+    ((z >> 40) as f64) * (1.0 / (1u64 << 24) as f64)
+}
+
 /// 2-D value noise in [0, 1), lattice spacing 1.
+#[inline]
 pub fn value2(x: f64, y: f64, seed: u64) -> f64 {
-    let (fx, fy) = (x.floor(), y.floor());
-    let (ix, iy) = (fx as i64, fy as i64);
+    let (fx, fy) = (floor_fast(x), floor_fast(y));
+    let (ix, iy) = (fx as i64 as u64, fy as i64 as u64);
     let (tx, ty) = (fade(x - fx), fade(y - fy));
-    let v = |dx: i64, dy: i64| unit(hash3(ix + dx, iy + dy, 0, seed));
-    let a = v(0, 0) + (v(1, 0) - v(0, 0)) * tx;
-    let b = v(0, 1) + (v(1, 1) - v(0, 1)) * tx;
+    const KX: u64 = 0x9e37_79b9_7f4a_7c15;
+    const KY: u64 = 0xc2b2_ae3d_27d4_eb4f;
+    let hx0 = ix.wrapping_mul(KX);
+    let hx1 = hx0.wrapping_add(KX);
+    let hy0 = iy.wrapping_mul(KY) ^ mix64(seed);
+    let hy1 = iy.wrapping_add(1).wrapping_mul(KY) ^ mix64(seed);
+    let (v00, v10) = (lattice(hx0, hy0), lattice(hx1, hy0));
+    let (v01, v11) = (lattice(hx0, hy1), lattice(hx1, hy1));
+    let a = v00 + (v10 - v00) * tx;
+    let b = v01 + (v11 - v01) * tx;
     a + (b - a) * ty
 }
 
 /// 3-D value noise in [0, 1), lattice spacing 1.
 pub fn value3(x: f64, y: f64, z: f64, seed: u64) -> f64 {
-    let (fx, fy, fz) = (x.floor(), y.floor(), z.floor());
+    let (fx, fy, fz) = (floor_fast(x), floor_fast(y), floor_fast(z));
     let (ix, iy, iz) = (fx as i64, fy as i64, fz as i64);
     let (tx, ty, tz) = (fade(x - fx), fade(y - fy), fade(z - fz));
     let v = |dx: i64, dy: i64, dz: i64| unit(hash3(ix + dx, iy + dy, iz + dz, seed));
@@ -95,7 +122,8 @@ pub fn fbm2(
         if w <= 0.0 {
             break;
         }
-        sum += w * amp * (value2(x / lambda, y / lambda, seed.wrapping_add(k)) - 0.5);
+        let inv = 1.0 / lambda;
+        sum += w * amp * (value2(x * inv, y * inv, seed.wrapping_add(k)) - 0.5);
         lambda *= 0.5;
         amp *= gain;
         k += 1;
@@ -124,7 +152,8 @@ pub fn fbm3(
         if w <= 0.0 {
             break;
         }
-        sum += w * amp * (value3(x / lambda, y / lambda, z / lambda, seed.wrapping_add(k)) - 0.5);
+        let inv = 1.0 / lambda;
+        sum += w * amp * (value3(x * inv, y * inv, z * inv, seed.wrapping_add(k)) - 0.5);
         lambda *= 0.5;
         amp *= gain;
         k += 1;
@@ -151,7 +180,7 @@ pub fn pulse_coverage(x: f64, period: f64, duty: f64, footprint: f64) -> f64 {
     }
     // Integral of the pulse train from 0 to x.
     let integral = |x: f64| {
-        let n = (x / period).floor();
+        let n = floor_fast(x / period);
         let r = x - n * period;
         n * duty * period + r.min(duty * period)
     };
