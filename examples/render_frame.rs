@@ -83,6 +83,28 @@ fn main() -> anyhow::Result<()> {
         &img,
         png::ColorType::Grayscale,
     )?;
-    println!("wrote target/render_frame.png");
+    // 2× zoom of the pavement just ahead of the van (lower centre), unmarked.
+    let (cx, cy, cw, chh) = (450usize, 780usize, 400usize, 250usize);
+    let mut zoom = vec![0u8; cw * chh * 12];
+    for y in 0..2 * chh {
+        for x in 0..2 * cw {
+            let (u, v) = (cx + x / 2, cy + y / 2);
+            let (u0, v0) = (u & !1, v & !1);
+            let at = |x: usize, y: usize| img[y * w + x] as u16;
+            let i = (y * 2 * cw + x) * 3;
+            zoom[i] = at(u0, v0) as u8;
+            zoom[i + 1] = ((at(u0 + 1, v0) + at(u0, v0 + 1)) / 2) as u8;
+            zoom[i + 2] = at(u0 + 1, v0 + 1) as u8;
+        }
+    }
+    let mut enc = png::Encoder::new(
+        BufWriter::new(std::fs::File::create("target/render_frame_zoom.png")?),
+        2 * cw as u32,
+        2 * chh as u32,
+    );
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.write_header()?.write_image_data(&zoom)?;
+    println!("wrote target/render_frame.png (zoom: target/render_frame_zoom.png)");
     Ok(())
 }

@@ -21,7 +21,10 @@
 use super::model::CameraModel;
 use super::mount::CameraPose;
 use super::scene::{Material, Primitive, Scene, Shape};
-use super::texture::{band_coverage, fbm2, fbm3, floor_fast, hash3, pulse_coverage, unit, value2};
+use super::texture::{
+    Footprint, band_coverage, fbm2, fbm2_aniso, fbm3, floor_fast, hash3, pulse_coverage, unit,
+    value2,
+};
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::Rng;
 use std::sync::Mutex;
@@ -457,6 +460,8 @@ fn gauss(h: u64) -> f64 {
 struct GroundHint {
     sig: f64,
     dsig: f64,
+    /// dh/dσ at the last root (0: unknown).
+    slope: f64,
     valid: bool,
 }
 
@@ -540,7 +545,9 @@ impl FrameCtx<'_> {
             // Beyond the modelled ground: distant fields in haze.
             return [0.2, 0.28, 0.14];
         }
-        let k = up.min(1.0).powf(0.6);
+        // up^0.625 (= √up · up^⅛) by square roots instead of `powf`.
+        let q = up.min(1.0).sqrt();
+        let k = q * q.sqrt().sqrt().sqrt();
         let base = lerp3([0.78, 0.82, 0.86], [0.36, 0.52, 0.82], k);
         // Soft clouds on the sky dome (no sharp edges: no corners).
         let c = value2(r.x / (up + 0.1) * 3.0, r.z / (up + 0.1) * 3.0, 77);
@@ -614,15 +621,16 @@ impl FrameCtx<'_> {
         let ds = self.scene.ds;
         let root = match self.ground_warm(r, alpha, hint) {
             Some(x) => Some(x),
-            None => self.ground_bracketed(r, alpha),
+            None => self.ground_bracketed(r, alpha).map(|(x, g)| (x, g, 0.0)),
         };
-        let Some((x, g)) = root else {
+        let Some((x, g, slope)) = root else {
             hint.valid = false;
             return None;
         };
         *hint = GroundHint {
             sig: x,
             dsig: if hint.valid { x - hint.sig } else { 0.0 },
+            slope,
             valid: true,
         };
         if g.tau >= t_max || g.w.abs() > self.scene.section.half_width {
@@ -631,42 +639,55 @@ impl FrameCtx<'_> {
         Some((g.tau, self.s_win0 + x * ds, g.w, g.st.n, g.st.t, g.st.e))
     }
 
-    /// Secant iteration from the previous pixel's root; `None` if it does not
-    /// converge quickly (then the caller brackets).
+    /// Secant iteration from the previous pixel's root extrapolated by its last
+    /// step, with the previous slope dh/dσ as the first secant; `None` if it does
+    /// not converge quickly (then the caller brackets). Returns the root, the
+    /// crossing there and the updated slope.
     fn ground_warm(
         &self,
         r: &Vector3<f64>,
         alpha: f64,
         hint: &GroundHint,
-    ) -> Option<(f64, GroundEval)> {
+    ) -> Option<(f64, GroundEval, f64)> {
         if !hint.valid {
             return None;
         }
         let sig_lo = self.sig_cam;
         let sig_hi = (self.stations.len() - 1) as f64;
-        let (mut x0, mut x1) = (hint.sig, hint.sig + hint.dsig);
-        if hint.dsig.abs() < 1e-9 {
-            x1 = x0 + 0.01 / self.scene.ds;
-        }
-        x1 = x1.clamp(sig_lo, sig_hi);
+        let mut x1 = (hint.sig + hint.dsig).clamp(sig_lo, sig_hi);
         let mut g1 = self.ground_f(r, x1)?;
         if g1.h.abs() < Self::ground_tol(g1.tau, alpha) {
-            return Some((x1, g1));
+            return Some((x1, g1, hint.slope));
         }
-        let mut g0 = self.ground_f(r, x0)?;
+        // The second point: a Newton step with the previous slope, or the
+        // previous root itself.
+        let (mut x0, mut g0) = (x1, g1);
+        x1 = if hint.slope != 0.0 {
+            x1 - g1.h / hint.slope
+        } else if hint.dsig.abs() > 1e-9 {
+            hint.sig
+        } else {
+            x1 + 0.01 / self.scene.ds
+        }
+        .clamp(sig_lo, sig_hi);
+        if !x1.is_finite() || x1 == x0 {
+            return None;
+        }
+        g1 = self.ground_f(r, x1)?;
         for _ in 0..4 {
             let den = g1.h - g0.h;
             if den == 0.0 {
                 return None;
             }
-            let x2 = (x1 - g1.h * (x1 - x0) / den).clamp(sig_lo, sig_hi);
-            if !x2.is_finite() {
+            let slope = den / (x1 - x0);
+            if g1.h.abs() < Self::ground_tol(g1.tau, alpha) {
+                return Some((x1, g1, slope));
+            }
+            let x2 = (x1 - g1.h / slope).clamp(sig_lo, sig_hi);
+            if !x2.is_finite() || x2 == x1 {
                 return None;
             }
             let g2 = self.ground_f(r, x2)?;
-            if g2.h.abs() < Self::ground_tol(g2.tau, alpha) {
-                return Some((x2, g2));
-            }
             (x0, g0, x1, g1) = (x1, g1, x2, g2);
         }
         None
@@ -779,21 +800,33 @@ impl FrameCtx<'_> {
         e: &Vector3<f64>,
         alpha: f64,
     ) -> [f64; 3] {
-        // Anisotropic footprint of the pixel on the ground along s and w.
+        // Anisotropic footprint of the pixel on the ground: an ellipse `base` wide
+        // and base / cos_i long along the ray's ground track (a_t, a_e) in (s, w),
+        // whose extents along s and w filter the markings.
         let cos_i = r.dot(n).abs().max(0.02);
         let sin_i = (1.0 - cos_i * cos_i).sqrt().max(1e-6);
-        let (a_t, a_e) = (r.dot(t) / sin_i, r.dot(e) / sin_i);
+        let (mut a_t, mut a_e) = (r.dot(t) / sin_i, r.dot(e) / sin_i);
         let base = tau * alpha;
         let fp_s = base * ((a_t / cos_i).powi(2) + a_e * a_e).sqrt();
         let fp_w = base * ((a_e / cos_i).powi(2) + a_t * a_t).sqrt();
-        let fp = fp_s.max(fp_w);
+        let norm = (a_t * a_t + a_e * a_e).sqrt();
+        if norm > 1e-9 {
+            (a_t, a_e) = (a_t / norm, a_e / norm);
+        } else {
+            (a_t, a_e) = (1.0, 0.0);
+        }
+        let fp = Footprint {
+            minor: base,
+            major: base / cos_i,
+            dir: (a_t, a_e),
+        };
         let seed = self.scene.seed;
         let cs = &self.scene.section;
         let (pl, pr) = cs.paved();
         let albedo = if w >= pl && w <= pr {
             // Asphalt: large patches, aggregate, darker wheel paths.
-            let patches = fbm2(s, w, 6.0, 0.8, 0.6, fp, seed);
-            let aggregate = fbm2(s, w, 0.4, 0.008, 0.8, fp, seed.wrapping_add(11));
+            let patches = fbm2_aniso(s, w, 6.0, 0.8, 0.6, &fp, seed);
+            let aggregate = fbm2_aniso(s, w, 0.4, 0.008, 0.8, &fp, seed.wrapping_add(11));
             let lane_w = (w - cs.right_edge + 0.5 * cs.lane_width).rem_euclid(cs.lane_width);
             let track =
                 band_coverage(lane_w, 0.5, 1.2, fp_w) + band_coverage(lane_w, 2.4, 3.1, fp_w);
@@ -807,9 +840,12 @@ impl FrameCtx<'_> {
         } else {
             // Grass verge and fields: clumps, soil patches, gravel strip at the edge.
             let x = if w > pr { w - pr } else { pl - w };
-            let clumps = fbm2(s, w, 2.0, 0.02, 0.75, fp, seed.wrapping_add(23));
+            // Grass is left isotropically filtered (its near-field detail is not
+            // what the tracker should lock on to, and it covers much of the frame).
+            let fp_iso = fp_s.max(fp_w);
+            let clumps = fbm2(s, w, 2.0, 0.02, 0.75, fp_iso, seed.wrapping_add(23));
             let soil =
-                (fbm2(s, w, 12.0, 1.5, 0.5, fp, seed.wrapping_add(31)) * 2.5).clamp(0.0, 1.0);
+                (fbm2(s, w, 12.0, 1.5, 0.5, fp_iso, seed.wrapping_add(31)) * 2.5).clamp(0.0, 1.0);
             let grass = [
                 0.13 + 0.1 * clumps,
                 0.25 + 0.16 * clumps,

@@ -45,33 +45,59 @@ pub fn floor_fast(x: f64) -> f64 {
 }
 
 /// Cheap lattice hash for the value noise: the coordinates are spread by odd
-/// multipliers (shared between the four corners of a cell) and finished by two
-/// multiply–xorshift rounds.
+/// multipliers (shared between the four corners of a cell), folded and finished by
+/// one multiply–xorshift round; the top 24 bits give a uniform in [0, 1).
 #[inline]
 fn lattice(hx: u64, hy: u64) -> f64 {
     let mut z = hx ^ hy;
-    z = (z ^ (z >> 32)).wrapping_mul(0xd6e8_feb8_6659_fd93);
-    z = (z ^ (z >> 32)).wrapping_mul(0xd6e8_feb8_6659_fd93);
+    z ^= z >> 29;
+    z = z.wrapping_mul(0xbf58_476d_1ce4_e5b9);
     ((z >> 40) as f64) * (1.0 / (1u64 << 24) as f64)
 }
 
 /// 2-D value noise in [0, 1), lattice spacing 1.
 #[inline]
 pub fn value2(x: f64, y: f64, seed: u64) -> f64 {
-    let (fx, fy) = (floor_fast(x), floor_fast(y));
-    let (ix, iy) = (fx as i64 as u64, fy as i64 as u64);
+    value2_h(x, y, mix64(seed))
+}
+
+/// Floor and lattice index of `x` by the 1.5·2⁵² rounding trick (no saturating
+/// float → int conversion): exact for |x| < 2³¹, which texture coordinates are
+/// (route length / finest wavelength ≲ 10⁸ would still only wrap the lattice).
+#[inline]
+fn floor_index(x: f64) -> (f64, u64) {
+    const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5·2⁵²
+    let b = x + MAGIC;
+    let r = b - MAGIC; // x rounded to nearest
+    let i = b.to_bits() as u32 as i32; // the same integer, two's complement
+    let below = r > x;
+    let f = if below { r - 1.0 } else { r };
+    (f, (i - below as i32) as i64 as u64)
+}
+
+/// [`value2`] with the seed already hashed.
+#[inline]
+fn value2_h(x: f64, y: f64, seed_h: u64) -> f64 {
+    let (fx, ix) = floor_index(x);
+    let (fy, iy) = floor_index(y);
     let (tx, ty) = (fade(x - fx), fade(y - fy));
     const KX: u64 = 0x9e37_79b9_7f4a_7c15;
     const KY: u64 = 0xc2b2_ae3d_27d4_eb4f;
     let hx0 = ix.wrapping_mul(KX);
     let hx1 = hx0.wrapping_add(KX);
-    let hy0 = iy.wrapping_mul(KY) ^ mix64(seed);
-    let hy1 = iy.wrapping_add(1).wrapping_mul(KY) ^ mix64(seed);
+    let hy0 = iy.wrapping_mul(KY).wrapping_add(seed_h);
+    let hy1 = hy0.wrapping_add(KY);
     let (v00, v10) = (lattice(hx0, hy0), lattice(hx1, hy0));
     let (v01, v11) = (lattice(hx0, hy1), lattice(hx1, hy1));
     let a = v00 + (v10 - v00) * tx;
     let b = v01 + (v11 - v01) * tx;
     a + (b - a) * ty
+}
+
+/// Seed hash of octave `k` of a fractal noise with seed `seed`.
+#[inline]
+fn octave_seed(seed_h: u64, k: u64) -> u64 {
+    seed_h.wrapping_add(k.wrapping_mul(0xa076_1d64_78bd_642f))
 }
 
 /// 3-D value noise in [0, 1), lattice spacing 1.
@@ -113,6 +139,7 @@ pub fn fbm2(
     footprint: f64,
     seed: u64,
 ) -> f64 {
+    let seed_h = mix64(seed);
     let mut lambda = lambda0;
     let mut amp = 1.0;
     let mut sum = 0.0;
@@ -123,7 +150,92 @@ pub fn fbm2(
             break;
         }
         let inv = 1.0 / lambda;
-        sum += w * amp * (value2(x * inv, y * inv, seed.wrapping_add(k)) - 0.5);
+        sum += w * amp * (value2_h(x * inv, y * inv, octave_seed(seed_h, k)) - 0.5);
+        lambda *= 0.5;
+        amp *= gain;
+        k += 1;
+    }
+    sum
+}
+
+/// A pixel's footprint on a textured surface in the texture's (x, y)
+/// coordinates: an ellipse `minor` wide across and `major` long along the unit
+/// direction `dir` (on a road seen at a grazing angle the major axis is the
+/// foreshortened along-ray direction).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Footprint {
+    pub minor: f64,
+    pub major: f64,
+    pub dir: (f64, f64),
+}
+
+/// Largest footprint elongation filtered properly; beyond it the filter width
+/// grows with the major axis (major / `MAX_ANISO`).
+pub const MAX_ANISO: f64 = 3.0;
+
+/// Taps along the major axis (1: filter width from the clamped minor axis only;
+/// more cost proportionally more in the fine octaves for less aliasing along the
+/// major axis — corner counts were the same with 2 or 4 taps).
+pub const MAX_TAPS: usize = 1;
+
+impl Footprint {
+    /// An isotropic footprint of width `fp`.
+    pub fn isotropic(fp: f64) -> Self {
+        Self {
+            minor: fp,
+            major: fp,
+            dir: (1.0, 0.0),
+        }
+    }
+}
+
+/// Anisotropically filtered [`fbm2`]: each octave is faded by [`lod`] of the
+/// footprint's *minor* width (clamped to major / [`MAX_ANISO`]), and octaves the
+/// major axis would alias are averaged over up to `MAX_ANISO` taps spread along
+/// it — the texture-space equivalent of GPU anisotropic filtering. Near the van
+/// the road is foreshortened 2–4×; filtering with the major axis alone (the
+/// isotropic [`fbm2`]) would wipe out the aggregate there.
+#[allow(clippy::too_many_arguments)]
+pub fn fbm2_aniso(
+    x: f64,
+    y: f64,
+    lambda0: f64,
+    lambda_min: f64,
+    gain: f64,
+    fp: &Footprint,
+    seed: u64,
+) -> f64 {
+    let width = fp.minor.max(fp.major / MAX_ANISO).max(1e-9);
+    let taps = ((fp.major / width).ceil() as usize).clamp(1, MAX_TAPS);
+    // Tap offsets along the major axis: centres of `taps` equal parts of it.
+    let step = fp.major / taps as f64;
+    let o0 = -0.5 * fp.major + 0.5 * step;
+    let (dx, dy) = (fp.dir.0 * step, fp.dir.1 * step);
+    let (x0, y0) = (x + fp.dir.0 * o0, y + fp.dir.1 * o0);
+    let mut lambda = lambda0;
+    let mut amp = 1.0;
+    let mut sum = 0.0;
+    let mut k = 0u64;
+    let inv_taps = 1.0 / taps as f64;
+    let seed_h = mix64(seed);
+    while lambda >= lambda_min {
+        let w = lod(lambda, width);
+        if w <= 0.0 {
+            break;
+        }
+        let inv = 1.0 / lambda;
+        let sh = octave_seed(seed_h, k);
+        let v = if taps == 1 || lambda >= fp.major {
+            value2_h(x * inv, y * inv, sh)
+        } else {
+            let mut acc = 0.0;
+            for j in 0..taps {
+                let t = j as f64;
+                acc += value2_h((x0 + dx * t) * inv, (y0 + dy * t) * inv, sh);
+            }
+            acc * inv_taps
+        };
+        sum += w * amp * (v - 0.5);
         lambda *= 0.5;
         amp *= gain;
         k += 1;
