@@ -143,17 +143,27 @@ impl Renderer {
 
     pub fn with_config(camera: CameraModel, config: RenderConfig) -> Self {
         let (w, h) = (camera.width, camera.height);
-        let ray = |u: f64, v: f64| camera.pixel_ray(Vector2::new(u, v));
+        // One lens inversion per pixel centre on a grid with a one-pixel apron;
+        // the angular size is the central difference of the neighbours' rays.
+        let (gw, gh) = (w + 2, h + 2);
+        let mut grid = Vec::with_capacity(gw * gh);
+        for v in 0..gh {
+            for u in 0..gw {
+                let px = Vector2::new(u as f64 - 1.0, v as f64 - 1.0);
+                grid.push(camera.pixel_ray(px));
+            }
+        }
         let mut rays = Vec::with_capacity(w * h);
         for v in 0..h {
             for u in 0..w {
-                let (uf, vf) = (u as f64, v as f64);
-                let r = ray(uf, vf);
-                let du = (ray(uf + 0.5, vf) - ray(uf - 0.5, vf)).norm();
-                let dv = (ray(uf, vf + 0.5) - ray(uf, vf - 0.5)).norm();
+                let at = |du: usize, dv: usize| &grid[(v + dv) * gw + u + du];
+                let r = at(1, 1);
+                let du = 0.5 * (at(2, 1) - at(0, 1)).norm();
+                let dv = 0.5 * (at(1, 2) - at(1, 0)).norm();
                 rays.push([r.x as f32, r.y as f32, r.z as f32, du.max(dv) as f32]);
             }
         }
+        drop(grid);
         let tiles_x = w.div_ceil(TILE);
         let tiles_y = h.div_ceil(TILE);
         let mut tiles = Vec::with_capacity(tiles_x * tiles_y);
@@ -534,8 +544,14 @@ impl FrameCtx<'_> {
                 None => return self.background(&r),
             },
         };
-        // Aerial perspective.
-        let haze = 1.0 - (-dist / 2500.0).exp();
+        // Aerial perspective 1 − e^(−d/2500 m): by its series inside the modelled
+        // range (x ≤ 0.25: error < 1e-5), `exp` beyond.
+        let x = dist / 2500.0;
+        let haze = if x < 0.25 {
+            x * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0))))
+        } else {
+            1.0 - (-x).exp()
+        };
         lerp3(rgb, [0.62, 0.68, 0.75], haze)
     }
 
