@@ -110,6 +110,8 @@ struct FrameCtx<'a> {
     /// Along-track distance of `stations[0]` and the camera's window index.
     s_win0: f64,
     sig_cam: f64,
+    /// Rays whose elevation sine exceeds this cannot reach the ground (sky).
+    ground_max_up: f64,
     sun_c: Vector3<f64>,
     down_c: Vector3<f64>,
     frame_seed: u64,
@@ -215,6 +217,28 @@ impl Renderer {
             tile_items: Vec::with_capacity(n_tiles * 16),
             image: vec![0; w * h],
         }
+    }
+
+    /// Largest elevation sine (against `down_c`) of the modelled ground seen from
+    /// the camera, sampled at five lateral offsets per station, plus a margin for
+    /// the ruled surface between samples (1: no sky early-out, e.g. with the
+    /// camera under the road).
+    fn ground_max_up(&self, down_c: Vector3<f64>, half_width: f64) -> f64 {
+        let mut m = -1.0f64;
+        for st in &self.stations {
+            for k in [-1.0, -0.5, 0.0, 0.5, 1.0] {
+                let p = st.c + st.e * (k * half_width);
+                let d = p.norm();
+                if d < 1.0 {
+                    return 1.0;
+                }
+                m = m.max(-p.dot(&down_c) / d);
+            }
+        }
+        if !m.is_finite() {
+            return 1.0;
+        }
+        (m + 0.02).min(1.0)
     }
 
     pub fn camera(&self) -> &CameraModel {
@@ -332,6 +356,7 @@ impl Renderer {
             stations: &self.stations,
             s_win0,
             sig_cam: (k_cam - k0) as f64,
+            ground_max_up: self.ground_max_up(down_c, scene.section.half_width),
             sun_c,
             down_c,
             frame_seed,
@@ -631,7 +656,8 @@ impl FrameCtx<'_> {
         hint: &mut GroundHint,
     ) -> Option<(f64, f64, f64, Vector3<f64>, Vector3<f64>, Vector3<f64>)> {
         let n_st = self.stations.len();
-        if n_st < 2 {
+        if n_st < 2 || -r.dot(&self.down_c) > self.ground_max_up {
+            hint.valid = false;
             return None;
         }
         let ds = self.scene.ds;
