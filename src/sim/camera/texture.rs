@@ -72,7 +72,7 @@ fn floor_index(x: f64) -> (f64, u64) {
     let i = b.to_bits() as u32 as i32; // the same integer, two's complement
     let below = r > x;
     let f = if below { r - 1.0 } else { r };
-    (f, (i - below as i32) as i64 as u64)
+    (f, i.wrapping_sub(below as i32) as i64 as u64)
 }
 
 /// [`value2`] with the seed already hashed.
