@@ -4,9 +4,9 @@
 //! ```text
 //! DIR/mav0/imu0/data.csv        #timestamp [ns], w_RS_S_{x,y,z} [rad s^-1], a_RS_S_{x,y,z} [m s^-2]
 //! DIR/mav0/imu0/sensor.yaml
-//! DIR/mav0/cam0/data/<ns>.png   8-bit grey, demosaiced from bayer_rggb8
+//! DIR/mav0/cam0/data/<ns>.png   8-bit grey, demosaiced from bayer_rggb8 and rectified
 //! DIR/mav0/cam0/data.csv        #timestamp [ns], filename
-//! DIR/mav0/cam0/sensor.yaml     pinhole + radial-tangential, T_BS = camera → IMU
+//! DIR/mav0/cam0/sensor.yaml     pinhole, no distortion, T_BS = camera → IMU
 //! DIR/mav0/gnss0/data.csv       #timestamp [ns], lat [deg], lon [deg], h [m], σ_{n,e,d} [m]
 //! DIR/mav0/state_groundtruth_estimate0/data.csv   (simulated captures)
 //! ```
@@ -17,73 +17,87 @@
 //! frame R is the NED frame at the first truth epoch (exact ECEF offsets rotated
 //! into it); `q_RS` maps the IMU body to R.
 //!
-//! EuRoC's camera model is OpenCV's radial-tangential, which maps ideal to distorted
-//! coordinates; our Table 7 model maps the other way. The coefficients written are a
-//! least-squares fit of the forward model to ours over the whole image, and the fit's
-//! residual is reported so users know how far to trust it.
+//! The Table 7 lens model maps distorted to ideal coordinates with strong barrel
+//! distortion (3.5× at the corners); neither radial-tangential nor equidistant
+//! coefficients represent it (a least-squares radial-tangential fit leaves 100 px
+//! RMS). The frames are therefore rectified exactly, through the model's own inverse,
+//! to an ideal pinhole camera of the same size whose square pixels keep the full
+//! width at mid-height ([`Rectifier`]), and exported with zero distortion.
 
 use crate::capture::decode::{DecodeOptions, decode_capture};
 use crate::gpstime::GpsTime;
 use crate::sim::camera::{CameraModel, LocalFrame};
 use crate::vision::bayer_rggb_to_gray;
-use nalgebra::{DMatrix, DVector, Matrix3, Vector2, Vector3};
+use nalgebra::{Matrix3, Vector2, Vector3};
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::Path;
 
-/// Radial-tangential (k1, k2, p1, p2) fitted to `m`, with the RMS and largest residual
-/// over the image [px].
-pub fn fit_radtan(m: &CameraModel) -> ([f64; 4], f64, f64) {
-    let (nu, nv) = (40, 32);
-    let mut a = DMatrix::<f64>::zeros(2 * nu * nv, 4);
-    let mut b = DVector::<f64>::zeros(2 * nu * nv);
-    let mut pairs = Vec::with_capacity(nu * nv);
-    for i in 0..nu {
-        for j in 0..nv {
-            let px = Vector2::new(
-                (i as f64 + 0.5) * m.width as f64 / nu as f64,
-                (j as f64 + 0.5) * m.height as f64 / nv as f64,
-            );
-            let d = m.pixel_to_normalized(px);
-            let u = m.undistort(d);
-            pairs.push((u, d));
-        }
-    }
-    for (k, (u, d)) in pairs.iter().enumerate() {
-        let (x, y) = (u.x, u.y);
-        let r2 = x * x + y * y;
-        // d − u = [x r², x r⁴, 2xy, r² + 2x²] · (k1, k2, p1, p2), and likewise in y.
-        let rows = [
-            (
-                [x * r2, x * r2 * r2, 2.0 * x * y, r2 + 2.0 * x * x],
-                d.x - x,
-                m.fx,
-            ),
-            (
-                [y * r2, y * r2 * r2, r2 + 2.0 * y * y, 2.0 * x * y],
-                d.y - y,
-                m.fy,
-            ),
-        ];
-        for (r, (coef, rhs, f)) in rows.iter().enumerate() {
-            for c in 0..4 {
-                a[(2 * k + r, c)] = coef[c] * f;
+/// Remaps distorted frames to an ideal pinhole camera (bilinear), with the map
+/// computed once.
+#[derive(Debug, Clone)]
+pub struct Rectifier {
+    /// Focal length [px] and principal point of the rectified camera.
+    pub f: f64,
+    pub cx: f64,
+    pub cy: f64,
+    width: usize,
+    height: usize,
+    /// Source pixel (x, y) of each output pixel; NaN where the lens model has none.
+    map: Vec<(f32, f32)>,
+}
+
+impl Rectifier {
+    pub fn new(m: &CameraModel) -> Self {
+        let (w, h) = (m.width, m.height);
+        // The ideal half-width seen at the middle of the left and right edges.
+        let half = |u: f64| {
+            m.undistort(m.pixel_to_normalized(Vector2::new(u, m.cy)))
+                .x
+                .abs()
+        };
+        let reach = half(0.0).min(half(w as f64 - 1.0));
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let f = cx / reach;
+        let mut map = Vec::with_capacity(w * h);
+        for v in 0..h {
+            for u in 0..w {
+                let ideal = Vector2::new((u as f64 - cx) / f, (v as f64 - cy) / f);
+                map.push(match m.distort(ideal) {
+                    Some(d) => {
+                        let p = m.normalized_to_pixel(d);
+                        (p.x as f32, p.y as f32)
+                    }
+                    None => (f32::NAN, f32::NAN),
+                });
             }
-            b[2 * k + r] = rhs * f;
+        }
+        Self {
+            f,
+            cx,
+            cy,
+            width: w,
+            height: h,
+            map,
         }
     }
-    let sol = a
-        .clone()
-        .svd(true, true)
-        .solve(&b, 1e-12)
-        .unwrap_or_else(|_| DVector::zeros(4));
-    let res = &a * &sol - &b;
-    let n = (res.len() / 2) as f64;
-    let rms = (res.norm_squared() / n).sqrt();
-    let max = (0..res.len() / 2)
-        .map(|k| (res[2 * k].powi(2) + res[2 * k + 1].powi(2)).sqrt())
-        .fold(0.0, f64::max);
-    ([sol[0], sol[1], sol[2], sol[3]], rms, max)
+
+    /// Rectifies a grey frame (`width × height`) into `out`.
+    pub fn apply(&self, gray: &[f32], out: &mut Vec<u8>) {
+        let (w, h) = (self.width, self.height);
+        out.clear();
+        out.extend(self.map.iter().map(|&(x, y)| {
+            if !(x >= 0.0 && y >= 0.0 && x < (w - 1) as f32 && y < (h - 1) as f32) {
+                return 0;
+            }
+            let (x0, y0) = (x as usize, y as usize);
+            let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+            let at = |xx: usize, yy: usize| gray.get(yy * w + xx).copied().unwrap_or(0.0);
+            let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+            let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+            (top * (1.0 - fy) + bottom * fy).round().clamp(0.0, 255.0) as u8
+        }));
+    }
 }
 
 fn yaml_matrix(c: &Matrix3<f64>, t: &Vector3<f64>) -> String {
@@ -106,6 +120,29 @@ pub fn export(path: &Path, dir: &Path) -> anyhow::Result<String> {
     }
     std::fs::create_dir_all(&cam_dir)?;
     let mut cam_csv = String::from("#timestamp [ns],filename\n");
+    // The calibration is in the capture's metadata, which comes before the frames; the
+    // rectifier is built from it at the first frame.
+    let mut rectifier: Option<Rectifier> = None;
+    let mut rect_devices = crate::capture::devices::DeviceConfig::default();
+    if let Ok(mut r) = crate::capture::open(path) {
+        while let Ok(Some(item)) = r.next_item() {
+            match item {
+                crate::capture::CaptureItem::Metadata { name, entries }
+                    if name == crate::capture::META_DEVICES =>
+                {
+                    if let Some(d) = entries
+                        .get("toml")
+                        .and_then(|t| crate::capture::devices::DeviceConfig::from_toml(t).ok())
+                    {
+                        rect_devices = d;
+                    }
+                    break;
+                }
+                crate::capture::CaptureItem::Message(_) => break,
+                _ => {}
+            }
+        }
+    }
     let mut gray = Vec::new();
     let mut bytes8 = Vec::new();
     let mut png_error: Option<anyhow::Error> = None;
@@ -120,8 +157,9 @@ pub fn export(path: &Path, dir: &Path) -> anyhow::Result<String> {
             return;
         }
         bayer_rggb_to_gray(&img.data, w, h, &mut gray);
-        bytes8.clear();
-        bytes8.extend(gray.iter().map(|g| g.round().clamp(0.0, 255.0) as u8));
+        let rect =
+            rectifier.get_or_insert_with(|| Rectifier::new(&camera_model(&rect_devices.camera)));
+        rect.apply(&gray, &mut bytes8);
         let stamp = img.timestamp.map_or(info.log_time_ns, |t| t.to_unix_ns());
         let name = format!("{stamp}.png");
         let result = (|| -> anyhow::Result<()> {
@@ -178,36 +216,20 @@ pub fn export(path: &Path, dir: &Path) -> anyhow::Result<String> {
     )?;
     std::fs::write(mav.join("cam0/data.csv"), cam_csv)?;
     let c = &d.devices.camera;
-    let model = CameraModel {
-        width: c.width as usize,
-        height: c.height as usize,
-        fx: c.fx,
-        fy: c.fy,
-        cx: c.cx,
-        cy: c.cy,
-        k1: c.k1,
-        k2: c.k2,
-        p1: c.p1,
-        p2: c.p2,
-    };
-    let (radtan, rms, max) = fit_radtan(&model);
+    let rect = rectifier.unwrap_or_else(|| Rectifier::new(&camera_model(c)));
     let [r, p, y] = c.mount_rpy_rad;
     let mount = crate::sim::camera::CameraMount::from_table8(r, p, y, Vector3::from(c.lever_b_m));
     std::fs::write(
         mav.join("cam0/sensor.yaml"),
         format!(
-            "sensor_type: camera\ncomment: DVC-1310C, demosaiced grey. Radial-tangential fitted to the Table 7 model: residual RMS {rms:.2} px, max {max:.2} px\n{}rate_hz: 3\nresolution: [{}, {}]\ncamera_model: pinhole\nintrinsics: [{}, {}, {}, {}]\ndistortion_model: radial-tangential\ndistortion_coefficients: [{}, {}, {}, {}]\n",
+            "sensor_type: camera\ncomment: DVC-1310C, demosaiced grey, rectified through the Table 7 lens model to an ideal pinhole\n{}rate_hz: 3\nresolution: [{}, {}]\ncamera_model: pinhole\nintrinsics: [{}, {}, {}, {}]\ndistortion_model: radial-tangential\ndistortion_coefficients: [0.0, 0.0, 0.0, 0.0]\n",
             yaml_matrix(&mount.c_bc, &mount.lever_b),
             c.width,
             c.height,
-            c.fx,
-            c.fy,
-            c.cx,
-            c.cy,
-            radtan[0],
-            radtan[1],
-            radtan[2],
-            radtan[3]
+            rect.f,
+            rect.f,
+            rect.cx,
+            rect.cy
         ),
     )?;
     let mut g = String::from(
@@ -260,12 +282,67 @@ pub fn export(path: &Path, dir: &Path) -> anyhow::Result<String> {
         gt.flush()?;
     }
     Ok(format!(
-        "{} → {}/mav0 ({} IMU samples, {} frames, {} GNSS fixes, {} truth epochs; camera radtan fit RMS {rms:.2} px)",
+        "{} → {}/mav0 ({} IMU samples, {} frames rectified to f = {:.1} px, {} GNSS fixes, {} truth epochs)",
         path.display(),
         dir.display(),
         d.imu.len(),
         d.frames.len(),
+        rect.f,
         d.gnss.len(),
         d.truth.len()
     ))
+}
+
+fn camera_model(c: &crate::capture::devices::CameraDevice) -> CameraModel {
+    CameraModel {
+        width: c.width as usize,
+        height: c.height as usize,
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+        k1: c.k1,
+        k2: c.k2,
+        p1: c.p1,
+        p2: c.p2,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A point seen by the real (distorted) camera lands where the ideal pinhole of
+    /// the rectifier projects it.
+    #[test]
+    fn rectification_maps_rays_to_the_pinhole() {
+        let m = CameraModel::dvc1310c();
+        let r = Rectifier::new(&m);
+        let mut checked = 0;
+        for (u, v) in [
+            (650.0, 515.0),
+            (300.0, 515.0),
+            (1000.0, 515.0),
+            (650.0, 100.0),
+            (650.0, 950.0),
+            (500.0, 300.0),
+        ] {
+            let ray = m.pixel_ray(Vector2::new(u, v));
+            let (pu, pv) = (r.cx + r.f * ray.x / ray.z, r.cy + r.f * ray.y / ray.z);
+            if !(pu >= 0.0 && pv >= 0.0 && pu < m.width as f64 - 1.0 && pv < m.height as f64 - 1.0)
+            {
+                continue;
+            }
+            let k = (pv.round() as usize) * m.width + pu.round() as usize;
+            let (sx, sy) = r.map[k];
+            // The map at the nearest output pixel points back near (u, v) (within the
+            // lens magnification of half an output pixel).
+            assert!(
+                (f64::from(sx) - u).abs() < 3.0 && (f64::from(sy) - v).abs() < 3.0,
+                "{u},{v} → {sx},{sy}"
+            );
+            checked += 1;
+        }
+        assert!(checked >= 4, "{checked}");
+    }
 }
