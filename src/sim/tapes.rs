@@ -145,6 +145,11 @@ pub struct TapeMark {
     pub pos: Geodetic,
     /// Direction of travel across the mark, clockwise from north, (−π, π] [rad].
     pub heading_rad: f64,
+    /// Orientation of the road surface at the mark, as roll (superelevation, right
+    /// side down positive), pitch (grade, nose up positive) and yaw (heading) of the
+    /// surface frame (x along travel, y right, z down) → NED, Tate–Bryant [rad]: the
+    /// pose a survey of the mark's cross-section gives.
+    pub road_rpy_rad: [f64; 3],
     /// Truth time the photo-eye crossed it [GPS s of week].
     pub t_cross_sow: f64,
 }
@@ -278,6 +283,7 @@ pub fn simulate_tapes(tr: &Trajectory, cfg: &TapeSimConfig, seed: u64) -> TapeSi
             s_m: s,
             pos: mark,
             heading_rad: wrap_pi(psi),
+            road_rpy_rad: [kin.euler.roll, kin.euler.pitch, wrap_pi(psi)],
             t_cross_sow: t_cross,
         });
         id = id.wrapping_add(1);
