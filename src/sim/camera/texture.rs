@@ -140,17 +140,33 @@ pub fn fbm2(
     seed: u64,
 ) -> f64 {
     let seed_h = mix64(seed);
+    octaves(lambda0, lambda_min, gain, footprint, |lambda, k| {
+        let inv = 1.0 / lambda;
+        value2_h(x * inv, y * inv, octave_seed(seed_h, k))
+    })
+}
+
+/// The octave sum shared by the fractal noises: Σ lod(λ)·gainᵏ·(noise(λ, k) − ½) for
+/// λ = `lambda0`, `lambda0`/2, … ≥ `lambda_min`, stopping at the first octave the
+/// footprint `width` cannot resolve.
+#[inline]
+fn octaves(
+    lambda0: f64,
+    lambda_min: f64,
+    gain: f64,
+    width: f64,
+    mut noise: impl FnMut(f64, u64) -> f64,
+) -> f64 {
     let mut lambda = lambda0;
     let mut amp = 1.0;
     let mut sum = 0.0;
     let mut k = 0u64;
     while lambda >= lambda_min {
-        let w = lod(lambda, footprint);
+        let w = lod(lambda, width);
         if w <= 0.0 {
             break;
         }
-        let inv = 1.0 / lambda;
-        sum += w * amp * (value2_h(x * inv, y * inv, octave_seed(seed_h, k)) - 0.5);
+        sum += w * amp * (noise(lambda, k) - 0.5);
         lambda *= 0.5;
         amp *= gain;
         k += 1;
@@ -212,20 +228,12 @@ pub fn fbm2_aniso(
     let o0 = -0.5 * fp.major + 0.5 * step;
     let (dx, dy) = (fp.dir.0 * step, fp.dir.1 * step);
     let (x0, y0) = (x + fp.dir.0 * o0, y + fp.dir.1 * o0);
-    let mut lambda = lambda0;
-    let mut amp = 1.0;
-    let mut sum = 0.0;
-    let mut k = 0u64;
     let inv_taps = 1.0 / taps as f64;
     let seed_h = mix64(seed);
-    while lambda >= lambda_min {
-        let w = lod(lambda, width);
-        if w <= 0.0 {
-            break;
-        }
+    octaves(lambda0, lambda_min, gain, width, |lambda, k| {
         let inv = 1.0 / lambda;
         let sh = octave_seed(seed_h, k);
-        let v = if taps == 1 || lambda >= fp.major {
+        if taps == 1 || lambda >= fp.major {
             value2_h(x * inv, y * inv, sh)
         } else {
             let mut acc = 0.0;
@@ -234,13 +242,8 @@ pub fn fbm2_aniso(
                 acc += value2_h((x0 + dx * t) * inv, (y0 + dy * t) * inv, sh);
             }
             acc * inv_taps
-        };
-        sum += w * amp * (v - 0.5);
-        lambda *= 0.5;
-        amp *= gain;
-        k += 1;
-    }
-    sum
+        }
+    })
 }
 
 /// Band-limited fractal value noise in 3-D (see [`fbm2`]).
@@ -255,22 +258,10 @@ pub fn fbm3(
     footprint: f64,
     seed: u64,
 ) -> f64 {
-    let mut lambda = lambda0;
-    let mut amp = 1.0;
-    let mut sum = 0.0;
-    let mut k = 0u64;
-    while lambda >= lambda_min {
-        let w = lod(lambda, footprint);
-        if w <= 0.0 {
-            break;
-        }
+    octaves(lambda0, lambda_min, gain, footprint, |lambda, k| {
         let inv = 1.0 / lambda;
-        sum += w * amp * (value3(x * inv, y * inv, z * inv, seed.wrapping_add(k)) - 0.5);
-        lambda *= 0.5;
-        amp *= gain;
-        k += 1;
-    }
-    sum
+        value3(x * inv, y * inv, z * inv, seed.wrapping_add(k))
+    })
 }
 
 /// Fraction of the interval [x − fp/2, x + fp/2] inside the band [a, b]: an
