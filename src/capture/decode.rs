@@ -90,6 +90,8 @@ pub struct Decoded {
 pub struct DecodeOptions {
     /// Use these devices instead of the capture's `georef.devices`.
     pub devices: Option<DeviceConfig>,
+    /// Which NMEA epochs become fixes; its UERE (σ from HDOP when a receiver sends
+    /// no GST) is replaced by the receiver's own, `devices.gps.uere_m`.
     pub fix_policy: FixPolicy,
 }
 
@@ -129,7 +131,7 @@ pub fn decode_capture(
             }
             CaptureItem::Message(m) => m,
         };
-        let dec = decoders.get_or_insert_with(|| Decoders::new(&d.devices));
+        let dec = decoders.get_or_insert_with(|| Decoders::new(&d.devices, &opts.fix_policy));
         let c = by_topic
             .entry(m.channel.topic.clone())
             .or_insert_with(|| ChannelSummary {
@@ -145,14 +147,13 @@ pub fn decode_capture(
         }
         c.first_ns.get_or_insert(m.log_time);
         c.last_ns = Some(m.log_time);
-        dec.message(&m, &mut d, &opts.fix_policy, &mut on_frame);
+        dec.message(&m, &mut d, &mut on_frame);
     }
     if let Some(dec) = decoders.as_mut() {
-        let policy = opts.fix_policy;
         let mut epochs = Vec::new();
         dec.nmea.flush(|e| epochs.push(e));
         for e in epochs {
-            dec.take_epoch(&e, &mut d, &policy);
+            dec.take_epoch(&e, &mut d);
         }
         d.ln200 = dec.ln200.stats;
         d.nmea = dec.nmea.stats;
@@ -193,6 +194,7 @@ impl ChannelSummary {
 
 /// The device decoders of one capture.
 struct Decoders {
+    policy: FixPolicy,
     ln200: Ln200Decoder,
     period: f64,
     nmea: NmeaDecoder,
@@ -201,8 +203,12 @@ struct Decoders {
 }
 
 impl Decoders {
-    fn new(dev: &DeviceConfig) -> Self {
+    fn new(dev: &DeviceConfig, policy: &FixPolicy) -> Self {
         Self {
+            policy: FixPolicy {
+                uere_m: dev.gps.uere_m,
+                ..*policy
+            },
             ln200: Ln200Decoder::new(dev.ln200.clone()),
             period: dev.ln200.period_s(),
             nmea: NmeaDecoder::new(dev.nmea_decoder()),
@@ -214,16 +220,11 @@ impl Decoders {
         }
     }
 
-    fn take_epoch(
-        &mut self,
-        e: &crate::drivers::nmea::NmeaEpoch,
-        d: &mut Decoded,
-        policy: &FixPolicy,
-    ) {
+    fn take_epoch(&mut self, e: &crate::drivers::nmea::NmeaEpoch, d: &mut Decoded) {
         if d.week.is_none() {
             d.week = e.gps.map(|g| g.week);
         }
-        match e.fix(policy) {
+        match e.fix(&self.policy) {
             Ok(f) => d.gnss.push(f),
             Err(r) => {
                 let key = format!("{r:?}");
@@ -237,7 +238,6 @@ impl Decoders {
         &mut self,
         m: &CapturedMessage,
         d: &mut Decoded,
-        policy: &FixPolicy,
         on_frame: &mut impl FnMut(&FrameInfo, &RawImage),
     ) {
         let t_ns = m.log_time as i64;
@@ -265,7 +265,7 @@ impl Decoders {
                 let mut epochs = Vec::new();
                 self.nmea.push(t_ns, &m.data, |e| epochs.push(e));
                 for e in epochs {
-                    self.take_epoch(&e, d, policy);
+                    self.take_epoch(&e, d);
                 }
             }
             super::TOPIC_DMI => {
