@@ -236,7 +236,6 @@ pub fn simulate_capture(
         }
         let t_rx = s.t + scenario.ln200.latency_s + rng.random::<f64>() * ls.receive_jitter_s;
         ln200_reads.push((unix_ns(t_rx), std::mem::take(&mut pending)));
-        report.imu_frames += 1;
     }
     report.imu_frames = imu.len() as u64 - report.imu_frames_dropped;
 
@@ -478,8 +477,7 @@ pub fn simulate_capture(
         b.finish_and_clear();
     }
     report.messages = w.messages();
-    let file = w.finish()?;
-    drop(file);
+    w.finish()?;
     report.bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
     Ok(report)
 }
