@@ -8,7 +8,7 @@
 //! frame. Deterministic: the same scenario and seed give the same bytes.
 
 use super::simulate::{SIM_T0_SOW, SIM_WEEK};
-use crate::capture::foxglove::{self, COVARIANCE_DIAGONAL_KNOWN};
+use crate::capture::foxglove;
 use crate::capture::truth::{TruthImu, TruthNav};
 use crate::capture::{self, CaptureOptions, CaptureWriter};
 use crate::drivers::ln200::Ln200Transmitter;
@@ -414,26 +414,12 @@ pub fn simulate_capture(
                 nmea_rx.push(*t_ns, bytes, |e| fixes.push(e));
                 for e in fixes {
                     if let Some(f) = e.to_gnss_fix(&crate::drivers::nmea::FixPolicy::default()) {
-                        let s = f.sigma_ned;
-                        let msg = foxglove::LocationFix {
-                            latitude: f.pos.lat.to_degrees(),
-                            longitude: f.pos.lon.to_degrees(),
-                            altitude: f.pos.h,
-                            position_covariance: vec![
-                                s.y * s.y,
-                                0.0,
-                                0.0,
-                                0.0,
-                                s.x * s.x,
-                                0.0,
-                                0.0,
-                                0.0,
-                                s.z * s.z,
-                            ],
-                            position_covariance_type: COVARIANCE_DIAGONAL_KNOWN,
-                            timestamp: Some(foxglove::Timestamp::from_unix_ns(unix_ns(f.t) as u64)),
-                            frame_id: "gps_antenna".into(),
-                        };
+                        let msg = foxglove::LocationFix::new(
+                            &f.pos,
+                            Some(f.sigma_ned),
+                            unix_ns(f.t) as u64,
+                            "gps_antenna",
+                        );
                         w.write(ch_fix, t, unix_ns(f.t) as u64, &msg.encode_to_vec())?;
                     }
                 }

@@ -85,6 +85,44 @@ pub struct LocationFix {
 /// `LocationFix.PositionCovarianceType.DIAGONAL_KNOWN`.
 pub const COVARIANCE_DIAGONAL_KNOWN: i32 = 2;
 
+impl LocationFix {
+    /// A fix at `pos` with 1σ north, east, down `sigma_ned` [m] (written as the
+    /// schema's ENU diagonal covariance), time stamped `unix_ns`.
+    pub fn new(
+        pos: &crate::earth::Geodetic,
+        sigma_ned: Option<nalgebra::Vector3<f64>>,
+        unix_ns: u64,
+        frame_id: &str,
+    ) -> Self {
+        let (position_covariance, position_covariance_type) = match sigma_ned {
+            Some(s) => (
+                vec![
+                    s.y * s.y,
+                    0.0,
+                    0.0,
+                    0.0,
+                    s.x * s.x,
+                    0.0,
+                    0.0,
+                    0.0,
+                    s.z * s.z,
+                ],
+                COVARIANCE_DIAGONAL_KNOWN,
+            ),
+            None => (Vec::new(), 0),
+        };
+        Self {
+            latitude: pos.lat.to_degrees(),
+            longitude: pos.lon.to_degrees(),
+            altitude: pos.h,
+            position_covariance,
+            position_covariance_type,
+            timestamp: Some(Timestamp::from_unix_ns(unix_ns)),
+            frame_id: frame_id.to_owned(),
+        }
+    }
+}
+
 fn field(
     name: &str,
     number: i32,

@@ -4,7 +4,7 @@
 //! nanoseconds (UTC scale), the clock of the captures.
 
 use super::{SolutionRecord, SolutionWriter, rpy_deg};
-use crate::capture::foxglove::{COVARIANCE_DIAGONAL_KNOWN, LocationFix, Timestamp};
+use crate::capture::foxglove::LocationFix;
 use crate::capture::{CaptureOptions, CaptureWriter, ChannelId};
 use crate::gpstime::{GpsTime, LEAP_SECONDS_2017};
 use prost::Message as _;
@@ -60,36 +60,7 @@ impl<W: Write + Seek> SolutionWriter for McapSolutionWriter<W> {
         }
         .to_unix_ns(LEAP_SECONDS_2017)
         .max(0) as u64;
-        let (cov, cov_type) = match &rec.sigma {
-            Some(s) => {
-                let p = s.pos_ned_m;
-                // ENU order, as the schema defines.
-                (
-                    vec![
-                        p.y * p.y,
-                        0.0,
-                        0.0,
-                        0.0,
-                        p.x * p.x,
-                        0.0,
-                        0.0,
-                        0.0,
-                        p.z * p.z,
-                    ],
-                    COVARIANCE_DIAGONAL_KNOWN,
-                )
-            }
-            None => (Vec::new(), 0),
-        };
-        let fix = LocationFix {
-            latitude: n.pos.lat.to_degrees(),
-            longitude: n.pos.lon.to_degrees(),
-            altitude: n.pos.h,
-            position_covariance: cov,
-            position_covariance_type: cov_type,
-            timestamp: Some(Timestamp::from_unix_ns(ns)),
-            frame_id: "imu".into(),
-        };
+        let fix = LocationFix::new(&n.pos, rec.sigma.map(|s| s.pos_ned_m), ns, "imu");
         w.write(self.fix, ns, ns, &fix.encode_to_vec())
             .map_err(io_err)?;
         self.buf.clear();
