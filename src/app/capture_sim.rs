@@ -487,9 +487,12 @@ pub fn device_config(s: &Scenario, mount: &CameraMount) -> capture::devices::Dev
     d.events.bus_latency_s = s.tapes.bus_latency_s;
     let l = s.tapes.trigger_lever_b_m;
     d.events.trigger_lever_b_m = [l[0], l[1], s.camera.scene.imu_height_m];
-    d.camera.mount_rpy_rad = s.camera.mount_rpy_rad;
-    d.camera.lever_b_m = mount.lever_b.into();
-    d.camera.exposure_s = s.camera.exposure_s;
+    d.camera = capture::devices::CameraDevice::new(
+        &CameraModel::dvc1310c(),
+        s.camera.mount_rpy_rad,
+        mount.lever_b.into(),
+        s.camera.exposure_s,
+    );
     d
 }
 

@@ -157,8 +157,7 @@ pub fn export(path: &Path, dir: &Path) -> anyhow::Result<String> {
             return;
         }
         bayer_rggb_to_gray(&img.data, w, h, &mut gray);
-        let rect =
-            rectifier.get_or_insert_with(|| Rectifier::new(&camera_model(&rect_devices.camera)));
+        let rect = rectifier.get_or_insert_with(|| Rectifier::new(&rect_devices.camera.model()));
         rect.apply(&gray, &mut bytes8);
         let stamp = img.timestamp.map_or(info.log_time_ns, |t| t.to_unix_ns());
         let name = format!("{stamp}.png");
@@ -216,7 +215,7 @@ pub fn export(path: &Path, dir: &Path) -> anyhow::Result<String> {
     )?;
     std::fs::write(mav.join("cam0/data.csv"), cam_csv)?;
     let c = &d.devices.camera;
-    let rect = rectifier.unwrap_or_else(|| Rectifier::new(&camera_model(c)));
+    let rect = rectifier.unwrap_or_else(|| Rectifier::new(&c.model()));
     let [r, p, y] = c.mount_rpy_rad;
     let mount = crate::sim::camera::CameraMount::from_table8(r, p, y, Vector3::from(c.lever_b_m));
     std::fs::write(
@@ -291,21 +290,6 @@ pub fn export(path: &Path, dir: &Path) -> anyhow::Result<String> {
         d.gnss.len(),
         d.truth.len()
     ))
-}
-
-fn camera_model(c: &crate::capture::devices::CameraDevice) -> CameraModel {
-    CameraModel {
-        width: c.width as usize,
-        height: c.height as usize,
-        fx: c.fx,
-        fy: c.fy,
-        cx: c.cx,
-        cy: c.cy,
-        k1: c.k1,
-        k2: c.k2,
-        p1: c.p1,
-        p2: c.p2,
-    }
 }
 
 #[cfg(test)]

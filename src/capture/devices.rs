@@ -3,6 +3,7 @@
 //! link settings, scale factors, latencies, camera calibration and lever arms.
 
 use crate::drivers::ln200::Ln200Config;
+use crate::sim::camera::CameraModel;
 use serde::{Deserialize, Serialize};
 
 /// GPS receiver (NMEA) settings.
@@ -87,14 +88,17 @@ pub struct CameraDevice {
     pub exposure_s: f64,
 }
 
-impl Default for CameraDevice {
-    fn default() -> Self {
-        let m = crate::sim::camera::CameraModel::dvc1310c();
-        let mount = crate::sim::camera::CameraMount::default();
-        let (r, p, y) = crate::sim::camera::TABLE8_RPY_RAD;
+impl CameraDevice {
+    /// The device record of a calibrated camera on `mount`.
+    pub fn new(
+        m: &CameraModel,
+        mount_rpy_rad: [f64; 3],
+        lever_b_m: [f64; 3],
+        exposure_s: f64,
+    ) -> Self {
         Self {
-            width: crate::sim::camera::DVC1310C_SIZE_PX.0 as u32,
-            height: crate::sim::camera::DVC1310C_SIZE_PX.1 as u32,
+            width: m.width as u32,
+            height: m.height as u32,
             fx: m.fx,
             fy: m.fy,
             cx: m.cx,
@@ -103,10 +107,39 @@ impl Default for CameraDevice {
             k2: m.k2,
             p1: m.p1,
             p2: m.p2,
-            mount_rpy_rad: [r, p, y],
-            lever_b_m: mount.lever_b.into(),
-            exposure_s: 0.002,
+            mount_rpy_rad,
+            lever_b_m,
+            exposure_s,
         }
+    }
+
+    /// The lens model this record describes.
+    pub fn model(&self) -> CameraModel {
+        CameraModel {
+            width: self.width as usize,
+            height: self.height as usize,
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+            k1: self.k1,
+            k2: self.k2,
+            p1: self.p1,
+            p2: self.p2,
+        }
+    }
+}
+
+impl Default for CameraDevice {
+    fn default() -> Self {
+        let (r, p, y) = crate::sim::camera::TABLE8_RPY_RAD;
+        let mount = crate::sim::camera::CameraMount::default();
+        Self::new(
+            &CameraModel::dvc1310c(),
+            [r, p, y],
+            mount.lever_b.into(),
+            0.002,
+        )
     }
 }
 
