@@ -7,8 +7,10 @@
 
 pub mod app;
 pub mod attitude;
+pub mod bus;
 pub mod capture;
 pub mod config;
+pub mod daemon;
 pub mod datasets;
 pub mod drivers;
 pub mod earth;
