@@ -17,7 +17,7 @@ use crate::config::DetectorParams;
 use crate::ins::ImuSample;
 use nalgebra::Vector3;
 
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct StationarityDetector {
     params: DetectorParams,
     /// (f_b, ω_b) per sample.
@@ -33,6 +33,40 @@ pub struct StationarityDetector {
     /// number of samples it has held since.
     rest_mean_f: Option<(Vector3<f64>, usize)>,
     stationary: bool,
+}
+
+/// `clone_from` copies the window into the existing ring (no allocation when the
+/// lengths match, as for snapshots of one navigator).
+impl Clone for StationarityDetector {
+    fn clone(&self) -> Self {
+        Self {
+            ring: self.ring.clone(),
+            params: self.params.clone(),
+            head: self.head.clone(),
+            filled: self.filled.clone(),
+            since_resum: self.since_resum.clone(),
+            sum_f: self.sum_f.clone(),
+            sum_f2: self.sum_f2.clone(),
+            sum_w: self.sum_w.clone(),
+            sum_w2: self.sum_w2.clone(),
+            rest_mean_f: self.rest_mean_f.clone(),
+            stationary: self.stationary.clone(),
+        }
+    }
+
+    fn clone_from(&mut self, src: &Self) {
+        self.ring.clone_from(&src.ring);
+        self.params = src.params.clone();
+        self.head = src.head.clone();
+        self.filled = src.filled.clone();
+        self.since_resum = src.since_resum.clone();
+        self.sum_f = src.sum_f.clone();
+        self.sum_f2 = src.sum_f2.clone();
+        self.sum_w = src.sum_w.clone();
+        self.sum_w2 = src.sum_w2.clone();
+        self.rest_mean_f = src.rest_mean_f.clone();
+        self.stationary = src.stationary.clone();
+    }
 }
 
 impl StationarityDetector {

@@ -111,6 +111,57 @@ pub struct Navigator {
     pub stats: NavStats,
 }
 
+/// Cloning is how the fusion loop keeps its buffered states. `clone_from` reuses the
+/// detector's window, so restoring a snapshot into a navigator allocates nothing (every
+/// other field is heap-free).
+impl Clone for Navigator {
+    fn clone(&self) -> Self {
+        Self {
+            params: self.params.clone(),
+            filter: self.filter.clone(),
+            detector: self.detector.clone(),
+            static_acc: self.static_acc.clone(),
+            fixes: self.fixes.clone(),
+            static_pos_sum: self.static_pos_sum.clone(),
+            stationary: self.stationary.clone(),
+            next_nhc: self.next_nhc.clone(),
+            next_zupt: self.next_zupt.clone(),
+            last_gnss_accept: self.last_gnss_accept.clone(),
+            rejections_in_row: self.rejections_in_row.clone(),
+            gnss_gate: self.gnss_gate.clone(),
+            nhc_gate: self.nhc_gate.clone(),
+            recent_raw: self.recent_raw.clone(),
+            linear_run: self.linear_run.clone(),
+            last_untrusted_t: self.last_untrusted_t.clone(),
+            last_gnss_used: self.last_gnss_used.clone(),
+            mode: self.mode.clone(),
+            stats: self.stats.clone(),
+        }
+    }
+
+    fn clone_from(&mut self, src: &Self) {
+        self.params = src.params.clone();
+        self.filter = src.filter.clone();
+        self.detector.clone_from(&src.detector);
+        self.static_acc = src.static_acc.clone();
+        self.fixes = src.fixes.clone();
+        self.static_pos_sum = src.static_pos_sum.clone();
+        self.stationary = src.stationary.clone();
+        self.next_nhc = src.next_nhc.clone();
+        self.next_zupt = src.next_zupt.clone();
+        self.last_gnss_accept = src.last_gnss_accept.clone();
+        self.rejections_in_row = src.rejections_in_row.clone();
+        self.gnss_gate = src.gnss_gate.clone();
+        self.nhc_gate = src.nhc_gate.clone();
+        self.recent_raw = src.recent_raw.clone();
+        self.linear_run = src.linear_run.clone();
+        self.last_untrusted_t = src.last_untrusted_t.clone();
+        self.last_gnss_used = src.last_gnss_used.clone();
+        self.mode = src.mode.clone();
+        self.stats = src.stats.clone();
+    }
+}
+
 impl Navigator {
     /// A navigator that aligns itself.
     pub fn new(params: FilterParams) -> Self {
