@@ -7,6 +7,9 @@
 pub mod camera;
 pub mod can;
 pub mod fusion;
+pub mod fusion_loop;
+pub mod pipeline;
 pub mod recorder;
+pub mod replay;
 pub mod serial;
 pub mod systemd;

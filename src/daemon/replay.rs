@@ -1,0 +1,278 @@
+//! `georef replay FILE.mcap`: the capture's device bytes through the daemon's own
+//! pipelines, bus and fusion loop, in log-time order, at real time (`--speed 1`) or
+//! as fast as possible. Delivery is lossless, and the loop applies measurements in
+//! arrival order (the capture's log times), so two replays give the same bytes.
+
+use super::fusion::FusionConfig;
+use super::fusion_loop::{self, LoopShared, LoopSummary};
+use super::pipeline::{
+    DmiPipeline, EventPipeline, FramePipeline, GpsPipeline, ImuPipeline, PipelineBus,
+};
+use crate::bus::{self, Bus, BusError, Delivery, NavMsg, Topic};
+use crate::capture::devices::DeviceConfig;
+use crate::capture::truth::TruthNav;
+use crate::capture::{self, CaptureItem, ReadEnd};
+use crate::config::Config;
+use crate::ins::NavState;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How to replay.
+#[derive(Debug, Clone, Default)]
+pub struct BusReplayOptions {
+    /// Real-time factor (1 = as recorded); `None`: as fast as possible.
+    pub speed: Option<f64>,
+    /// Bus prefix (default: a unique one, so a replay never mixes with a daemon).
+    pub prefix: Option<String>,
+    pub fusion: FusionConfig,
+    /// Publish camera pixels on `georef/frame` (costs a copy per frame).
+    pub frames: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum BusReplayError {
+    #[error(transparent)]
+    Capture(#[from] crate::capture::CaptureError),
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("the fusion loop thread failed")]
+    Thread,
+}
+
+/// Where the navigation configuration came from.
+pub use crate::app::capture_replay::ConfigSource;
+
+/// A replayed capture.
+#[derive(Debug)]
+pub struct BusRun {
+    pub devices: DeviceConfig,
+    pub config: Config,
+    pub config_source: ConfigSource,
+    pub summary: LoopSummary,
+    /// Messages read from the capture.
+    pub messages: u64,
+    /// Log-time span of the capture [s].
+    pub span_s: f64,
+    pub ln200: crate::drivers::ln200::stream::Ln200Stats,
+    pub nmea: crate::drivers::nmea::NmeaStats,
+    pub fixes_refused: u64,
+    pub truth: Vec<NavState>,
+    pub simulator: BTreeMap<String, String>,
+    pub end: ReadEnd,
+    /// Solutions the sink received.
+    pub solutions: u64,
+    pub latency_counts: Vec<u64>,
+}
+
+/// Replays `path`; `sink` gets every solution, in order, on the calling thread's
+/// behalf (from the nav subscriber thread).
+pub fn replay<S>(
+    path: &Path,
+    config: Option<Config>,
+    opts: &BusReplayOptions,
+    sink: S,
+) -> Result<(BusRun, S), BusReplayError>
+where
+    S: FnMut(&NavMsg) + Send + 'static,
+{
+    let mut reader = capture::open(path)?;
+    // Metadata comes first in our captures; read up to the first message.
+    let mut devices = DeviceConfig::default();
+    let mut config_toml = None;
+    let mut simulator = BTreeMap::new();
+    let mut first = None;
+    while let Some(item) = reader.next_item()? {
+        match item {
+            CaptureItem::Metadata { name, entries } => match name.as_str() {
+                capture::META_DEVICES => {
+                    if let Some(t) = entries.get("toml") {
+                        match DeviceConfig::from_toml(t) {
+                            Ok(d) => devices = d,
+                            Err(e) => tracing::warn!("{}: {e}; using defaults", path.display()),
+                        }
+                    }
+                }
+                capture::META_CONFIG => config_toml = entries.get("toml").cloned(),
+                capture::META_SIMULATOR => simulator = entries,
+                _ => {}
+            },
+            CaptureItem::Message(m) => {
+                first = Some(m);
+                break;
+            }
+        }
+    }
+    let (mut config, config_source) = match (config, &config_toml) {
+        (Some(c), _) => (c, ConfigSource::CommandLine),
+        (None, Some(t)) => (Config::from_toml(t)?, ConfigSource::Capture),
+        (None, None) => (Config::default(), ConfigSource::Default),
+    };
+    config.imu.rate_hz = devices.ln200.rate_hz;
+    let params = config.params()?;
+
+    let prefix = opts
+        .prefix
+        .clone()
+        .unwrap_or_else(|| bus::unique_prefix("georef-replay"));
+    let shared = Arc::new(LoopShared::default());
+    let consumer = NavConsumer::spawn(&prefix, sink)?;
+    let fusion = fusion_loop::spawn(
+        &prefix,
+        params,
+        opts.fusion,
+        Delivery::Lossless,
+        shared.clone(),
+    )?;
+
+    let bus = Bus::new(&prefix)?;
+    let pb = PipelineBus {
+        bus: &bus,
+        delivery: Delivery::Lossless,
+        raw: false,
+        wake_each: false,
+    };
+    let mut imu = ImuPipeline::new(&pb, &devices)?;
+    let mut gps = GpsPipeline::new(&pb, &devices)?;
+    let mut dmi = DmiPipeline::new(&pb, &devices)?;
+    let mut events = EventPipeline::new(&pb, &devices)?;
+    let mut frames = if opts.frames {
+        Some(FramePipeline::new(&pb)?)
+    } else {
+        None
+    };
+    let wake = bus.notifier(Topic::Wake)?;
+
+    let mut truth = Vec::new();
+    let mut messages = 0u64;
+    let start = Instant::now();
+    let mut first_log = None;
+    let mut last_log = 0u64;
+    let mut next = first;
+    loop {
+        let m = match next.take() {
+            Some(m) => m,
+            None => match reader.next_item()? {
+                Some(CaptureItem::Message(m)) => m,
+                Some(CaptureItem::Metadata { .. }) => continue,
+                None => break,
+            },
+        };
+        messages += 1;
+        let t0 = *first_log.get_or_insert(m.log_time);
+        last_log = m.log_time;
+        if let Some(speed) = opts.speed {
+            let due =
+                Duration::from_secs_f64((m.log_time.saturating_sub(t0)) as f64 * 1e-9 / speed);
+            if let Some(wait) = due.checked_sub(start.elapsed()) {
+                let _ = wake.notify();
+                std::thread::sleep(wait);
+            }
+        }
+        let log = m.log_time as i64;
+        // The read instant on this host, for the loop's latency figures.
+        let mono = bus::mono_ns();
+        match m.channel.topic.as_str() {
+            capture::TOPIC_LN200 => imu.push(&m.data, log, mono),
+            capture::TOPIC_NMEA => gps.push(&m.data, log, mono),
+            capture::TOPIC_DMI => dmi.push(&m.data, log, mono),
+            capture::TOPIC_EVENTS => events.push(&m.data, log, mono),
+            capture::TOPIC_CAMERA => {
+                if let Some(f) = frames.as_mut() {
+                    f.push_encoded(&m.data, log, mono);
+                }
+            }
+            capture::TOPIC_TRUTH_NAV => {
+                if let Ok(t) = serde_json::from_slice::<TruthNav>(&m.data) {
+                    truth.push(t.to_state());
+                }
+            }
+            _ => {}
+        }
+    }
+    gps.flush(last_log as i64, bus::mono_ns());
+    shared.input_done.store(true, Ordering::Release);
+    let _ = wake.notify();
+    let summary = fusion
+        .join()
+        .map_err(|_| BusReplayError::Thread)?
+        .map_err(BusReplayError::Bus)?;
+    let (solutions, sink) = consumer.finish()?;
+    let run = BusRun {
+        devices,
+        config,
+        config_source,
+        summary,
+        messages,
+        span_s: last_log.saturating_sub(first_log.unwrap_or(last_log)) as f64 * 1e-9,
+        ln200: imu.decoder().stats,
+        nmea: gps.decoder().stats,
+        fixes_refused: gps.refused,
+        truth,
+        simulator,
+        end: reader.end.clone(),
+        solutions,
+        latency_counts: shared.latency_counts(),
+    };
+    Ok((run, sink))
+}
+
+/// A `georef/nav` subscriber on its own thread, handing every solution to a sink.
+#[derive(Debug)]
+pub struct NavConsumer<S> {
+    done: Arc<AtomicBool>,
+    handle: JoinHandle<Result<(u64, S), BusError>>,
+}
+
+impl<S: FnMut(&NavMsg) + Send + 'static> NavConsumer<S> {
+    /// Returns once subscribed.
+    pub fn spawn(prefix: &str, mut sink: S) -> Result<Self, BusError> {
+        let b = Bus::new(prefix)?;
+        let sub = b.subscriber::<NavMsg>(Topic::Nav)?;
+        let listener = b.listener(Topic::NavWake)?;
+        let done = Arc::new(AtomicBool::new(false));
+        let d = done.clone();
+        let handle = std::thread::Builder::new()
+            .name("nav-out".into())
+            .spawn(move || {
+                let _bus = b;
+                let mut n = 0u64;
+                loop {
+                    let finished = d.load(Ordering::Acquire);
+                    while let Some(s) = sub.receive().map_err(|e| BusError {
+                        what: "receive",
+                        service: "nav".into(),
+                        detail: format!("{e:?}"),
+                    })? {
+                        sink(s.payload());
+                        n += 1;
+                    }
+                    if finished {
+                        return Ok((n, sink));
+                    }
+                    bus::wait(&listener, Duration::from_millis(2));
+                }
+            })
+            .map_err(|e| BusError {
+                what: "thread",
+                service: "nav-out".into(),
+                detail: e.to_string(),
+            })?;
+        Ok(Self { done, handle })
+    }
+
+    /// Drains what is queued and returns the count and the sink.
+    pub fn finish(self) -> Result<(u64, S), BusError> {
+        self.done.store(true, Ordering::Release);
+        self.handle.join().map_err(|_| BusError {
+            what: "thread",
+            service: "nav-out".into(),
+            detail: "panicked".into(),
+        })?
+    }
+}
