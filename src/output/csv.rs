@@ -4,7 +4,8 @@
 //!
 //! Decimals: sow 9; lat/lon 10 (≈ 0.01 mm); h, velocities and their σ 4; angles and
 //! angle σ 8 (deg). Yaw in [0, 360). Records without σ leave the σ fields empty.
-//! The header is written with the first record (or by `finish` for an empty file).
+//! The header is written with the first record (or by `finish` for an empty file),
+//! unless the writer is [`CsvWriter::headerless`].
 
 use super::fixed::push_fixed;
 use super::{LineOut, SolutionRecord, SolutionWriter, rpy_deg};
@@ -26,6 +27,15 @@ impl<W: Write> CsvWriter<W> {
         Self {
             sink: LineOut::new(out, 512),
             header_done: false,
+        }
+    }
+
+    /// A writer that leaves the header to its sink, e.g. a
+    /// [`RotatingFile`](super::rotating::RotatingFile) that starts every file with it.
+    pub fn headerless(out: W) -> Self {
+        Self {
+            sink: LineOut::new(out, 512),
+            header_done: true,
         }
     }
 

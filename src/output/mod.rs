@@ -15,8 +15,11 @@ pub mod fixed;
 
 mod csv;
 mod geojson;
+pub mod gpsd;
 mod kfgins;
 pub mod mcap;
+pub mod nmea_out;
+pub mod rotating;
 mod tum;
 
 pub use csv::{CSV_HEADER, CsvWriter};
@@ -64,7 +67,10 @@ pub trait SolutionWriter {
 }
 
 /// Output file formats.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum OutputFormat {
     /// KF-GINS navigation result text (`week sow lat lon h vN vE vD roll pitch yaw`).
     #[value(name = "kf-gins")]
@@ -161,6 +167,76 @@ pub fn create_writer_with(
     })
 }
 
+/// Decimates the per-IMU-epoch solution stream of the live outputs (gpsd, NMEA) to
+/// `rate_hz`: the first solution in each 1/rate slot of GPS time passes. Slots are
+/// taken from the time of validity, not the wall clock, so a replay decimates exactly
+/// like the live run and every output shows the same epochs.
+#[derive(Debug, Clone)]
+pub struct RateGate {
+    rate_hz: f64,
+    last: Option<(u32, i64)>,
+}
+
+impl RateGate {
+    /// Time stamps this close below a slot boundary count into the next slot, so
+    /// `456300.1` stored as `456300.09999999998` opens the slot it names [s].
+    const BOUNDARY_TOLERANCE_S: f64 = 1e-6;
+
+    pub fn new(rate_hz: f64) -> Self {
+        Self {
+            rate_hz,
+            last: None,
+        }
+    }
+
+    /// Whether the solution at GPS `week`, `sow` [s] opens a new slot. A jump back
+    /// in time (a replay restarted) opens one too.
+    pub fn pass(&mut self, week: u32, sow: f64) -> bool {
+        let slot = ((sow + Self::BOUNDARY_TOLERANCE_S) * self.rate_hz).floor() as i64;
+        let key = (week, slot);
+        if self.last == Some(key) {
+            return false;
+        }
+        self.last = Some(key);
+        true
+    }
+}
+
+/// What a navigation mode means to a consumer of the live outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum FixKind {
+    /// Aligning, degraded (no IMU data) or unknown: nothing to report as a fix.
+    None,
+    /// GNSS-aided or stationary after alignment: inertial blended with GNSS.
+    Aided,
+    /// GNSS outage: inertial only.
+    DeadReckoning,
+}
+
+impl FixKind {
+    pub(crate) fn of(m: u32) -> Self {
+        use crate::bus::mode;
+        match m {
+            mode::GNSS_AIDED | mode::STATIONARY => Self::Aided,
+            mode::DEAD_RECKONING => Self::DeadReckoning,
+            _ => Self::None,
+        }
+    }
+}
+
+/// Below this horizontal speed the direction of motion is noise and no course over
+/// ground is reported [m/s].
+pub(crate) const MIN_SPEED_FOR_TRACK_MPS: f64 = 0.1;
+
+/// Horizontal speed [m/s] and course over ground [deg true, [0, 360)] of `v_n`; no
+/// course below [`MIN_SPEED_FOR_TRACK_MPS`].
+pub(crate) fn ground_track(v_n: &[f64; 3]) -> (f64, Option<f64>) {
+    let speed = v_n[0].hypot(v_n[1]);
+    let track =
+        (speed >= MIN_SPEED_FOR_TRACK_MPS).then(|| yaw_0_360(v_n[1].atan2(v_n[0]).to_degrees()));
+    (speed, track)
+}
+
 /// Roll, pitch, yaw [deg] of `q_nb` with yaw in [0, 360).
 pub(crate) fn rpy_deg(nav: &NavState) -> [f64; 3] {
     let e = Euler::from_quaternion(&nav.q_nb);
@@ -245,6 +321,35 @@ pub(crate) mod tests {
             },
             sigma: None,
         }
+    }
+
+    #[test]
+    fn rate_gate_slots_by_time_of_validity() {
+        let mut g = RateGate::new(10.0);
+        // 1 s of 200 Hz epochs starting on a slot boundary: exactly 10 pass, at the
+        // boundaries, even though k * 0.005 is not exact in binary.
+        let passed: Vec<f64> = (0..200)
+            .map(|k| 456_300.0 + k as f64 * 0.005)
+            .filter(|&t| g.pass(2390, t))
+            .collect();
+        assert_eq!(passed.len(), 10);
+        for (i, t) in passed.iter().enumerate() {
+            assert!((t - (456_300.0 + i as f64 * 0.1)).abs() < 1e-6, "{t}");
+        }
+        // A new week with the same slot number passes; a repeat does not.
+        assert!(g.pass(2391, 456_300.9));
+        assert!(!g.pass(2391, 456_300.95));
+        // Time going back (replay restart) passes.
+        assert!(g.pass(2390, 0.0));
+    }
+
+    #[test]
+    fn ground_track_direction() {
+        let (s, t) = ground_track(&[3.0, 4.0, -1.0]);
+        assert_eq!(s, 5.0);
+        assert!((t.unwrap() - 4f64.atan2(3.0).to_degrees()).abs() < 1e-12);
+        assert_eq!(ground_track(&[0.0, -2.0, 0.0]).1, Some(270.0));
+        assert_eq!(ground_track(&[0.05, 0.05, 0.0]).1, None);
     }
 
     #[test]
