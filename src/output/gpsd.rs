@@ -4,7 +4,9 @@
 //! On connect a client gets `VERSION`. Requests: `?WATCH={"enable":true,"json":true}`
 //! (reply `DEVICES` + `WATCH`, then a stream of `TPV`, `GST` and `ATT` at
 //! [`GpsdConfig::rate_hz`]), `?WATCH={"enable":false}`, `?POLL;`, `?VERSION;`,
-//! `?DEVICES;`, `?DEVICE;`; anything else gets an `ERROR`. Requests may be split across
+//! `?DEVICES;`, `?DEVICE;`; anything else gets an `ERROR`. Only JSON is streamed:
+//! a watch asking for `nmea` or `raw` is answered with `"nmea":false,"raw":0` (the
+//! NMEA sentences are served by [`nmea_out`](super::nmea_out) instead). Requests may be split across
 //! reads, several may share a line, and a line may end in `;`, LF or CR-LF. A client
 //! that sends more than [`MAX_REQUEST_BYTES`] without completing a request gets an
 //! `ERROR` and is disconnected.
