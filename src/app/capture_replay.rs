@@ -82,15 +82,8 @@ pub fn replay_capture(
         solutions.push(*s);
         sink(s)
     })?;
-    let (errors, accuracy) = if decoded.truth.len() > 1 {
-        let reference = Reference::new(decoded.truth.clone()).map_err(CaptureReplayError::Other)?;
-        let errors = solution_errors(&solutions, &reference);
-        let outages = parse_outages(decoded.simulator.get("outages_sow"));
-        let accuracy = accuracy(&decoded, &errors, &outages);
-        (errors, Some(accuracy))
-    } else {
-        (Vec::new(), None)
-    };
+    let (errors, accuracy) = evaluate(&decoded.truth, &decoded.simulator, &solutions)
+        .map_err(CaptureReplayError::Other)?;
     Ok(CaptureRun {
         decoded,
         config,
@@ -100,6 +93,24 @@ pub fn replay_capture(
         errors,
         accuracy,
     })
+}
+
+/// Errors of `solutions` against a capture's truth, and the acceptance figures (both
+/// empty without truth). `simulator`: the capture's `georef.simulator` metadata (its
+/// outage windows).
+pub fn evaluate(
+    truth: &[crate::ins::NavState],
+    simulator: &std::collections::BTreeMap<String, String>,
+    solutions: &[Solution],
+) -> Result<(Vec<EpochError>, Option<Accuracy>), String> {
+    if truth.len() < 2 {
+        return Ok((Vec::new(), None));
+    }
+    let reference = Reference::new(truth.to_vec())?;
+    let errors = solution_errors(solutions, &reference);
+    let outages = parse_outages(simulator.get("outages_sow"));
+    let accuracy = accuracy(truth, &errors, &outages);
+    Ok((errors, Some(accuracy)))
 }
 
 fn parse_outages(s: Option<&String>) -> Vec<(f64, f64)> {
@@ -119,9 +130,12 @@ fn parse_outages(s: Option<&String>) -> Vec<(f64, f64)> {
 /// with GNSS makes it observable.
 pub const SETTLE_S: f64 = 60.0;
 
-fn accuracy(d: &Decoded, errors: &[EpochError], outages: &[(f64, f64)]) -> Accuracy {
-    let motion_start = d
-        .truth
+fn accuracy(
+    truth: &[crate::ins::NavState],
+    errors: &[EpochError],
+    outages: &[(f64, f64)],
+) -> Accuracy {
+    let motion_start = truth
         .iter()
         .find(|s| s.v_n.norm() > 0.1)
         .map_or(f64::INFINITY, |s| s.t);

@@ -80,26 +80,33 @@ pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -
         s.covariance_faults
     );
     if let Some(a) = &run.accuracy {
-        let line = |label: &str, m: &crate::eval::Summary| {
-            format!(
-                "  {label:<30} horizontal RMS {:>6.3} m  max {:>6.3} m | vertical RMS {:>6.3} m | yaw RMS {:>7.4}° | mean NEES {:.2}\n",
-                m.horizontal_rms,
-                m.horizontal_max,
-                m.vertical_rms,
-                m.yaw_rms.to_degrees(),
-                m.mean_pos_nees
-            )
-        };
-        t.push_str("Accuracy against the capture's truth (after the initial stop):\n");
-        t.push_str(&line("GNSS-aided (from +60 s, no outages)", &a.aided));
-        t.push_str(&line("whole run", &a.overall));
-        for (s, e, h) in &a.outages {
-            let _ = writeln!(
-                t,
-                "  outage {s:.1}–{e:.1} s ({:.0} s): horizontal error at its end {h:.3} m",
-                e - s
-            );
-        }
+        t.push_str(&describe_accuracy(a));
+    }
+    t
+}
+
+/// The accuracy lines of a replay against a capture's truth.
+pub fn describe_accuracy(a: &crate::app::capture_replay::Accuracy) -> String {
+    let mut t = String::new();
+    let line = |label: &str, m: &crate::eval::Summary| {
+        format!(
+            "  {label:<30} horizontal RMS {:>6.3} m  max {:>6.3} m | vertical RMS {:>6.3} m | yaw RMS {:>7.4}° | mean NEES {:.2}\n",
+            m.horizontal_rms,
+            m.horizontal_max,
+            m.vertical_rms,
+            m.yaw_rms.to_degrees(),
+            m.mean_pos_nees
+        )
+    };
+    t.push_str("Accuracy against the capture's truth (after the initial stop):\n");
+    t.push_str(&line("GNSS-aided (from +60 s, no outages)", &a.aided));
+    t.push_str(&line("whole run", &a.overall));
+    for (s, e, h) in &a.outages {
+        let _ = writeln!(
+            t,
+            "  outage {s:.1}–{e:.1} s ({:.0} s): horizontal error at its end {h:.3} m",
+            e - s
+        );
     }
     t
 }

@@ -288,6 +288,46 @@ pub fn wait(listener: &Listener<Ipc>, timeout: Duration) {
     let _ = listener.timed_wait(|_| {}, timeout);
 }
 
+/// A subscriber connects its end of a connection only when it next polls
+/// (`receive`), so a publisher that floods right after its creation can fill the
+/// queue before the subscriber knows it, and even lossless delivery drops then. The
+/// producer asks the subscriber's thread for one poll after its publishers exist and
+/// waits for the answer.
+#[derive(Debug, Default)]
+pub struct Handshake {
+    requested: std::sync::atomic::AtomicU64,
+    answered: std::sync::atomic::AtomicU64,
+}
+
+impl Handshake {
+    /// Subscriber side, before its polls: the request being served.
+    pub fn begin(&self) -> u64 {
+        self.requested.load(std::sync::atomic::Ordering::Acquire)
+    }
+
+    /// Subscriber side, after its polls.
+    pub fn end(&self, served: u64) {
+        self.answered
+            .fetch_max(served, std::sync::atomic::Ordering::Release);
+    }
+
+    /// Producer side: requests a poll and waits up to `timeout` for it (calling
+    /// `wake` meanwhile). False on timeout.
+    pub fn request(&self, wake: impl Fn(), timeout: Duration) -> bool {
+        use std::sync::atomic::Ordering;
+        let want = self.requested.fetch_add(1, Ordering::AcqRel) + 1;
+        let t0 = std::time::Instant::now();
+        while self.answered.load(Ordering::Acquire) < want {
+            if t0.elapsed() > timeout {
+                return false;
+            }
+            wake();
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        true
+    }
+}
+
 /// Marker for the fixed-size payloads of the bus.
 pub trait BusMessage: std::fmt::Debug + Copy + ZeroCopySend + 'static {}
 

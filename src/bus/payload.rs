@@ -253,6 +253,31 @@ impl NavMsg {
         }
     }
 
+    /// The solution this message carries (for the writers and the evaluation).
+    pub fn solution(&self) -> Solution {
+        let mut cov = nalgebra::Matrix3::zeros();
+        for r in 0..3 {
+            for c in 0..3 {
+                cov[(r, c)] = self.pos_cov_ned[r * 3 + c];
+            }
+        }
+        Solution {
+            nav: self.nav_state(),
+            sigma: crate::filter::NavSigma {
+                pos_ned: Vector3::from(self.sigma_pos_ned),
+                vel_ned: Vector3::from(self.sigma_vel_ned),
+                att_ned: Vector3::from(self.sigma_att),
+            },
+            pos_cov_ned: cov,
+            mode: match self.mode {
+                mode::STATIONARY => NavMode::Stationary,
+                mode::GNSS_AIDED => NavMode::GnssAided,
+                mode::DEAD_RECKONING | mode::DEGRADED => NavMode::DeadReckoning,
+                _ => NavMode::Aligning,
+            },
+        }
+    }
+
     /// Horizontal 1σ [m] (root of the trace of the horizontal covariance).
     pub fn sigma_horizontal(&self) -> f64 {
         (self.pos_cov_ned[0] + self.pos_cov_ned[4]).max(0.0).sqrt()

@@ -6,11 +6,16 @@ fn imu_messages_cross_threads_in_order() {
     let bus = Bus::new(&prefix).unwrap();
     let sub = bus.subscriber::<ImuMsg>(Topic::Imu).unwrap();
     let p = prefix.clone();
+    let hs = std::sync::Arc::new(Handshake::default());
+    let hs2 = hs.clone();
     let h = std::thread::spawn(move || {
         let bus = Bus::new(&p).unwrap();
         let publ = bus
             .publisher::<ImuMsg>(Topic::Imu, Delivery::Lossless)
             .unwrap();
+        // Without this the first burst can overflow a queue the subscriber has not
+        // connected yet (seen: 2048 delivered, then losses).
+        assert!(hs2.request(|| {}, std::time::Duration::from_secs(5)));
         for i in 0..10_000u64 {
             let m = ImuMsg {
                 seq: i,
@@ -22,6 +27,7 @@ fn imu_messages_cross_threads_in_order() {
     });
     let mut next = 0u64;
     while next < 10_000 {
+        let r = hs.begin();
         while let Some(s) = sub.receive().unwrap() {
             assert_eq!(
                 s.payload().seq,
@@ -30,6 +36,7 @@ fn imu_messages_cross_threads_in_order() {
             );
             next += 1;
         }
+        hs.end(r);
         std::thread::yield_now();
     }
     h.join().unwrap();

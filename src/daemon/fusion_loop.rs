@@ -39,6 +39,8 @@ pub struct LoopShared {
     pub last_imu_mono: AtomicU64,
     pub last_gnss_mono: AtomicU64,
     pub latency: Vec<AtomicU64>,
+    /// Producers ask for the subscribers to connect (see [`bus::Handshake`]).
+    pub connect: bus::Handshake,
     /// Set by the producer when no more input will come (replay end).
     pub input_done: AtomicBool,
     /// Set to stop the loop now.
@@ -63,6 +65,7 @@ impl Default for LoopShared {
             last_imu_mono: AtomicU64::new(0),
             last_gnss_mono: AtomicU64::new(0),
             latency: (0..LATENCY_BUCKETS).map(|_| AtomicU64::new(0)).collect(),
+            connect: bus::Handshake::default(),
             input_done: AtomicBool::new(false),
             stop: AtomicBool::new(false),
         }
@@ -181,6 +184,7 @@ fn run(p: &Ports, mut fusion: Fusion, shared: &LoopShared) -> LoopSummary {
     loop {
         shared.heartbeat.fetch_add(1, Relaxed);
         let done = shared.input_done.load(std::sync::atomic::Ordering::Acquire);
+        let serving = shared.connect.begin();
         let mut took = false;
         loop {
             // Every fix published before the next IMU sample is visible now: take them
@@ -214,6 +218,7 @@ fn run(p: &Ports, mut fusion: Fusion, shared: &LoopShared) -> LoopSummary {
             }
             publish_counters(&fusion, shared);
         }
+        shared.connect.end(serving);
         if took || since_wake > 0 {
             let _ = p.nav_wake.notify();
             since_wake = 0;

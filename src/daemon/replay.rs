@@ -147,6 +147,20 @@ where
         None
     };
     let wake = bus.notifier(Topic::Wake)?;
+    // Every subscriber connected before the first byte (lossless from the start).
+    let connected = shared.connect.request(
+        || {
+            let _ = wake.notify();
+        },
+        Duration::from_secs(10),
+    ) && consumer.connect.request(|| {}, Duration::from_secs(10));
+    if !connected {
+        return Err(BusReplayError::Bus(BusError {
+            what: "connect",
+            service: prefix,
+            detail: "subscribers did not connect within 10 s".into(),
+        }));
+    }
 
     let mut truth = Vec::new();
     let mut messages = 0u64;
@@ -226,6 +240,7 @@ where
 #[derive(Debug)]
 pub struct NavConsumer<S> {
     done: Arc<AtomicBool>,
+    pub connect: Arc<bus::Handshake>,
     handle: JoinHandle<Result<(u64, S), BusError>>,
 }
 
@@ -237,6 +252,8 @@ impl<S: FnMut(&NavMsg) + Send + 'static> NavConsumer<S> {
         let listener = b.listener(Topic::NavWake)?;
         let done = Arc::new(AtomicBool::new(false));
         let d = done.clone();
+        let connect = Arc::new(bus::Handshake::default());
+        let c = connect.clone();
         let handle = std::thread::Builder::new()
             .name("nav-out".into())
             .spawn(move || {
@@ -244,6 +261,7 @@ impl<S: FnMut(&NavMsg) + Send + 'static> NavConsumer<S> {
                 let mut n = 0u64;
                 loop {
                     let finished = d.load(Ordering::Acquire);
+                    let serving = c.begin();
                     while let Some(s) = sub.receive().map_err(|e| BusError {
                         what: "receive",
                         service: "nav".into(),
@@ -252,6 +270,7 @@ impl<S: FnMut(&NavMsg) + Send + 'static> NavConsumer<S> {
                         sink(s.payload());
                         n += 1;
                     }
+                    c.end(serving);
                     if finished {
                         return Ok((n, sink));
                     }
@@ -263,7 +282,11 @@ impl<S: FnMut(&NavMsg) + Send + 'static> NavConsumer<S> {
                 service: "nav-out".into(),
                 detail: e.to_string(),
             })?;
-        Ok(Self { done, handle })
+        Ok(Self {
+            done,
+            connect,
+            handle,
+        })
     }
 
     /// Drains what is queued and returns the count and the sink.
@@ -274,5 +297,64 @@ impl<S: FnMut(&NavMsg) + Send + 'static> NavConsumer<S> {
             service: "nav-out".into(),
             detail: "panicked".into(),
         })?
+    }
+}
+
+impl BusRun {
+    /// The replay summary printed by `georef replay`.
+    pub fn describe(
+        &self,
+        file: &Path,
+        out: &Path,
+        wall_s: f64,
+        accuracy: Option<&crate::app::capture_replay::Accuracy>,
+    ) -> String {
+        use std::fmt::Write;
+        let mut t = String::new();
+        let f = &self.summary.fusion;
+        let s = &self.summary.nav;
+        let _ = writeln!(
+            t,
+            "Replayed {} through the bus and the fusion loop: {} messages, {} IMU samples, {} GNSS fixes ({} NMEA epochs refused), {} solutions in {:.2} s ({:.0}× real time) → {}",
+            file.display(),
+            self.messages,
+            f.imu_messages,
+            f.gnss_received,
+            self.fixes_refused,
+            self.solutions,
+            wall_s,
+            self.span_s / wall_s.max(1e-9),
+            out.display()
+        );
+        let _ = writeln!(
+            t,
+            "  late fixes applied at their epoch {} (dropped {}), IMU epochs missing {} refused {} · GNSS used {} rejected {} skipped (rate) {} · NHC {} · ZUPT {} · covariance faults {}",
+            f.late_applied,
+            f.late_dropped,
+            f.imu_missed,
+            f.imu_refused,
+            s.gnss_used,
+            s.gnss_rejected,
+            s.gnss_decimated,
+            s.nhc_updates,
+            s.zupt_updates,
+            s.covariance_faults
+        );
+        let _ = writeln!(
+            t,
+            "  LN-200: {} frames, {} FCS errors, {} lost · NMEA: {} sentences, {} checksum errors",
+            self.ln200.samples,
+            self.ln200.link.fcs_errors,
+            self.ln200.lost_frames,
+            self.nmea.sentences_ok,
+            self.nmea.checksum_errors
+        );
+        if !matches!(self.end, ReadEnd::Complete) {
+            let _ = writeln!(t, "  capture end: {:?}", self.end);
+        }
+        if let Some(a) = accuracy {
+            t.push_str(&crate::app::capture_tools::describe_accuracy(a));
+        }
+        t
     }
 }

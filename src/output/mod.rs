@@ -145,7 +145,7 @@ const FILE_BUFFER: usize = 256 * 1024;
 pub fn create_writer(
     path: impl AsRef<Path>,
     format: OutputFormat,
-) -> io::Result<Box<dyn SolutionWriter>> {
+) -> io::Result<Box<dyn SolutionWriter + Send>> {
     create_writer_with(path, format, &WriterOptions::default())
 }
 
@@ -154,7 +154,7 @@ pub fn create_writer_with(
     path: impl AsRef<Path>,
     format: OutputFormat,
     options: &WriterOptions,
-) -> io::Result<Box<dyn SolutionWriter>> {
+) -> io::Result<Box<dyn SolutionWriter + Send>> {
     let out = BufWriter::with_capacity(FILE_BUFFER, File::create(path)?);
     Ok(match format {
         OutputFormat::KfGins => Box::new(KfGinsNavWriter::new(out)),
