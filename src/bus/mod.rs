@@ -179,7 +179,10 @@ impl Bus {
     }
 
     /// A subscriber of fixed-size messages on `topic`.
-    pub fn subscriber<T: BusMessage>(&self, topic: Topic) -> Result<Subscriber<Ipc, T, ()>, BusError> {
+    pub fn subscriber<T: BusMessage>(
+        &self,
+        topic: Topic,
+    ) -> Result<Subscriber<Ipc, T, ()>, BusError> {
         let name = self.name(topic)?;
         let svc = self
             .node
@@ -239,7 +242,10 @@ impl Bus {
             .map_err(|e| err("publisher", &self.service_name(topic), e))
     }
 
-    pub fn slice_subscriber(&self, topic: Topic) -> Result<Subscriber<Ipc, [u8], SliceHeader>, BusError> {
+    pub fn slice_subscriber(
+        &self,
+        topic: Topic,
+    ) -> Result<Subscriber<Ipc, [u8], SliceHeader>, BusError> {
         self.slice_service(topic)?
             .subscriber_builder()
             .buffer_size(Self::depth(topic))

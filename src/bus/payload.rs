@@ -283,7 +283,11 @@ pub struct DeviceHealth {
 
 impl DeviceHealth {
     pub fn name_str(&self) -> &str {
-        let n = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
+        let n = self
+            .name
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(self.name.len());
         std::str::from_utf8(&self.name[..n]).unwrap_or("?")
     }
 

@@ -8,7 +8,9 @@ fn imu_messages_cross_threads_in_order() {
     let p = prefix.clone();
     let h = std::thread::spawn(move || {
         let bus = Bus::new(&p).unwrap();
-        let publ = bus.publisher::<ImuMsg>(Topic::Imu, Delivery::Lossless).unwrap();
+        let publ = bus
+            .publisher::<ImuMsg>(Topic::Imu, Delivery::Lossless)
+            .unwrap();
         for i in 0..10_000u64 {
             let m = ImuMsg {
                 seq: i,
@@ -21,7 +23,11 @@ fn imu_messages_cross_threads_in_order() {
     let mut next = 0u64;
     while next < 10_000 {
         while let Some(s) = sub.receive().unwrap() {
-            assert_eq!(s.payload().seq, next, "lossless delivery keeps every message in order");
+            assert_eq!(
+                s.payload().seq,
+                next,
+                "lossless delivery keeps every message in order"
+            );
             next += 1;
         }
         std::thread::yield_now();
@@ -36,13 +42,21 @@ fn live_delivery_drops_instead_of_waiting() {
     let sub = bus.subscriber::<NavMsg>(Topic::Nav).unwrap();
     let publ = bus.publisher::<NavMsg>(Topic::Nav, Delivery::Live).unwrap();
     for i in 0..(QUEUE_DEPTH as u64 + 100) {
-        publ.send_copy(NavMsg { seq: i, ..Default::default() }).unwrap();
+        publ.send_copy(NavMsg {
+            seq: i,
+            ..Default::default()
+        })
+        .unwrap();
     }
     let mut got = Vec::new();
     while let Some(s) = sub.receive().unwrap() {
         got.push(s.payload().seq);
     }
-    assert_eq!(got.len(), QUEUE_DEPTH, "the queue holds its depth, the rest is dropped");
+    assert_eq!(
+        got.len(),
+        QUEUE_DEPTH,
+        "the queue holds its depth, the rest is dropped"
+    );
     assert_eq!(got[0], 0);
 }
 
