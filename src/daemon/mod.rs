@@ -6,6 +6,7 @@
 
 pub mod camera;
 pub mod can;
+pub mod link;
 pub mod recorder;
 pub mod serial;
 pub mod systemd;
