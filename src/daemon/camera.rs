@@ -3,7 +3,7 @@
 //!
 //! Sources:
 //!
-//! * [`V4lFrameSource`] (cargo feature `v4l`): a V4L2 capture device, mmap streaming.
+//! * `V4lFrameSource` (cargo feature `v4l`): a V4L2 capture device, mmap streaming.
 //! * [`CaptureFrameSource`]: the `/camera/image` channel of an MCAP capture: tests,
 //!   and a stand-in camera.
 //!

@@ -6,7 +6,7 @@
 //!
 //! Sources:
 //!
-//! * [`SocketCanSource`] (cargo feature `socketcan`): a kernel CAN interface (`can0`:
+//! * `SocketCanSource` (cargo feature `socketcan`): a kernel CAN interface (`can0`:
 //!   a PCIe/M.2 CAN card, or a USB adapter attached with `slcand` or `gs_usb`), with
 //!   the kernel's receive stamp (`SO_TIMESTAMPNS`). The vehicle's choice when its
 //!   kernel has CAN.
