@@ -9,6 +9,7 @@ pub mod can;
 pub mod fusion;
 pub mod fusion_loop;
 pub mod pipeline;
+pub mod link;
 pub mod recorder;
 pub mod replay;
 pub mod serial;
