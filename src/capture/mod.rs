@@ -15,9 +15,13 @@
 //! | `/truth/nav` | `json` | – | simulator: truth per IMU epoch |
 //! | `/truth/imu` | `json` | – | simulator: error-free increments per epoch |
 //! | `/truth/tapes` | `json` | – | simulator: surveyed pose of each tape mark |
+//! | `/nav/fix`, `/nav/state` | `protobuf`, `json` | `foxglove.LocationFix`, – | recorder: the daemon's solutions |
+//! | `/recorder/gaps` | `json` | – | recorder: messages the bus dropped before the recorder saw them |
 //!
 //! Metadata records: `georef.devices` (device configuration and calibration as TOML),
-//! `georef.simulator` (scenario, seed and error draws) in simulated captures.
+//! `georef.config` (navigation configuration), `georef.simulator` (scenario, seed and
+//! error draws) in simulated captures, `georef.recorder` (totals, at the end) in
+//! recordings.
 
 pub mod decode;
 pub mod devices;
@@ -40,6 +44,7 @@ pub const TOPIC_GPS_FIX: &str = "/gps/fix";
 pub const TOPIC_TRUTH_NAV: &str = "/truth/nav";
 pub const TOPIC_TRUTH_IMU: &str = "/truth/imu";
 pub const TOPIC_TRUTH_TAPES: &str = "/truth/tapes";
+pub const TOPIC_RECORDER_GAPS: &str = "/recorder/gaps";
 
 pub const ENC_LN200_HDLC: &str = "x-ln200-hdlc";
 pub const ENC_LN200_FRAME: &str = "x-ln200-frame";
@@ -50,6 +55,8 @@ pub const META_DEVICES: &str = "georef.devices";
 pub const META_SIMULATOR: &str = "georef.simulator";
 /// The navigation configuration (georef.toml) matching the installation.
 pub const META_CONFIG: &str = "georef.config";
+/// The recorder's totals (messages, bytes, losses per source), written at the end.
+pub const META_RECORDER: &str = "georef.recorder";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CaptureError {
