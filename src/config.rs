@@ -315,11 +315,18 @@ impl Config {
         })
     }
 
+    /// Parses the navigation settings; the daemon's own sections of the same file
+    /// (see `daemon::config::DAEMON_SECTIONS`) are left to the daemon.
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        let parse = |e| ConfigError::Parse {
             path: "<text>".into(),
             source: Box::new(e),
-        })?;
+        };
+        let mut table: toml::Table = toml::from_str(text).map_err(parse)?;
+        for s in crate::daemon::config::DAEMON_SECTIONS {
+            table.remove(*s);
+        }
+        let cfg: Config = table.try_into().map_err(parse)?;
         cfg.params()?;
         Ok(cfg)
     }

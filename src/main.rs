@@ -25,6 +25,34 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// The daemon: read the devices, navigate, serve gpsd JSON / NMEA, log, record.
+    Run(RunArgs),
+    /// Record the running daemon's raw device bytes and solutions to MCAP (a second
+    /// process on its bus) until SIGINT/SIGTERM.
+    Record {
+        #[arg(long)]
+        out: PathBuf,
+        /// Bus prefix of the daemon.
+        #[arg(long, default_value = "georef")]
+        prefix: String,
+        /// Daemon configuration (for the devices and navigation records in the file).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Live summary of a running daemon's health and solution.
+    Monitor {
+        #[arg(long, default_value = "georef")]
+        prefix: String,
+        /// Refresh period [s].
+        #[arg(long, default_value_t = 1.0)]
+        interval: f64,
+        /// Exit after this many refreshes.
+        #[arg(long)]
+        count: Option<usize>,
+        /// JSON lines instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Replay recorded IMU and GNSS files through the navigation filter.
     Replay(ReplayArgs),
     /// Simulate a run: with --scenario, a capture (MCAP) of every sensor; with
@@ -82,7 +110,57 @@ enum ExportFormat {
 }
 
 #[derive(Args, Debug)]
+struct RunArgs {
+    /// Daemon configuration (navigation + [ports], [gpsd], … sections).
+    #[arg(long, env = "GEOREF_CONFIG")]
+    config: Option<PathBuf>,
+    /// LN-200 HDLC bit-stream serial device (overrides [ports.imu]).
+    #[arg(long)]
+    imu_port: Option<PathBuf>,
+    #[arg(long)]
+    imu_baud: Option<u32>,
+    /// GPS NMEA serial device (overrides [ports.gps]).
+    #[arg(long)]
+    gps_port: Option<PathBuf>,
+    #[arg(long)]
+    gps_baud: Option<u32>,
+    /// gpsd JSON listen address (overrides [gpsd] listen).
+    #[arg(long)]
+    gpsd_listen: Option<std::net::SocketAddr>,
+    /// Bus prefix (overrides [bus] prefix).
+    #[arg(long)]
+    bus_prefix: Option<String>,
+    /// Record raw bytes and solutions to this MCAP file.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Solution log file (overrides [solution_log] path).
+    #[arg(long)]
+    solution_log: Option<PathBuf>,
+    /// Seconds between health lines (overrides [health] period_s).
+    #[arg(long)]
+    health_period: Option<f64>,
+}
+
+/// `--speed`: a real-time factor or `max`.
+fn parse_speed(s: &str) -> Result<Option<f64>, String> {
+    if s.eq_ignore_ascii_case("max") {
+        return Ok(None);
+    }
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(Some(v)),
+        _ => Err(format!("`{s}`: a positive real-time factor or `max`")),
+    }
+}
+
+#[derive(Args, Debug)]
 struct ReplayArgs {
+    /// Capture replay speed: `1` real time, `max` as fast as possible.
+    #[arg(long, default_value = "max")]
+    speed: String,
+    /// Capture: decode it whole and run the navigator directly (no bus, no fusion
+    /// loop thread): the reference the daemon path is compared with.
+    #[arg(long)]
+    direct: bool,
     /// A capture (MCAP) to replay: IMU from /ln200/raw, GNSS from /gps/nmea.
     #[arg(conflicts_with_all = ["imu", "gnss"])]
     capture: Option<PathBuf>,
@@ -208,6 +286,40 @@ fn main() {
         .with_target(false)
         .init();
     let result = match cli.command {
+        Command::Run(a) => georef::daemon::run::run(georef::daemon::run::RunOptions {
+            config: a.config,
+            imu_port: a.imu_port,
+            gps_port: a.gps_port,
+            imu_baud: a.imu_baud,
+            gps_baud: a.gps_baud,
+            gpsd_listen: a.gpsd_listen,
+            bus_prefix: a.bus_prefix,
+            record: a.record,
+            solution_log: a.solution_log,
+            health_period_s: a.health_period,
+        }),
+        Command::Record {
+            out,
+            prefix,
+            config,
+        } => cmd_record(&out, &prefix, config.as_deref()),
+        Command::Monitor {
+            prefix,
+            interval,
+            count,
+            json,
+        } => {
+            use std::io::IsTerminal;
+            let opts = georef::app::monitor::MonitorOptions {
+                interval: std::time::Duration::from_secs_f64(interval.max(0.05)),
+                count,
+                json,
+                ansi: std::io::stdout().is_terminal() && !json,
+                ..Default::default()
+            };
+            georef::app::monitor::monitor(&prefix, &opts, &mut std::io::stdout().lock())
+                .map_err(anyhow::Error::from)
+        }
         Command::Replay(a) => cmd_replay(a),
         Command::Simulate(a) => cmd_simulate(a),
         Command::Capture(c) => cmd_capture(c),
@@ -440,11 +552,68 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+fn cmd_record(out: &Path, prefix: &str, config: Option<&Path>) -> Result<()> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let (nav, d) = match config {
+        Some(p) => georef::daemon::config::DaemonConfig::load(p)?,
+        None => Default::default(),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let counters = Arc::new(georef::daemon::recorder::RecorderCounters::default());
+    let handle = georef::daemon::recorder::spawn_recorder(
+        prefix,
+        out,
+        d.devices.to_toml(),
+        toml::to_string(&nav).ok(),
+        &georef::daemon::recorder::RecorderOptions::default(),
+        counters,
+        stop.clone(),
+    )?;
+    tracing::info!(
+        "recording bus `{prefix}` to {} (SIGINT/SIGTERM to stop)",
+        out.display()
+    );
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+        std::io::Result::Ok(())
+    })?;
+    stop.store(true, Ordering::Relaxed);
+    let s = handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("recorder thread panicked"))??;
+    println!(
+        "Recorded {} messages ({} bytes), {} dropped → {}",
+        s.messages,
+        s.bytes,
+        s.dropped,
+        out.display()
+    );
+    Ok(())
+}
+
 fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
     let cfg = match &a.config {
         Some(p) => Some(Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?),
         None => None,
     };
+    let direct_only =
+        !a.outage.is_empty() || a.start.is_some() || a.end.is_some() || a.out_rate.is_some();
+    if !a.direct {
+        if direct_only {
+            bail!(
+                "--outage, --start, --end and --out-rate need --direct (the daemon path replays the whole capture)"
+            );
+        }
+        return cmd_replay_capture_bus(file, a, cfg);
+    }
     let out = a.out.clone().unwrap_or_else(|| file.with_extension("nav"));
     let mut writer = georef::output::create_writer(&out, a.out_format)
         .with_context(|| format!("cannot create {}", out.display()))?;
@@ -468,6 +637,54 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
         georef::app::capture_tools::describe_replay(file, &run, &out, wall.elapsed().as_secs_f64())
     );
     Ok(())
+}
+
+/// The capture through the daemon's pipelines, bus and fusion loop.
+fn cmd_replay_capture_bus(file: &Path, a: &ReplayArgs, cfg: Option<Config>) -> Result<()> {
+    use georef::daemon::replay::{BusReplayOptions, replay};
+    let out = a.out.clone().unwrap_or_else(|| file.with_extension("nav"));
+    let writer = georef::output::create_writer(&out, a.out_format)
+        .with_context(|| format!("cannot create {}", out.display()))?;
+    let opts = BusReplayOptions {
+        speed: parse_speed(&a.speed).map_err(|e| anyhow::anyhow!("--speed {e}"))?,
+        ..Default::default()
+    };
+    let wall = std::time::Instant::now();
+    let sink = ReplaySink {
+        writer,
+        solutions: Vec::new(),
+        error: None,
+    };
+    let (run, mut sink) = replay(file, cfg, &opts, sink)?;
+    let wall_s = wall.elapsed().as_secs_f64();
+    if let Some(e) = sink.error.take() {
+        return Err(e).with_context(|| format!("writing {}", out.display()));
+    }
+    sink.writer.finish()?;
+    let (_, accuracy) =
+        georef::app::capture_replay::evaluate(&run.truth, &run.simulator, &sink.solutions)
+            .map_err(|e| anyhow::anyhow!(e))?;
+    print!("{}", run.describe(file, &out, wall_s, accuracy.as_ref()));
+    Ok(())
+}
+
+/// The bus replay's solution sink (on the nav subscriber thread): writes every
+/// solution, keeps them for the evaluation, remembers the first write error.
+struct ReplaySink {
+    writer: Box<dyn georef::output::SolutionWriter + Send>,
+    solutions: Vec<georef::fusion::Solution>,
+    error: Option<std::io::Error>,
+}
+
+impl georef::daemon::replay::NavSink for ReplaySink {
+    fn nav(&mut self, m: &georef::bus::NavMsg) {
+        if self.error.is_none()
+            && let Err(e) = self.writer.write(&georef::daemon::run::record_of(m))
+        {
+            self.error = Some(e);
+        }
+        self.solutions.push(m.solution());
+    }
 }
 
 fn cmd_simulate_capture(path: &Path, a: &SimulateArgs) -> Result<()> {

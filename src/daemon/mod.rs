@@ -6,11 +6,13 @@
 
 pub mod camera;
 pub mod can;
+pub mod config;
 pub mod fusion;
 pub mod fusion_loop;
-pub mod pipeline;
 pub mod link;
+pub mod pipeline;
 pub mod recorder;
 pub mod replay;
+pub mod run;
 pub mod serial;
 pub mod systemd;

@@ -70,6 +70,18 @@ pub struct BusRun {
     pub latency_counts: Vec<u64>,
 }
 
+/// Where a nav subscriber hands its solutions (any `FnMut(&NavMsg)` is one; a struct
+/// is one when the caller wants its state back).
+pub trait NavSink {
+    fn nav(&mut self, m: &NavMsg);
+}
+
+impl<F: FnMut(&NavMsg)> NavSink for F {
+    fn nav(&mut self, m: &NavMsg) {
+        self(m)
+    }
+}
+
 /// Replays `path`; `sink` gets every solution, in order, on the calling thread's
 /// behalf (from the nav subscriber thread).
 pub fn replay<S>(
@@ -79,7 +91,7 @@ pub fn replay<S>(
     sink: S,
 ) -> Result<(BusRun, S), BusReplayError>
 where
-    S: FnMut(&NavMsg) + Send + 'static,
+    S: NavSink + Send + 'static,
 {
     let mut reader = capture::open(path)?;
     // Metadata comes first in our captures; read up to the first message.
@@ -244,7 +256,7 @@ pub struct NavConsumer<S> {
     handle: JoinHandle<Result<(u64, S), BusError>>,
 }
 
-impl<S: FnMut(&NavMsg) + Send + 'static> NavConsumer<S> {
+impl<S: NavSink + Send + 'static> NavConsumer<S> {
     /// Returns once subscribed.
     pub fn spawn(prefix: &str, mut sink: S) -> Result<Self, BusError> {
         let b = Bus::new(prefix)?;
@@ -267,7 +279,7 @@ impl<S: FnMut(&NavMsg) + Send + 'static> NavConsumer<S> {
                         service: "nav".into(),
                         detail: format!("{e:?}"),
                     })? {
-                        sink(s.payload());
+                        sink.nav(s.payload());
                         n += 1;
                     }
                     c.end(serving);

@@ -1,0 +1,518 @@
+//! `georef run`: wires the drivers, the bus, the fusion loop, the outputs, the recorder,
+//! health and systemd together, and shuts them down in order on SIGTERM/SIGINT.
+
+use super::config::DaemonConfig;
+use super::fusion::FusionConfig;
+use super::fusion_loop::{self, LoopShared};
+use super::pipeline::{DeviceCounters, GpsPipeline, ImuPipeline, PipelineBus};
+use super::replay::NavConsumer;
+use super::serial::{LinkCounters, SerialConfig, run_serial};
+use super::systemd;
+use crate::bus::{
+    self, Bus, Delivery, DeviceHealth, HealthMsg, MAX_DEVICES, NavMsg, Topic, link_state,
+};
+use crate::config::Config;
+use crate::output::{SolutionRecord, SolutionSigma};
+use anyhow::{Context, Result};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
+use std::time::Duration;
+use tokio::sync::{broadcast, watch};
+
+/// Command-line overrides of `georef run`.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    pub config: Option<PathBuf>,
+    pub imu_port: Option<PathBuf>,
+    pub gps_port: Option<PathBuf>,
+    pub imu_baud: Option<u32>,
+    pub gps_baud: Option<u32>,
+    pub gpsd_listen: Option<SocketAddr>,
+    pub bus_prefix: Option<String>,
+    /// Record to this file (overrides `recorder`).
+    pub record: Option<PathBuf>,
+    pub solution_log: Option<PathBuf>,
+    pub health_period_s: Option<f64>,
+}
+
+/// Loads the configuration and applies the overrides.
+pub fn configure(o: &RunOptions) -> Result<(Config, DaemonConfig)> {
+    let (nav, mut d) = match &o.config {
+        Some(p) => DaemonConfig::load(p)?,
+        None => (Config::default(), DaemonConfig::default()),
+    };
+    let port = |path: &PathBuf, baud: u32, old: &Option<SerialConfig>| SerialConfig {
+        path: path.clone(),
+        baud,
+        ..old.clone().unwrap_or(SerialConfig {
+            path: path.clone(),
+            baud,
+            retry_s: 2.0,
+            silence_s: 3.0,
+        })
+    };
+    if let Some(p) = &o.imu_port {
+        let baud = o
+            .imu_baud
+            .or(d.ports.imu.as_ref().map(|c| c.baud))
+            .unwrap_or(1_000_000);
+        d.ports.imu = Some(port(p, baud, &d.ports.imu));
+    }
+    if let Some(p) = &o.gps_port {
+        let baud = o
+            .gps_baud
+            .or(d.ports.gps.as_ref().map(|c| c.baud))
+            .unwrap_or(115_200);
+        d.ports.gps = Some(port(p, baud, &d.ports.gps));
+    }
+    if let Some(a) = o.gpsd_listen {
+        d.gpsd.listen = a;
+        d.outputs.gpsd = true;
+    }
+    if let Some(p) = &o.bus_prefix {
+        d.bus.prefix = p.clone();
+    }
+    if let Some(p) = &o.solution_log {
+        d.solution_log.path = Some(p.clone());
+    }
+    if let Some(s) = o.health_period_s {
+        d.health.period_s = s;
+    }
+    if o.record.is_some() {
+        d.recorder.enabled = true;
+    }
+    d.validate()?;
+    Ok((nav, d))
+}
+
+/// Runs the daemon until SIGTERM or SIGINT.
+pub fn run(o: RunOptions) -> Result<()> {
+    let (mut nav_cfg, d) = configure(&o)?;
+    nav_cfg.imu.rate_hz = d.devices.ln200.rate_hz;
+    nav_cfg.log();
+    d.log();
+    let params = nav_cfg.params()?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("georef-io")
+        .build()
+        .context("tokio runtime")?;
+    rt.block_on(run_async(nav_cfg, d, params, o.record))
+}
+
+struct Device {
+    name: &'static str,
+    link: Arc<LinkCounters>,
+    decode: Arc<DeviceCounters>,
+    last_frames: u64,
+}
+
+async fn run_async(
+    nav_cfg: Config,
+    d: DaemonConfig,
+    params: crate::config::FilterParams,
+    record: Option<PathBuf>,
+) -> Result<()> {
+    let prefix = d.bus.prefix.clone();
+    let (shutdown_tx, shutdown) = watch::channel(false);
+    let shared = Arc::new(LoopShared::default());
+
+    // Outputs first, so the first solutions reach them.
+    let (nav_tx, _) = broadcast::channel::<NavMsg>(1024);
+    let mut log = d.solution_log.open().context("solution log")?;
+    if let Some(p) = &d.solution_log.path {
+        tracing::info!(
+            "solution log: {} ({:?})",
+            p.display(),
+            d.solution_log.format
+        );
+    }
+    let tx = nav_tx.clone();
+    let log_failed = Arc::new(AtomicBool::new(false));
+    let lf = log_failed.clone();
+    let consumer = NavConsumer::spawn(&prefix, move |m: &NavMsg| {
+        let _ = tx.send(*m);
+        if let Some(w) = log.as_mut()
+            && !lf.load(Relaxed)
+            && let Err(e) = w.write(&record_of(m))
+        {
+            lf.store(true, Relaxed);
+            tracing::error!("solution log: {e}; logging stopped (navigation continues)");
+        }
+    })?;
+    let fusion = fusion_loop::spawn(
+        &prefix,
+        params,
+        FusionConfig::default(),
+        Delivery::Live,
+        shared.clone(),
+    )?;
+
+    let mut tasks = Vec::new();
+    if d.outputs.gpsd {
+        let listener = tokio::net::TcpListener::bind(d.gpsd.listen)
+            .await
+            .with_context(|| format!("gpsd: cannot listen on {}", d.gpsd.listen))?;
+        tracing::info!(
+            "gpsd JSON on {}",
+            listener.local_addr().unwrap_or(d.gpsd.listen)
+        );
+        let (rx, cfg, sd) = (nav_tx.subscribe(), d.gpsd.clone(), shutdown.clone());
+        tasks.push(tokio::spawn(async move {
+            if let Err(e) = crate::output::gpsd::serve(listener, rx, cfg, sd).await {
+                tracing::error!("gpsd server: {e}");
+            }
+        }));
+    }
+    if let Some(addr) = d.nmea_out.tcp_listen {
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("nmea_out: cannot listen on {addr}"))?;
+        tracing::info!("NMEA out on tcp {addr}");
+        let (rx, cfg, sd) = (nav_tx.subscribe(), d.nmea_out.clone(), shutdown.clone());
+        tasks.push(tokio::spawn(async move {
+            if let Err(e) = crate::output::nmea_out::serve_tcp(listener, rx, cfg, sd).await {
+                tracing::error!("NMEA TCP output: {e}");
+            }
+        }));
+    }
+    if let Some(serial) = d.nmea_out.serial.clone() {
+        let (rx, cfg, sd) = (nav_tx.subscribe(), d.nmea_out.clone(), shutdown.clone());
+        tasks.push(tokio::spawn(async move {
+            if let Err(e) = crate::output::nmea_out::run_serial(serial, rx, cfg, sd).await {
+                tracing::error!("NMEA serial output: {e}");
+            }
+        }));
+    }
+
+    // Recorder: its own subscriber thread.
+    let recorder_stop = Arc::new(AtomicBool::new(false));
+    let recorder_counters = Arc::new(super::recorder::RecorderCounters::default());
+    let recorder = if d.recorder.enabled {
+        let path = record.unwrap_or_else(|| {
+            d.recorder.dir.join(format!(
+                "georef-{}.mcap",
+                chrono::DateTime::from_timestamp_nanos(bus::unix_now_ns()).format("%Y%m%dT%H%M%SZ")
+            ))
+        });
+        tracing::info!("recording to {}", path.display());
+        Some(super::recorder::spawn_recorder(
+            &prefix,
+            &path,
+            d.devices.to_toml(),
+            toml::to_string(&nav_cfg).ok(),
+            &super::recorder::RecorderOptions::default(),
+            recorder_counters.clone(),
+            recorder_stop.clone(),
+        )?)
+    } else {
+        None
+    };
+
+    // Drivers.
+    let bus = Bus::new(&prefix)?;
+    let pb = PipelineBus {
+        bus: &bus,
+        delivery: Delivery::Live,
+        raw: recorder.is_some(),
+        wake_each: true,
+    };
+    let mut devices = Vec::new();
+    if let Some(port) = d.ports.imu.clone() {
+        let mut pipe = ImuPipeline::new(&pb, &d.devices)?;
+        let link = Arc::new(LinkCounters::default());
+        devices.push(Device {
+            name: "ln200",
+            link: link.clone(),
+            decode: pipe.counters.clone(),
+            last_frames: 0,
+        });
+        let sd = shutdown.clone();
+        tasks.push(tokio::spawn(async move {
+            let r = run_serial(
+                port,
+                "ln200".into(),
+                link,
+                move |b, a, m| pipe.push(b, a, m),
+                sd,
+            )
+            .await;
+            if let Err(e) = r {
+                tracing::error!("ln200: {e}");
+            }
+        }));
+    } else {
+        tracing::warn!(
+            "no IMU port configured ([ports.imu] or --imu-port): nothing to navigate with"
+        );
+    }
+    if let Some(port) = d.ports.gps.clone() {
+        let mut pipe = GpsPipeline::new(&pb, &d.devices)?;
+        let link = Arc::new(LinkCounters::default());
+        devices.push(Device {
+            name: "gps",
+            link: link.clone(),
+            decode: pipe.counters.clone(),
+            last_frames: 0,
+        });
+        let sd = shutdown.clone();
+        tasks.push(tokio::spawn(async move {
+            let r = run_serial(
+                port,
+                "gps".into(),
+                link,
+                move |b, a, m| pipe.push(b, a, m),
+                sd,
+            )
+            .await;
+            if let Err(e) = r {
+                tracing::error!("gps: {e}");
+            }
+        }));
+    }
+
+    // Health and watchdog.
+    let health_pub = bus.publisher::<HealthMsg>(Topic::Health, Delivery::Live)?;
+    let _ = systemd::notify_ready();
+    let _ = systemd::notify_status("drivers up, waiting for the IMU");
+    let heartbeat = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    {
+        let (hb, sd, sh) = (heartbeat.clone(), shutdown.clone(), shared.clone());
+        // The loop's own heartbeat, mirrored into the counter the watchdog watches.
+        tasks.push(tokio::spawn(async move {
+            let mut sd2 = sd.clone();
+            let mirror = async {
+                loop {
+                    hb.store(sh.heartbeat.load(Relaxed), Relaxed);
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                }
+            };
+            tokio::select! {
+                _ = mirror => {}
+                _ = sd2.changed() => {}
+            }
+        }));
+        let sd = shutdown.clone();
+        tasks.push(tokio::spawn(systemd::run_watchdog(
+            heartbeat.clone(),
+            Duration::from_secs(2),
+            sd,
+        )));
+    }
+
+    let period = Duration::from_secs_f64(d.health.period_s);
+    let mut ticker = tokio::time::interval(period);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    ticker.tick().await;
+    let started = std::time::Instant::now();
+    let mut last_latency = shared.latency_counts();
+    let mut seq = 0u64;
+    let mut last_mode = u32::MAX;
+    let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("SIGTERM handler")?;
+    loop {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = tokio::signal::ctrl_c() => { tracing::info!("SIGINT: stopping"); break; }
+            _ = sigterm.recv() => { tracing::info!("SIGTERM: stopping"); break; }
+        }
+        let lat = shared.latency_counts();
+        let delta: Vec<u64> = lat.iter().zip(&last_latency).map(|(a, b)| a - b).collect();
+        last_latency = lat;
+        let h = health(
+            &d,
+            &shared,
+            &mut devices,
+            &delta,
+            period.as_secs_f64(),
+            started.elapsed().as_secs_f64(),
+            seq,
+            &recorder_counters,
+            recorder.is_some(),
+        );
+        seq += 1;
+        let _ = health_pub.send_copy(h);
+        if h.mode != last_mode {
+            let _ = systemd::notify_status(&format!("navigation: {}", bus::mode::name(h.mode)));
+            last_mode = h.mode;
+        }
+    }
+
+    let _ = systemd::notify_stopping();
+    let _ = shutdown_tx.send(true);
+    for t in tasks {
+        let _ = tokio::time::timeout(Duration::from_secs(3), t).await;
+    }
+    shared.stop.store(true, Relaxed);
+    let summary = tokio::task::spawn_blocking(move || fusion.join())
+        .await
+        .ok()
+        .and_then(|j| j.ok())
+        .and_then(|r| r.ok());
+    if let Ok((n, _)) = consumer.finish() {
+        tracing::info!("{n} solutions published to the outputs");
+    }
+    recorder_stop.store(true, Relaxed);
+    if let Some(r) = recorder {
+        match r.join() {
+            Ok(Ok(s)) => tracing::info!("recorder: {} messages, {} dropped", s.messages, s.dropped),
+            Ok(Err(e)) => tracing::error!("recorder: {e}"),
+            Err(_) => tracing::error!("recorder thread panicked"),
+        }
+    }
+    if let Some(s) = summary {
+        tracing::info!(
+            "fusion loop: {} IMU epochs, {} missing, {} late fixes applied, {} dropped; GNSS used {} rejected {}",
+            s.fusion.imu_messages,
+            s.fusion.imu_missed,
+            s.fusion.late_applied,
+            s.fusion.late_dropped,
+            s.nav.gnss_used,
+            s.nav.gnss_rejected
+        );
+    }
+    Ok(())
+}
+
+/// A solution as a record of the solution writers.
+pub fn record_of(m: &NavMsg) -> SolutionRecord {
+    let s = m.solution();
+    SolutionRecord {
+        week: m.week,
+        nav: s.nav,
+        sigma: Some(SolutionSigma {
+            pos_ned_m: s.sigma.pos_ned,
+            vel_ned_mps: s.sigma.vel_ned,
+            att_rpy_rad: s.sigma.att_ned,
+        }),
+    }
+}
+
+fn age_s(mono: u64, now: u64) -> f64 {
+    if mono == 0 {
+        -1.0
+    } else {
+        now.saturating_sub(mono) as f64 * 1e-9
+    }
+}
+
+/// Composes the health message, logs the health line and the warnings.
+#[allow(clippy::too_many_arguments)]
+fn health(
+    d: &DaemonConfig,
+    s: &LoopShared,
+    devices: &mut [Device],
+    latency: &[u64],
+    period_s: f64,
+    uptime_s: f64,
+    seq: u64,
+    rec: &super::recorder::RecorderCounters,
+    recording: bool,
+) -> HealthMsg {
+    let now = bus::mono_ns();
+    let mut h = HealthMsg {
+        seq,
+        uptime_s,
+        ..Default::default()
+    };
+    let mut line = String::new();
+    for (i, dev) in devices.iter_mut().enumerate().take(MAX_DEVICES) {
+        let frames = dev.decode.frames.load(Relaxed);
+        let rate = (frames.saturating_sub(dev.last_frames)) as f64 / period_s;
+        dev.last_frames = frames;
+        let mut row = DeviceHealth {
+            state: dev.link.state.load(Relaxed),
+            bytes: dev.link.bytes.load(Relaxed),
+            frames,
+            checksum_errors: dev.decode.checksum_errors.load(Relaxed),
+            gaps: dev.decode.gaps.load(Relaxed),
+            reconnects: dev.link.reconnects.load(Relaxed),
+            rate_hz: rate,
+            last_age_s: age_s(dev.decode.last_mono_ns.load(Relaxed), now),
+            ..Default::default()
+        };
+        row.set_name(dev.name);
+        h.devices[i] = row;
+        h.n_devices = i as u32 + 1;
+        line.push_str(&format!(
+            "{} {} {:.1}/s crc {} gaps {} garbage {} reconn {} | ",
+            dev.name,
+            link_state::name(row.state),
+            rate,
+            row.checksum_errors,
+            row.gaps,
+            dev.decode.garbage.load(Relaxed),
+            row.reconnects
+        ));
+        if row.state == link_state::ERROR || row.state == link_state::SILENT {
+            tracing::warn!(
+                device = dev.name,
+                "{}: link {} — check the cable and the port ({}); the driver retries every 2 s",
+                dev.name,
+                link_state::name(row.state),
+                match dev.name {
+                    "ln200" => d.ports.imu.as_ref().map(|p| p.path.display().to_string()),
+                    _ => d.ports.gps.as_ref().map(|p| p.path.display().to_string()),
+                }
+                .unwrap_or_default()
+            );
+        }
+    }
+    h.imu_age_s = age_s(s.last_imu_mono.load(Relaxed), now);
+    h.gnss_age_s = age_s(s.last_gnss_mono.load(Relaxed), now);
+    h.mode = s.mode.load(Relaxed);
+    if h.imu_age_s < 0.0 || h.imu_age_s > d.health.imu_silence_s {
+        h.mode = bus::mode::DEGRADED;
+    }
+    h.nav_t = f64::from_bits(s.nav_t.load(Relaxed));
+    h.sigma_h_m = f64::from_bits(s.sigma_h.load(Relaxed));
+    h.latency_p50_us = fusion_loop::latency_quantile_us(latency, 0.5);
+    h.latency_p99_us = fusion_loop::latency_quantile_us(latency, 0.99);
+    h.latency_max_us = fusion_loop::latency_quantile_us(latency, 1.0);
+    h.imu_epochs = s.epochs.load(Relaxed);
+    h.imu_missed = s.imu_missed.load(Relaxed);
+    h.gnss_used = s.gnss_used.load(Relaxed);
+    h.gnss_rejected = s.gnss_rejected.load(Relaxed);
+    h.late_applied = s.late_applied.load(Relaxed);
+    h.late_dropped = s.late_dropped.load(Relaxed);
+    h.nav_dropped = s.nav_dropped.load(Relaxed);
+    tracing::info!(
+        target: "georef::health",
+        "{line}mode {} σh {:.2} m | imu age {:.2} s gnss age {:.1} s | epochs {} missed {} | gnss used {} rejected {} late {} | latency p50 {:.0} µs p99 {:.0} µs{}",
+        bus::mode::name(h.mode),
+        h.sigma_h_m,
+        h.imu_age_s,
+        h.gnss_age_s,
+        h.imu_epochs,
+        h.imu_missed,
+        h.gnss_used,
+        h.gnss_rejected,
+        h.late_applied,
+        h.latency_p50_us,
+        h.latency_p99_us,
+        if recording {
+            format!(" | recorder {} msgs {} dropped {} errors", rec.messages.load(Relaxed), rec.dropped.load(Relaxed), rec.errors.load(Relaxed))
+        } else {
+            String::new()
+        }
+    );
+    if h.mode == bus::mode::DEGRADED && h.imu_age_s >= 0.0 {
+        tracing::warn!(
+            "navigation degraded: no IMU data for {:.1} s — check the LN-200 link",
+            h.imu_age_s
+        );
+    }
+    if d.ports.gps.is_some()
+        && (h.gnss_age_s < 0.0 || h.gnss_age_s > d.health.gnss_silence_s)
+        && h.imu_age_s >= 0.0
+    {
+        tracing::warn!(
+            "no GNSS fix used for {:.0} s — dead reckoning; check the antenna and the GPS port",
+            h.gnss_age_s.max(0.0)
+        );
+    }
+    h
+}
