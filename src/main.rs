@@ -139,6 +139,10 @@ struct RunArgs {
     /// Seconds between health lines (overrides [health] period_s).
     #[arg(long)]
     health_period: Option<f64>,
+    /// Shift every receive stamp by this many ns (hosts without GPS-disciplined
+    /// time; bench feeds of recorded streams).
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
+    time_offset_ns: i64,
 }
 
 /// `--speed`: a real-time factor or `max`.
@@ -297,6 +301,7 @@ fn main() {
             record: a.record,
             solution_log: a.solution_log,
             health_period_s: a.health_period,
+            time_offset_ns: a.time_offset_ns,
         }),
         Command::Record {
             out,

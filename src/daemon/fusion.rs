@@ -147,8 +147,10 @@ pub struct Fusion {
 
 /// Time tolerance for "at an epoch" [s] (as the offline timeline).
 const TOL: f64 = 1e-6;
-/// Fixes that can wait for IMU before the oldest is dropped.
-const PENDING: usize = 64;
+/// Fixes that can wait for IMU before the oldest is dropped: a full IMU queue (2048
+/// samples, 10 s at 200 Hz) of fixes at up to 100 Hz, so a replay at full speed never
+/// overflows it (an overflow would make the output depend on thread timing).
+const PENDING: usize = 1024;
 
 impl Fusion {
     pub fn new(params: FilterParams, cfg: FusionConfig) -> Self {

@@ -35,6 +35,10 @@ pub struct RunOptions {
     pub record: Option<PathBuf>,
     pub solution_log: Option<PathBuf>,
     pub health_period_s: Option<f64>,
+    /// Added to every receive stamp [ns]: for a host whose clock is not disciplined
+    /// to GPS time, or a bench feeding recorded device streams at their recorded
+    /// times (the IMU is time-tagged from these stamps, GNSS by its own clock).
+    pub time_offset_ns: i64,
 }
 
 /// Loads the configuration and applies the overrides.
@@ -100,7 +104,7 @@ pub fn run(o: RunOptions) -> Result<()> {
         .thread_name("georef-io")
         .build()
         .context("tokio runtime")?;
-    rt.block_on(run_async(nav_cfg, d, params, o.record))
+    rt.block_on(run_async(nav_cfg, d, params, o.record, o.time_offset_ns))
 }
 
 struct Device {
@@ -115,7 +119,14 @@ async fn run_async(
     d: DaemonConfig,
     params: crate::config::FilterParams,
     record: Option<PathBuf>,
+    offset: i64,
 ) -> Result<()> {
+    if offset != 0 {
+        tracing::warn!(
+            "receive stamps shifted by {:.3} s (--time-offset-ns)",
+            offset as f64 * 1e-9
+        );
+    }
     let prefix = d.bus.prefix.clone();
     let (shutdown_tx, shutdown) = watch::channel(false);
     let shared = Arc::new(LoopShared::default());
@@ -236,7 +247,7 @@ async fn run_async(
                 port,
                 "ln200".into(),
                 link,
-                move |b, a, m| pipe.push(b, a, m),
+                move |b, a, m| pipe.push(b, a + offset, m),
                 sd,
             )
             .await;
@@ -264,7 +275,7 @@ async fn run_async(
                 port,
                 "gps".into(),
                 link,
-                move |b, a, m| pipe.push(b, a, m),
+                move |b, a, m| pipe.push(b, a + offset, m),
                 sd,
             )
             .await;
