@@ -1,8 +1,6 @@
-//! What the CAN and camera drivers share: their link counters, how a replayed
-//! source is paced, and how long a failed device waits before it is opened again.
-//!
-//! [`LinkCounters`] has the field names of the serial drivers' counters
-//! (`daemon::serial`), written separately; the two are meant to become one type.
+//! What the serial, CAN and camera drivers share: their link counters, how a
+//! replayed source is paced, and how long a failed device waits before it is opened
+//! again. `daemon::serial` re-exports [`LinkCounters`] and [`LinkSnapshot`].
 
 use crate::bus::payload::link_state;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
@@ -13,23 +11,36 @@ use std::time::Duration;
 pub const RETRY_PERIOD: Duration = Duration::from_secs(2);
 
 /// Counters of one device link, shared with the health reporter (relaxed atomics:
-/// each is a statistic on its own, none orders anything).
+/// each is a statistic on its own, none orders anything; a reader may see them a few
+/// bytes apart).
 #[derive(Debug)]
 pub struct LinkCounters {
-    /// Bytes handed on (candump text, image bytes).
+    /// Bytes handed on (serial bytes, candump text, image bytes).
     pub bytes: AtomicU64,
-    /// Successful reads (frames received).
+    /// Reads that returned data (serial chunks, frames received).
     pub reads: AtomicU64,
     /// Successful opens.
     pub opens: AtomicU64,
-    /// Opens after a failure of an open link.
+    /// Successful opens after the link had been up once (opens − 1 once connected).
     pub reconnects: AtomicU64,
-    /// Failed opens and read errors.
+    /// Failed opens plus read errors and lost links.
     pub errors: AtomicU64,
-    /// [`crate::bus::payload::mono_ns`] of the last read (0: never).
+    /// [`crate::bus::payload::mono_ns`] of the last read that returned data (0: never).
     pub last_rx_mono_ns: AtomicU64,
-    /// One of [`link_state`].
+    /// One of [`link_state`]; `NOT_CONFIGURED` before the task starts and after it ends.
     pub state: AtomicU32,
+}
+
+/// A copy of [`LinkCounters`] at one moment.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkSnapshot {
+    pub bytes: u64,
+    pub reads: u64,
+    pub opens: u64,
+    pub reconnects: u64,
+    pub errors: u64,
+    pub last_rx_mono_ns: u64,
+    pub state: u32,
 }
 
 impl Default for LinkCounters {
@@ -53,6 +64,19 @@ impl LinkCounters {
 
     pub fn state(&self) -> u32 {
         self.state.load(Ordering::Relaxed)
+    }
+
+    pub fn snapshot(&self) -> LinkSnapshot {
+        let r = Ordering::Relaxed;
+        LinkSnapshot {
+            bytes: self.bytes.load(r),
+            reads: self.reads.load(r),
+            opens: self.opens.load(r),
+            reconnects: self.reconnects.load(r),
+            errors: self.errors.load(r),
+            last_rx_mono_ns: self.last_rx_mono_ns.load(r),
+            state: self.state.load(r),
+        }
     }
 
     /// Counts one read of `n` bytes at `mono_ns`.

@@ -30,7 +30,6 @@ use std::io;
 use std::os::fd::OwnedFd;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 use tokio::io::unix::AsyncFd;
 use tokio::sync::watch;
@@ -109,64 +108,7 @@ impl SerialConfig {
     }
 }
 
-/// Live counters of one link, shared with the health reporter. Each field is
-/// independent, so relaxed atomics suffice; a reader may see them a few bytes apart.
-#[derive(Debug, Default)]
-pub struct LinkCounters {
-    /// Bytes delivered to the callback.
-    pub bytes: AtomicU64,
-    /// Reads that returned data.
-    pub reads: AtomicU64,
-    /// Successful opens.
-    pub opens: AtomicU64,
-    /// Successful opens after the link had been up once (opens − 1 once connected).
-    pub reconnects: AtomicU64,
-    /// Failed open attempts plus lost links.
-    pub errors: AtomicU64,
-    /// [`mono_ns`] of the last read that returned data (0: never).
-    pub last_rx_mono_ns: AtomicU64,
-    /// One of [`link_state`]; `NOT_CONFIGURED` before the task starts and after it ends.
-    pub state: AtomicU32,
-}
-
-/// A copy of [`LinkCounters`] at one moment.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct LinkSnapshot {
-    pub bytes: u64,
-    pub reads: u64,
-    pub opens: u64,
-    pub reconnects: u64,
-    pub errors: u64,
-    pub last_rx_mono_ns: u64,
-    pub state: u32,
-}
-
-impl LinkCounters {
-    pub fn state(&self) -> u32 {
-        self.state.load(Ordering::Relaxed)
-    }
-
-    pub fn snapshot(&self) -> LinkSnapshot {
-        let r = Ordering::Relaxed;
-        LinkSnapshot {
-            bytes: self.bytes.load(r),
-            reads: self.reads.load(r),
-            opens: self.opens.load(r),
-            reconnects: self.reconnects.load(r),
-            errors: self.errors.load(r),
-            last_rx_mono_ns: self.last_rx_mono_ns.load(r),
-            state: self.state.load(r),
-        }
-    }
-
-    fn set_state(&self, s: u32) {
-        self.state.store(s, Ordering::Relaxed);
-    }
-
-    fn bump(field: &AtomicU64) {
-        field.fetch_add(1, Ordering::Relaxed);
-    }
-}
+pub use super::link::{LinkCounters, LinkSnapshot};
 
 /// Why a link is down, worded for the log with what to do about it.
 #[derive(Debug, Clone, PartialEq)]
@@ -393,9 +335,9 @@ where
         counters.set_state(link_state::OPENING);
         match open_port(&cfg.path, cfg.baud, &name) {
             Ok(port) => {
-                LinkCounters::bump(&counters.opens);
+                LinkCounters::add(&counters.opens, 1);
                 if was_up {
-                    LinkCounters::bump(&counters.reconnects);
+                    LinkCounters::add(&counters.reconnects, 1);
                 }
                 was_up = true;
                 counters.set_state(link_state::STREAMING);
@@ -414,14 +356,14 @@ where
                 match end {
                     StreamEnd::Shutdown => break,
                     StreamEnd::Lost(f) => {
-                        LinkCounters::bump(&counters.errors);
+                        LinkCounters::add(&counters.errors, 1);
                         counters.set_state(link_state::ERROR);
                         log.failed(f);
                     }
                 }
             }
             Err(f) => {
-                LinkCounters::bump(&counters.errors);
+                LinkCounters::add(&counters.errors, 1);
                 counters.set_state(link_state::ERROR);
                 log.failed(f);
             }
@@ -491,9 +433,7 @@ where
                 };
                 let unix_ns = unix_now_ns();
                 let mono = mono_ns();
-                counters.bytes.fetch_add(n as u64, Ordering::Relaxed);
-                LinkCounters::bump(&counters.reads);
-                counters.last_rx_mono_ns.store(mono, Ordering::Relaxed);
+                counters.read(n, mono);
                 let now = Instant::now();
                 if silent {
                     silent = false;
