@@ -37,6 +37,9 @@ pub struct StationarityDetector {
 
 /// `clone_from` copies the window into the existing ring (no allocation when the
 /// lengths match, as for snapshots of one navigator).
+// Every field is listed with `.clone()`, Copy or not, so a field added or changed
+// later cannot be missed or copied wrongly.
+#[allow(clippy::clone_on_copy)]
 impl Clone for StationarityDetector {
     fn clone(&self) -> Self {
         Self {

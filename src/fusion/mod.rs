@@ -114,6 +114,9 @@ pub struct Navigator {
 /// Cloning is how the fusion loop keeps its buffered states. `clone_from` reuses the
 /// detector's window, so restoring a snapshot into a navigator allocates nothing (every
 /// other field is heap-free).
+// Every field is listed with `.clone()`, Copy or not, so a field added or changed
+// later cannot be missed or copied wrongly.
+#[allow(clippy::clone_on_copy)]
 impl Clone for Navigator {
     fn clone(&self) -> Self {
         Self {
