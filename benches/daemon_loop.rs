@@ -39,12 +39,33 @@ struct StreamHash {
     n: u64,
 }
 
+/// Per solution: its epoch and the hash of its fields alone (to find a divergence).
+type Stream = Vec<(f64, u64)>;
+
+fn first_difference(a: &Stream, b: &Stream) -> Option<(usize, f64)> {
+    a.iter()
+        .zip(b)
+        .position(|(x, y)| x != y)
+        .or((a.len() != b.len()).then(|| a.len().min(b.len())))
+        .map(|i| (i, a.get(i).or(b.get(i)).map_or(f64::NAN, |x| x.0)))
+}
+
+fn differing(a: &Stream, b: &Stream) -> usize {
+    a.iter().zip(b).filter(|(x, y)| x != y).count() + a.len().abs_diff(b.len())
+}
+
 impl StreamHash {
     fn new() -> Self {
         Self {
             h: 0xcbf2_9ce4_8422_2325,
             n: 0,
         }
+    }
+
+    fn of(m: &NavMsg) -> u64 {
+        let mut one = Self::new();
+        one.add(m);
+        one.h
     }
 
     fn add(&mut self, m: &NavMsg) {
@@ -126,8 +147,8 @@ fn make_capture(dir: &Path, duration_s: f64) -> Result<(PathBuf, &'static str), 
     Err(format!("no shipped scenario is {duration_s} s long").into())
 }
 
-fn bus_replay(path: &Path, speed: Option<f64>) -> Result<(BusRun, StreamHash, f64), Error> {
-    let acc = Arc::new(Mutex::new(StreamHash::new()));
+fn bus_replay(path: &Path, speed: Option<f64>) -> Result<(BusRun, StreamHash, Stream, f64), Error> {
+    let acc = Arc::new(Mutex::new((StreamHash::new(), Stream::new())));
     let sink_acc = acc.clone();
     let opts = BusReplayOptions {
         speed,
@@ -136,12 +157,14 @@ fn bus_replay(path: &Path, speed: Option<f64>) -> Result<(BusRun, StreamHash, f6
     let t = Instant::now();
     let (run, _) = replay(path, None, &opts, move |m: &NavMsg| {
         if let Ok(mut h) = sink_acc.lock() {
-            h.add(m);
+            h.0.add(m);
+            h.1.push((m.t, StreamHash::of(m)));
         }
     })?;
     let wall = t.elapsed().as_secs_f64();
-    let hash = *acc.lock().map_err(|_| "hash lock poisoned")?;
-    Ok((run, hash, wall))
+    let mut acc = acc.lock().map_err(|_| "hash lock poisoned")?;
+    let stream = std::mem::take(&mut acc.1);
+    Ok((run, acc.0, stream, wall))
 }
 
 fn max_us(counts: &[u64]) -> f64 {
@@ -157,15 +180,18 @@ fn run_max(duration_s: f64) -> Result<(), Error> {
     let sim_s = t.elapsed().as_secs_f64();
     let size_mb = std::fs::metadata(&path)?.len() as f64 / 1e6;
 
-    let (run1, hash1, wall1) = bus_replay(&path, None)?;
-    let (run2, hash2, wall2) = bus_replay(&path, None)?;
+    let (run1, hash1, stream1, wall1) = bus_replay(&path, None)?;
+    let (run2, hash2, stream2, wall2) = bus_replay(&path, None)?;
 
     let t = Instant::now();
     let decoded = decode(&path)?;
     let decode_s = t.elapsed().as_secs_f64();
     let mut offline_hash = StreamHash::new();
+    let mut offline_stream = Stream::new();
     let offline = replay_capture(decoded, None, &ReplayOptions::default(), |s| {
-        offline_hash.add(&NavMsg::from_solution(s, 0));
+        let m = NavMsg::from_solution(s, 0);
+        offline_hash.add(&m);
+        offline_stream.push((m.t, StreamHash::of(&m)));
         Ok(())
     })?;
     let offline_s = t.elapsed().as_secs_f64();
@@ -214,11 +240,21 @@ fn run_max(duration_s: f64) -> Result<(), Error> {
         hash1.n,
         offline_hash.n
     );
-    let f = &run1.summary.fusion;
-    println!(
-        "fusion (run 1): {} IMU epochs, {} missed, {} late fixes applied, {} dropped",
-        f.imu_messages, f.imu_missed, f.late_applied, f.late_dropped
-    );
+    for (name, other) in [("run 2", &stream2), ("offline", &offline_stream)] {
+        if let Some((i, t)) = first_difference(&stream1, other) {
+            println!(
+                "  run 1 vs {name}: {} solutions differ, the first at #{i} (t = {t:.3} s of week)",
+                differing(&stream1, other)
+            );
+        }
+    }
+    for (name, run) in [("run 1", &run1), ("run 2", &run2)] {
+        let f = &run.summary.fusion;
+        println!(
+            "fusion ({name}): {} IMU epochs, {} missed, {} late fixes applied, {} dropped, {} pending overflow",
+            f.imu_messages, f.imu_missed, f.late_applied, f.late_dropped, f.pending_overflow
+        );
+    }
     Ok(())
 }
 
@@ -226,7 +262,7 @@ fn run_realtime(duration_s: f64) -> Result<(), Error> {
     let dir = tempfile::tempdir()?;
     let (path, scenario) = make_capture(dir.path(), duration_s)?;
     eprintln!("replaying {duration_s} s of `{scenario}` at real time…");
-    let (run, hash, wall) = bus_replay(&path, Some(1.0))?;
+    let (run, hash, _, wall) = bus_replay(&path, Some(1.0))?;
     let c = &run.latency_counts;
     let f = &run.summary.fusion;
     let over_10ms = c.last().copied().unwrap_or(0);
