@@ -286,6 +286,9 @@ fn run_realtime(duration_s: f64) -> Result<(), Error> {
     println!("| late fixes applied (rollback) | {} |", f.late_applied);
     println!("| late fixes dropped | {} |", f.late_dropped);
     println!("| solutions | {} |", hash.n);
+    if hash.n == 0 {
+        println!("no solutions: the filter was still aligning; replay at least 60 s");
+    }
     Ok(())
 }
 
