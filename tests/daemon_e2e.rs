@@ -3,6 +3,8 @@
 //! its gpsd port by a plain JSON client; then compared with `georef replay` of the
 //! same capture. The second test unplugs the IMU and injects 1 MB of garbage.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use georef::bus::{Bus, HealthMsg, Topic};
 use georef::capture::{self, CaptureItem};
 use georef::daemon::serial::pty::SymlinkedPty;
