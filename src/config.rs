@@ -322,11 +322,20 @@ impl Config {
             path: "<text>".into(),
             source: Box::new(e),
         };
-        let mut table: toml::Table = toml::from_str(text).map_err(parse)?;
-        for s in crate::daemon::config::DAEMON_SECTIONS {
-            table.remove(*s);
-        }
-        let cfg: Config = table.try_into().map_err(parse)?;
+        let table: toml::Table = toml::from_str(text).map_err(parse)?;
+        let daemon = crate::daemon::config::DAEMON_SECTIONS
+            .iter()
+            .any(|s| table.contains_key(*s));
+        // Without daemon sections, parse the text itself: its errors carry the line.
+        let cfg: Config = if daemon {
+            let mut table = table;
+            for s in crate::daemon::config::DAEMON_SECTIONS {
+                table.remove(*s);
+            }
+            table.try_into().map_err(parse)?
+        } else {
+            toml::from_str(text).map_err(parse)?
+        };
         cfg.params()?;
         Ok(cfg)
     }
