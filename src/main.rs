@@ -760,28 +760,45 @@ fn cmd_demo(a: DemoArgs) -> Result<()> {
     let wall = std::time::Instant::now();
     let decoded = capture_replay::decode(&capture)?;
     print!("{}", capture_tools::describe_capture(&capture, &decoded));
-    let week = decoded.week.unwrap_or(0);
+    // The office replay goes through the daemon's pipelines, bus and fusion loop.
     let nav = a.out.join(format!("{}.nav", scenario.name));
-    let mut writer = georef::output::create_writer(&nav, OutputFormat::KfGins)?;
-    let run = capture_replay::replay_capture(decoded, None, &ReplayOptions::default(), |s| {
-        writer.write(&record(week, s))
-    })?;
-    writer.finish()?;
+    let sink = ReplaySink {
+        writer: georef::output::create_writer(&nav, OutputFormat::KfGins)?,
+        solutions: Vec::new(),
+        error: None,
+    };
+    let (bus_run, mut sink) = georef::daemon::replay::replay(
+        &capture,
+        None,
+        &georef::daemon::replay::BusReplayOptions::default(),
+        sink,
+    )?;
+    if let Some(e) = sink.error.take() {
+        return Err(e).with_context(|| format!("writing {}", nav.display()));
+    }
+    sink.writer.finish()?;
+    let (errors, accuracy) =
+        capture_replay::evaluate(&bus_run.truth, &bus_run.simulator, &sink.solutions)
+            .map_err(|e| anyhow::anyhow!(e))?;
     println!();
     print!(
         "{}",
-        capture_tools::describe_replay(&capture, &run, &nav, wall.elapsed().as_secs_f64())
+        bus_run.describe(
+            &capture,
+            &nav,
+            wall.elapsed().as_secs_f64(),
+            accuracy.as_ref()
+        )
     );
     let plot = a.out.join("position_errors.svg");
-    let outages = run
-        .accuracy
+    let outages = accuracy
         .as_ref()
         .map(|x| x.outages.iter().map(|o| (o.0, o.1)).collect::<Vec<_>>())
         .unwrap_or_default();
     georef::eval::plot::position_errors(
         &plot,
         "Position error against the truth (±3σ)",
-        &run.errors,
+        &errors,
         &outages,
     )
     .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
