@@ -461,14 +461,20 @@ impl Config {
 
     /// Logs every value in force, in the units of the file.
     pub fn log(&self) {
-        let text = toml::to_string(self).unwrap_or_else(|e| format!("<unprintable: {e}>"));
-        let mut section = String::new();
-        for line in text.lines().filter(|l| !l.trim().is_empty()) {
-            if let Some(name) = line.strip_prefix('[') {
-                section = name.trim_end_matches(']').to_string();
-            } else {
-                tracing::info!(target: "georef::config", "{section}.{line}");
-            }
+        log_values(self);
+    }
+}
+
+/// Logs every value of a serialisable configuration, one `section.key = value` line
+/// each (the navigation settings and the daemon's sections alike).
+pub fn log_values(cfg: &impl serde::Serialize) {
+    let text = toml::to_string(cfg).unwrap_or_else(|e| format!("<unprintable: {e}>"));
+    let mut section = String::new();
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        if let Some(name) = line.strip_prefix('[') {
+            section = name.trim_end_matches(']').to_string();
+        } else {
+            tracing::info!(target: "georef::config", "{section}.{line}");
         }
     }
 }

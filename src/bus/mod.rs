@@ -154,15 +154,15 @@ impl Bus {
         }
     }
 
-    /// A publisher of fixed-size messages on `topic`.
-    pub fn publisher<T: BusMessage>(
+    /// The service of fixed-size messages on `topic`; publishers and subscribers
+    /// open it with the same settings (iceoryx2 refuses mismatched ones).
+    fn service<T: BusMessage>(
         &self,
         topic: Topic,
-        delivery: Delivery,
-    ) -> Result<Publisher<Ipc, T, ()>, BusError> {
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, BusError>
+    {
         let name = self.name(topic)?;
-        let svc = self
-            .node
+        self.node
             .service_builder(&name)
             .publish_subscribe::<T>()
             .enable_safe_overflow(false)
@@ -171,7 +171,16 @@ impl Bus {
             .max_subscribers(16)
             .history_size(0)
             .open_or_create()
-            .map_err(|e| err("service", &self.service_name(topic), e))?;
+            .map_err(|e| err("service", &self.service_name(topic), e))
+    }
+
+    /// A publisher of fixed-size messages on `topic`.
+    pub fn publisher<T: BusMessage>(
+        &self,
+        topic: Topic,
+        delivery: Delivery,
+    ) -> Result<Publisher<Ipc, T, ()>, BusError> {
+        let svc = self.service::<T>(topic)?;
         svc.publisher_builder()
             .backpressure_strategy(delivery.strategy())
             .create()
@@ -183,18 +192,7 @@ impl Bus {
         &self,
         topic: Topic,
     ) -> Result<Subscriber<Ipc, T, ()>, BusError> {
-        let name = self.name(topic)?;
-        let svc = self
-            .node
-            .service_builder(&name)
-            .publish_subscribe::<T>()
-            .enable_safe_overflow(false)
-            .subscriber_max_buffer_size(Self::depth(topic))
-            .max_publishers(4)
-            .max_subscribers(16)
-            .history_size(0)
-            .open_or_create()
-            .map_err(|e| err("service", &self.service_name(topic), e))?;
+        let svc = self.service::<T>(topic)?;
         svc.subscriber_builder()
             .buffer_size(Self::depth(topic))
             .create()

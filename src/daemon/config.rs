@@ -209,15 +209,7 @@ impl DaemonConfig {
 
     /// Logs every value in force, one `section.key = value` line each.
     pub fn log(&self) {
-        let text = toml::to_string(self).unwrap_or_else(|e| format!("<unprintable: {e}>"));
-        let mut section = String::new();
-        for line in text.lines().filter(|l| !l.trim().is_empty()) {
-            if let Some(name) = line.strip_prefix('[') {
-                section = name.trim_end_matches(']').to_string();
-            } else {
-                tracing::info!(target: "georef::config", "{section}.{line}");
-            }
-        }
+        crate::config::log_values(self);
     }
 }
 

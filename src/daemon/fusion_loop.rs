@@ -20,8 +20,9 @@ pub const LATENCY_BUCKET_NS: u64 = 10_000;
 /// State the loop shares with the health task and the shutdown logic (atomics only).
 #[derive(Debug)]
 pub struct LoopShared {
-    /// Bumped every iteration, idle ones included (the systemd watchdog's heartbeat).
-    pub heartbeat: AtomicU64,
+    /// Bumped every iteration, idle ones included: the counter the systemd watchdog
+    /// watches (shared with it directly).
+    pub heartbeat: Arc<AtomicU64>,
     pub epochs: AtomicU64,
     pub imu_missed: AtomicU64,
     pub imu_refused: AtomicU64,
@@ -50,7 +51,7 @@ pub struct LoopShared {
 impl Default for LoopShared {
     fn default() -> Self {
         Self {
-            heartbeat: AtomicU64::new(0),
+            heartbeat: Arc::default(),
             epochs: AtomicU64::new(0),
             imu_missed: AtomicU64::new(0),
             imu_refused: AtomicU64::new(0),

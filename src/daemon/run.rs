@@ -234,27 +234,11 @@ async fn run_async(
     let mut devices = Vec::new();
     if let Some(port) = d.ports.imu.clone() {
         let mut pipe = ImuPipeline::new(&pb, &d.devices)?;
-        let link = Arc::new(LinkCounters::default());
-        devices.push(Device {
-            name: "ln200",
-            link: link.clone(),
-            decode: pipe.counters.clone(),
-            last_frames: 0,
-        });
-        let sd = shutdown.clone();
-        tasks.push(tokio::spawn(async move {
-            let r = run_serial(
-                port,
-                "ln200".into(),
-                link,
-                move |b, a, m| pipe.push(b, a + offset, m),
-                sd,
-            )
-            .await;
-            if let Err(e) = r {
-                tracing::error!("ln200: {e}");
-            }
-        }));
+        let decode = pipe.counters.clone();
+        let push = move |b: &[u8], a: i64, m: u64| pipe.push(b, a + offset, m);
+        let (device, task) = spawn_serial("ln200", port, decode, push, shutdown.clone());
+        devices.push(device);
+        tasks.push(task);
     } else {
         tracing::warn!(
             "no IMU port configured ([ports.imu] or --imu-port): nothing to navigate with"
@@ -262,57 +246,22 @@ async fn run_async(
     }
     if let Some(port) = d.ports.gps.clone() {
         let mut pipe = GpsPipeline::new(&pb, &d.devices)?;
-        let link = Arc::new(LinkCounters::default());
-        devices.push(Device {
-            name: "gps",
-            link: link.clone(),
-            decode: pipe.counters.clone(),
-            last_frames: 0,
-        });
-        let sd = shutdown.clone();
-        tasks.push(tokio::spawn(async move {
-            let r = run_serial(
-                port,
-                "gps".into(),
-                link,
-                move |b, a, m| pipe.push(b, a + offset, m),
-                sd,
-            )
-            .await;
-            if let Err(e) = r {
-                tracing::error!("gps: {e}");
-            }
-        }));
+        let decode = pipe.counters.clone();
+        let push = move |b: &[u8], a: i64, m: u64| pipe.push(b, a + offset, m);
+        let (device, task) = spawn_serial("gps", port, decode, push, shutdown.clone());
+        devices.push(device);
+        tasks.push(task);
     }
 
     // Health and watchdog.
     let health_pub = bus.publisher::<HealthMsg>(Topic::Health, Delivery::Live)?;
     let _ = systemd::notify_ready();
     let _ = systemd::notify_status("drivers up, waiting for the IMU");
-    let heartbeat = Arc::new(std::sync::atomic::AtomicU64::new(0));
-    {
-        let (hb, sd, sh) = (heartbeat.clone(), shutdown.clone(), shared.clone());
-        // The loop's own heartbeat, mirrored into the counter the watchdog watches.
-        tasks.push(tokio::spawn(async move {
-            let mut sd2 = sd.clone();
-            let mirror = async {
-                loop {
-                    hb.store(sh.heartbeat.load(Relaxed), Relaxed);
-                    tokio::time::sleep(Duration::from_millis(100)).await;
-                }
-            };
-            tokio::select! {
-                _ = mirror => {}
-                _ = sd2.changed() => {}
-            }
-        }));
-        let sd = shutdown.clone();
-        tasks.push(tokio::spawn(systemd::run_watchdog(
-            heartbeat.clone(),
-            Duration::from_secs(2),
-            sd,
-        )));
-    }
+    tasks.push(tokio::spawn(systemd::run_watchdog(
+        shared.heartbeat.clone(),
+        Duration::from_secs(2),
+        shutdown.clone(),
+    )));
 
     let period = Duration::from_secs_f64(d.health.period_s);
     let mut ticker = tokio::time::interval(period);
@@ -386,6 +335,29 @@ async fn run_async(
         );
     }
     Ok(())
+}
+
+/// Starts the serial driver task of one device, feeding `push`.
+fn spawn_serial(
+    name: &'static str,
+    port: SerialConfig,
+    decode: Arc<DeviceCounters>,
+    push: impl FnMut(&[u8], i64, u64) + Send + 'static,
+    shutdown: watch::Receiver<bool>,
+) -> (Device, tokio::task::JoinHandle<()>) {
+    let link = Arc::new(LinkCounters::default());
+    let device = Device {
+        name,
+        link: link.clone(),
+        decode,
+        last_frames: 0,
+    };
+    let task = tokio::spawn(async move {
+        if let Err(e) = run_serial(port, name.into(), link, push, shutdown).await {
+            tracing::error!("{name}: {e}");
+        }
+    });
+    (device, task)
 }
 
 /// A solution as a record of the solution writers.
