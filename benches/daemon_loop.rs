@@ -284,6 +284,11 @@ fn run_realtime(duration_s: f64) -> Result<(), Error> {
     println!("| IMU epochs | {} |", f.imu_messages);
     println!("| missed IMU epochs | {} |", f.imu_missed);
     println!("| late fixes applied (rollback) | {} |", f.late_applied);
+    println!(
+        "| late fixes decimated (no rollback) | {} |",
+        f.late_decimated
+    );
+    println!("| IMU intervals re-integrated | {} |", f.reintegrated);
     println!("| late fixes dropped | {} |", f.late_dropped);
     println!("| solutions | {} |", hash.n);
     if hash.n == 0 {

@@ -55,6 +55,8 @@ pub struct FusionStats {
     pub gnss_received: u64,
     /// Fixes behind the navigator's time, applied by rolling back.
     pub late_applied: u64,
+    /// Late fixes the navigator decimates (`gnss.update_interval_s`): kept, no rollback.
+    pub late_decimated: u64,
     /// Fixes older than the history, or refused (non-finite), not applied.
     pub late_dropped: u64,
     /// Fixes dropped because the pending queue was full (no IMU to pace them).
@@ -335,6 +337,12 @@ impl Fusion {
         };
         self.insert_meas(f);
         if let Some(i) = snap {
+            // Kept in the history (an earlier rollback re-applies it), but a fix the
+            // navigator would decimate needs no rollback now.
+            if self.nav.decimates_late_fix(f.t) {
+                self.stats.late_decimated += 1;
+                return;
+            }
             self.stats.late_applied += 1;
             self.rollback(i);
         }

@@ -340,8 +340,9 @@ impl BusRun {
         );
         let _ = writeln!(
             t,
-            "  late fixes applied at their epoch {} (dropped {}), IMU epochs missing {} refused {} · GNSS used {} rejected {} skipped (rate) {} · NHC {} · ZUPT {} · covariance faults {}",
+            "  late fixes applied at their epoch {} (decimated, no rollback {}; dropped {}), IMU epochs missing {} refused {} · GNSS used {} rejected {} skipped (rate) {} · NHC {} · ZUPT {} · covariance faults {}",
             f.late_applied,
+            f.late_decimated,
             f.late_dropped,
             f.imu_missed,
             f.imu_refused,

@@ -335,6 +335,22 @@ impl Navigator {
         self.set_mode(mode, t);
     }
 
+    /// For a fix that arrived late: true (and counted as decimated) when the filter is
+    /// running and the fix lies less than `gnss.update_interval_s` after the last fix
+    /// offered, and not before it. Such a fix is skipped by `push_gnss` whenever it is
+    /// applied in time order — the fixes before it are the ones already seen, and
+    /// skipping it changes nothing after it — so the fusion loop need not roll back for
+    /// it (9 of 10 fixes of a 10 Hz receiver).
+    pub fn decimates_late_fix(&mut self, t: f64) -> bool {
+        let skip = self.filter.is_some()
+            && t >= self.last_gnss_used
+            && t - self.last_gnss_used < self.params.gnss_update_interval;
+        if skip {
+            self.stats.gnss_decimated += 1;
+        }
+        skip
+    }
+
     /// Applies a GNSS fix at the current state time.
     pub fn push_gnss(&mut self, fix: &GnssFix) {
         if !(fix.pos.lat.is_finite() && fix.pos.lon.is_finite() && fix.pos.h.is_finite()) {

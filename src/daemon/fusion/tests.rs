@@ -8,8 +8,15 @@ use crate::sim::Route;
 
 /// 150 s of highway-a (60 s static alignment, then driving), its IMU and GNSS.
 fn run() -> (Vec<ImuSample>, Vec<GnssFix>, FilterParams) {
+    run_at(1.0)
+}
+
+/// As [`run`], with GNSS fixes at `gnss_hz`.
+fn run_at(gnss_hz: f64) -> (Vec<ImuSample>, Vec<GnssFix>, FilterParams) {
     let route = Route::shipped("highway-a").unwrap().unwrap();
-    let sim = simulate(&route, &SimOptions::default()).unwrap();
+    let mut opts = SimOptions::default();
+    opts.gnss.rate_hz = gnss_hz;
+    let sim = simulate(&route, &opts).unwrap();
     let end = sim.imu[0].t + 150.0;
     let imu: Vec<_> = sim.imu.iter().copied().filter(|s| s.t <= end).collect();
     let gnss: Vec<_> = sim.gnss.iter().copied().filter(|f| f.t <= end).collect();
@@ -74,12 +81,46 @@ fn same(a: &NavMsg, b: &Solution) -> bool {
         && a.pos_cov_ned[0].to_bits() == b.pos_cov_ned[(0, 0)].to_bits()
 }
 
+/// 80–330 ms latency: up to 66 IMU epochs behind.
+fn nmea_latency(k: usize) -> f64 {
+    0.08 + 0.25 * ((k * 37) % 11) as f64 / 10.0
+}
+
 #[test]
 fn late_fixes_reach_the_offline_state_bit_for_bit() {
     let (imu, gnss, params) = run();
-    let reference = offline(&imu, &gnss, &params);
-    // 80–330 ms latency: up to 66 IMU epochs behind.
-    let latency = |k: usize| 0.08 + 0.25 * ((k * 37) % 11) as f64 / 10.0;
+    let fusion = check_against_offline(&imu, &gnss, &params, nmea_latency);
+    assert!(
+        fusion.stats.late_applied as usize >= gnss.len() - 2,
+        "every fix arrived after its epoch had been integrated: {} of {}",
+        fusion.stats.late_applied,
+        gnss.len()
+    );
+}
+
+#[test]
+fn late_fixes_at_10_hz_skip_the_rollback_for_decimated_ones_and_stay_exact() {
+    let (imu, gnss, params) = run_at(10.0);
+    assert!(params.gnss_update_interval > 0.5);
+    // 20–90 ms latency, below the 100 ms spacing, so that some epochs have no fix in
+    // flight to compare with the offline pass; still 4–18 epochs behind.
+    let latency = |k: usize| 0.02 + 0.07 * ((k * 37) % 11) as f64 / 10.0;
+    let fusion = check_against_offline(&imu, &gnss, &params, latency);
+    let (applied, decimated) = (fusion.stats.late_applied, fusion.stats.late_decimated);
+    // Once aligned, one fix in ten is used and rolled back for.
+    assert!(decimated > 7 * applied, "{applied} applied, {decimated} decimated");
+    assert!(applied > 0);
+}
+
+/// Runs `Fusion` on the messages in arrival order and checks every epoch with no fix
+/// in flight against the offline pass, bit for bit, and the counters at the end.
+fn check_against_offline(
+    imu: &[ImuSample],
+    gnss: &[GnssFix],
+    params: &FilterParams,
+    latency: impl Fn(usize) -> f64 + Copy,
+) -> Fusion {
+    let reference = offline(imu, gnss, params);
     let msgs = messages(&imu, &gnss, latency);
     let mut fusion = Fusion::new(params.clone(), FusionConfig::default());
     let mut out = Vec::new();
@@ -90,22 +131,20 @@ fn late_fixes_reach_the_offline_state_bit_for_bit() {
         }
     }
     assert_eq!(fusion.stats.late_dropped, 0);
-    assert!(
-        fusion.stats.late_applied as usize >= gnss.len() - 2,
-        "every fix arrived after its epoch had been integrated: {} of {}",
-        fusion.stats.late_applied,
-        gnss.len()
-    );
-    assert_eq!(
-        out.len(),
-        reference.len(),
-        "a solution for every epoch once aligned"
-    );
+    // A solution for every epoch once aligned. Alignment that waits for a fix comes
+    // up to one fix latency later in real time than offline.
+    let skip = reference
+        .iter()
+        .position(|r| r.nav.t.to_bits() == out[0].t.to_bits())
+        .expect("the first real-time epoch is an offline epoch");
+    assert!(skip <= 70, "real time aligned {skip} epochs after the offline pass");
+    let reference = &reference[skip..];
+    assert_eq!(out.len(), reference.len());
     // Epochs with no fix in flight (every fix up to the epoch has arrived) are the
     // offline ones exactly; the others lack only the fixes not yet received.
     let mut checked = 0;
     let mut differ_in_flight = 0;
-    for (a, b) in out.iter().zip(&reference) {
+    for (a, b) in out.iter().zip(reference) {
         assert_eq!(a.t.to_bits(), b.nav.t.to_bits());
         let in_flight = gnss
             .iter()
@@ -118,7 +157,7 @@ fn late_fixes_reach_the_offline_state_bit_for_bit() {
             checked += 1;
         }
     }
-    assert!(checked > out.len() / 2, "{checked} of {}", out.len());
+    assert!(checked > out.len() / 3, "{checked} of {}", out.len());
     assert!(
         differ_in_flight > 0,
         "fixes in flight do change the real-time solution"
@@ -129,12 +168,11 @@ fn late_fixes_reach_the_offline_state_bit_for_bit() {
         .filter(|&k| ns(gnss[k].t + latency(k)) < last_arrival)
         .map(|k| gnss[k])
         .collect();
-    let offline_stats = replay(&imu, &received, &params, &ReplayOptions::default(), |_| {
-        Ok(())
-    })
-    .unwrap()
-    .stats;
+    let offline_stats = replay(imu, &received, params, &ReplayOptions::default(), |_| Ok(()))
+        .unwrap()
+        .stats;
     assert_eq!(fusion.nav_stats(), &offline_stats);
+    fusion
 }
 
 #[test]
