@@ -78,7 +78,8 @@ pub trait FrameSource {
 /// `bytes` = image bytes) and the frame-level ones.
 #[derive(Debug, Default)]
 pub struct CameraCounters {
-    pub link: LinkCounters,
+    /// Shared with the health report.
+    pub link: std::sync::Arc<LinkCounters>,
     /// Frames lost, from sequence gaps.
     pub dropped: AtomicU64,
     /// Frames whose sequence did not advance (repeated, or restarted by the source).

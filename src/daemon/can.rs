@@ -65,7 +65,8 @@ pub trait CanSource: Send {
 /// and rejected input.
 #[derive(Debug, Default)]
 pub struct CanCounters {
-    pub link: LinkCounters,
+    /// Shared with the health report.
+    pub link: std::sync::Arc<LinkCounters>,
     /// Lines or frames that were not classic data frames.
     pub rejected: AtomicU64,
 }

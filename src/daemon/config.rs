@@ -63,6 +63,173 @@ pub struct Ports {
     pub imu: Option<SerialConfig>,
     /// GPS receiver NMEA.
     pub gps: Option<SerialConfig>,
+    /// The CAN bus of the DMI (id 0x310) and the tape-event trigger (0x320).
+    pub can: Option<CanPort>,
+    /// The DVC camera.
+    pub camera: Option<CameraPort>,
+}
+
+/// Where the DMI and tape-event CAN frames come from (`source = …`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "source", rename_all = "lowercase", deny_unknown_fields)]
+pub enum CanPort {
+    /// A kernel CAN interface (`can0`), kernel receive stamps. Needs a build with
+    /// `--features socketcan`.
+    Socketcan { iface: String },
+    /// A USB-CAN adapter speaking slcan (LAWICEL) on a serial port, for kernels
+    /// without CAN.
+    Slcan {
+        path: PathBuf,
+        #[serde(default = "default_can_bitrate")]
+        bitrate_bps: u32,
+        /// Interface name written into the recorded candump lines.
+        #[serde(default = "default_can_iface")]
+        iface: String,
+    },
+    /// A `candump -L` log standing in for the bus (bench tests): played at its
+    /// recorded pace, or as fast as read with `realtime = false`.
+    Candump {
+        path: PathBuf,
+        #[serde(default = "default_true")]
+        realtime: bool,
+    },
+}
+
+/// Where the camera frames come from (`source = …`); the image size is
+/// `devices.camera.width × height`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "source", rename_all = "lowercase", deny_unknown_fields)]
+pub enum CameraPort {
+    /// A V4L2 capture device streaming RGGB8 (`/dev/v4l/by-id/…`). Needs a build with
+    /// `--features v4l`.
+    V4l {
+        device: PathBuf,
+        /// mmap buffers queued in the driver.
+        #[serde(default = "default_buffers")]
+        buffers: u32,
+        /// Buffer stamp → middle of the exposure [s], added (camera and driver
+        /// property, calibrated).
+        #[serde(default)]
+        stamp_to_exposure_s: f64,
+    },
+    /// The frames of a recorded capture standing in for the camera (bench tests),
+    /// at their recorded pace or, with `realtime = false`, as fast as read.
+    Capture {
+        path: PathBuf,
+        #[serde(default = "default_true")]
+        realtime: bool,
+    },
+}
+
+fn default_can_bitrate() -> u32 {
+    500_000
+}
+
+fn default_can_iface() -> String {
+    "can0".into()
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_buffers() -> u32 {
+    4
+}
+
+impl CanPort {
+    /// The source, for logs and warnings.
+    pub fn describe(&self) -> String {
+        match self {
+            CanPort::Socketcan { iface } => format!("socketcan {iface}"),
+            CanPort::Slcan { path, .. } => format!("slcan {}", path.display()),
+            CanPort::Candump { path, .. } => format!("candump log {}", path.display()),
+        }
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        match self {
+            CanPort::Socketcan { iface } => {
+                if iface.is_empty() || iface.len() > crate::drivers::can::MAX_IFACE {
+                    return Err(format!("iface `{iface}` is not a CAN interface name"));
+                }
+                if !cfg!(feature = "socketcan") {
+                    return Err(
+                        "source = \"socketcan\" needs a build with `--features socketcan` \
+                         (or use an slcan adapter)"
+                            .into(),
+                    );
+                }
+            }
+            CanPort::Slcan {
+                path,
+                bitrate_bps,
+                iface,
+            } => {
+                if path.as_os_str().is_empty() {
+                    return Err("path is empty".into());
+                }
+                if super::can::slcan_bitrate_code(*bitrate_bps).is_none() {
+                    return Err(format!(
+                        "bitrate_bps = {bitrate_bps} is not an slcan rate (10k, 20k, 50k, 100k, 125k, 250k, 500k, 800k, 1M)"
+                    ));
+                }
+                if iface.is_empty() || iface.len() > crate::drivers::can::MAX_IFACE {
+                    return Err(format!("iface `{iface}` is not a CAN interface name"));
+                }
+            }
+            CanPort::Candump { path, .. } => {
+                if path.as_os_str().is_empty() {
+                    return Err("path is empty".into());
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl CameraPort {
+    /// The source, for logs and warnings.
+    pub fn describe(&self) -> String {
+        match self {
+            CameraPort::V4l { device, .. } => format!("v4l {}", device.display()),
+            CameraPort::Capture { path, .. } => format!("capture {}", path.display()),
+        }
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        match self {
+            CameraPort::V4l {
+                device,
+                buffers,
+                stamp_to_exposure_s,
+            } => {
+                if device.as_os_str().is_empty() {
+                    return Err("device is empty".into());
+                }
+                if !(1..=32).contains(buffers) {
+                    return Err(format!("buffers = {buffers} is outside 1..=32"));
+                }
+                if !(stamp_to_exposure_s.is_finite() && stamp_to_exposure_s.abs() <= 1.0) {
+                    return Err(format!(
+                        "stamp_to_exposure_s = {stamp_to_exposure_s} is outside ±1 s"
+                    ));
+                }
+                if !cfg!(feature = "v4l") {
+                    return Err(
+                        "source = \"v4l\" needs a build with `--features v4l` (libclang-dev)"
+                            .into(),
+                    );
+                }
+            }
+            CameraPort::Capture { path, .. } => {
+                if path.as_os_str().is_empty() {
+                    return Err("path is empty".into());
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -179,6 +346,12 @@ impl DaemonConfig {
                 p.validate().map_err(|e| inv(format!("{name}: {e}")))?;
             }
         }
+        if let Some(c) = &self.ports.can {
+            c.validate().map_err(|e| inv(format!("ports.can: {e}")))?;
+        }
+        if let Some(c) = &self.ports.camera {
+            c.validate().map_err(|e| inv(format!("ports.camera: {e}")))?;
+        }
         self.gpsd
             .validate()
             .map_err(|e| inv(format!("gpsd: {e}")))?;
@@ -235,5 +408,44 @@ mod tests {
         assert!(e.to_string().contains("ports.imu"), "{e}");
         assert!(DaemonConfig::from_toml("[gpsd]\nlisten_typo = 1\n").is_err());
         assert!(DaemonConfig::from_toml("[imu]\nrate_hz = -5\n").is_err());
+    }
+
+    #[test]
+    fn can_and_camera_ports_parse_by_source_and_are_checked() {
+        let (_, d) = DaemonConfig::from_toml(
+            "[ports.can]\nsource = \"slcan\"\npath = \"/dev/ttyACM0\"\n\
+             [ports.camera]\nsource = \"capture\"\npath = \"run.mcap\"\n",
+        )
+        .unwrap();
+        assert_eq!(
+            d.ports.can,
+            Some(CanPort::Slcan {
+                path: "/dev/ttyACM0".into(),
+                bitrate_bps: 500_000,
+                iface: "can0".into()
+            })
+        );
+        assert_eq!(
+            d.ports.camera,
+            Some(CameraPort::Capture {
+                path: "run.mcap".into(),
+                realtime: true
+            })
+        );
+        let bad = |t: &str| DaemonConfig::from_toml(t).unwrap_err().to_string();
+        let e = bad("[ports.can]\nsource = \"slcan\"\npath = \"/dev/x\"\nbitrate_bps = 12345\n");
+        assert!(e.contains("ports.can") && e.contains("12345"), "{e}");
+        let e = bad("[ports.can]\nsource = \"candump\"\npath = \"x.log\"\nspeed = 2\n");
+        assert!(e.contains("speed"), "unknown key named: {e}");
+        let e = bad("[ports.can]\nsource = \"carrier-pigeon\"\n");
+        assert!(e.contains("carrier-pigeon"), "{e}");
+        if !cfg!(feature = "v4l") {
+            let e = bad("[ports.camera]\nsource = \"v4l\"\ndevice = \"/dev/video0\"\n");
+            assert!(e.contains("--features v4l"), "{e}");
+        }
+        if !cfg!(feature = "socketcan") {
+            let e = bad("[ports.can]\nsource = \"socketcan\"\niface = \"can0\"\n");
+            assert!(e.contains("--features socketcan"), "{e}");
+        }
     }
 }

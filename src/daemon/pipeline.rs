@@ -7,6 +7,7 @@ use crate::bus::{
     device,
 };
 use crate::capture::devices::DeviceConfig;
+use super::camera::FrameMeta;
 use crate::drivers::dmi::{DmiDecoder, DmiDecoderConfig};
 use crate::drivers::events::EventDecoder;
 use crate::drivers::ln200::stream::Ln200Decoder;
@@ -454,7 +455,7 @@ impl FramePipeline {
         })
     }
 
-    /// One encoded RawImage.
+    /// One encoded RawImage (a capture's `/camera/image` message).
     pub fn push_encoded(&mut self, bytes: &[u8], arrival_ns: i64, mono_ns: u64) {
         use prost::Message;
         if let Some(r) = self.raw.as_mut() {
@@ -466,25 +467,114 @@ impl FramePipeline {
             return;
         };
         let stamp = img.timestamp.map_or(arrival_ns, |t| t.to_unix_ns() as i64);
-        if let Ok(mut s) = self.publisher.loan_slice_uninit(img.data.len()) {
+        self.publish(img.width, img.height, stamp, &img.data, arrival_ns, mono_ns);
+        self.counters
+            .bytes
+            .fetch_add(bytes.len() as u64, Relaxed);
+    }
+
+    /// One frame from a camera driver: its pixels go to `georef/frame`, and (when
+    /// recording) the RawImage a capture holds to `georef/raw`.
+    pub fn push_frame(&mut self, meta: &FrameMeta, pixels: &[u8], mono_ns: u64) {
+        use prost::Message;
+        if self.raw.is_some() {
+            // The recorder's copy: encoded as the capture format stores it (3 frames/s,
+            // off the fusion path).
+            let img = crate::capture::foxglove::RawImage {
+                timestamp: Some(crate::capture::foxglove::Timestamp::from_unix_ns(
+                    meta.exposure_unix_ns.max(0) as u64,
+                )),
+                width: meta.width,
+                height: meta.height,
+                encoding: super::camera::BAYER_RGGB8.into(),
+                step: meta.width,
+                data: pixels.to_vec(),
+                frame_id: "camera".into(),
+            };
+            let bytes = img.encode_to_vec();
+            if let Some(r) = self.raw.as_mut() {
+                r.push(&bytes, meta.arrival_ns);
+            }
+        }
+        self.publish(
+            meta.width,
+            meta.height,
+            meta.exposure_unix_ns,
+            pixels,
+            meta.arrival_ns,
+            mono_ns,
+        );
+        self.counters
+            .bytes
+            .fetch_add(pixels.len() as u64, Relaxed);
+    }
+
+    fn publish(
+        &mut self,
+        width: u32,
+        height: u32,
+        stamp_ns: i64,
+        pixels: &[u8],
+        arrival_ns: i64,
+        mono_ns: u64,
+    ) {
+        if let Ok(mut s) = self.publisher.loan_slice_uninit(pixels.len()) {
             *s.user_header_mut() = SliceHeader {
                 seq: self.seq,
                 arrival_ns,
                 device: device::CAMERA,
-                width: img.width,
-                height: img.height,
-                stamp_ns: stamp,
+                width,
+                height,
+                stamp_ns,
                 ..Default::default()
             };
-            count_send(s.write_from_slice(&img.data).send(), &self.counters);
+            count_send(s.write_from_slice(pixels).send(), &self.counters);
         } else {
             self.counters.bus_drops.fetch_add(1, Relaxed);
         }
         self.seq += 1;
         let c = &self.counters;
-        c.bytes.fetch_add(bytes.len() as u64, Relaxed);
         c.frames.store(self.seq, Relaxed);
         c.last_mono_ns.store(mono_ns.max(1), Relaxed);
+    }
+}
+
+/// The CAN bus of the DMI and the tape-event trigger: candump lines from the CAN
+/// driver, routed by identifier to their pipelines (each records only its own
+/// frames, as the capture's `/dmi/raw` and `/events/raw` channels hold them).
+#[derive(Debug)]
+pub struct CanPipeline {
+    pub dmi: DmiPipeline,
+    pub events: EventPipeline,
+    /// Frames of other identifiers (other traffic on the bus), and lines that did
+    /// not parse.
+    pub other: Arc<AtomicU64>,
+}
+
+impl CanPipeline {
+    pub fn new(pb: &PipelineBus, dev: &DeviceConfig) -> Result<Self, BusError> {
+        Ok(Self {
+            dmi: DmiPipeline::new(pb, dev)?,
+            events: EventPipeline::new(pb, dev)?,
+            other: Arc::default(),
+        })
+    }
+
+    /// One candump line (as the CAN driver bridges every frame).
+    pub fn push(&mut self, line: &[u8], arrival_ns: i64, mono_ns: u64) {
+        use crate::drivers::can::{CanId, CandumpLine};
+        let trimmed = line.strip_suffix(b"\n").unwrap_or(line);
+        match CandumpLine::parse(trimmed).map(|l| l.frame.id) {
+            Ok(CanId::Standard(crate::drivers::dmi::DMI_CAN_ID)) => {
+                self.dmi.push(line, arrival_ns, mono_ns)
+            }
+            Ok(CanId::Standard(crate::drivers::events::EVENT_CAN_ID)) => {
+                self.events.push(line, arrival_ns, mono_ns)
+            }
+            _ => {
+                self.other.fetch_add(1, Relaxed);
+            }
+        }
     }
 }
 

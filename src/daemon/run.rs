@@ -1,10 +1,14 @@
 //! `georef run`: wires the drivers, the bus, the fusion loop, the outputs, the recorder,
 //! health and systemd together, and shuts them down in order on SIGTERM/SIGINT.
 
-use super::config::DaemonConfig;
+use super::camera::CameraCounters;
+use super::can::CanCounters;
+use super::config::{CameraPort, CanPort, DaemonConfig};
 use super::fusion::FusionConfig;
 use super::fusion_loop::{self, LoopShared};
-use super::pipeline::{DeviceCounters, GpsPipeline, ImuPipeline, PipelineBus};
+use super::pipeline::{
+    CanPipeline, DeviceCounters, FramePipeline, GpsPipeline, ImuPipeline, PipelineBus,
+};
 use super::replay::NavConsumer;
 use super::serial::{LinkCounters, SerialConfig, run_serial};
 use super::systemd;
@@ -109,6 +113,8 @@ pub fn run(o: RunOptions) -> Result<()> {
 
 struct Device {
     name: &'static str,
+    /// The port or source, for warnings.
+    port: String,
     link: Arc<LinkCounters>,
     decode: Arc<DeviceCounters>,
     last_frames: u64,
@@ -252,6 +258,45 @@ async fn run_async(
         devices.push(device);
         tasks.push(task);
     }
+    if let Some(port) = d.ports.can.clone() {
+        let pipe = CanPipeline::new(&pb, &d.devices)?;
+        let counters = Arc::new(CanCounters::default());
+        for (name, decode) in [
+            ("dmi", pipe.dmi.counters.clone()),
+            ("events", pipe.events.counters.clone()),
+        ] {
+            devices.push(Device {
+                name,
+                port: port.describe(),
+                link: counters.link.clone(),
+                decode,
+                last_frames: 0,
+            });
+        }
+        tasks.push(spawn_can(port, pipe, counters, offset, shutdown.clone())?);
+    }
+    let camera = match d.ports.camera.clone() {
+        Some(port) => {
+            let pipe = FramePipeline::new(&pb)?;
+            let counters = Arc::new(CameraCounters::default());
+            devices.push(Device {
+                name: "camera",
+                port: port.describe(),
+                link: counters.link.clone(),
+                decode: pipe.counters.clone(),
+                last_frames: 0,
+            });
+            Some(spawn_camera(
+                port,
+                &d.devices.camera,
+                pipe,
+                counters,
+                offset,
+                shutdown.clone(),
+            )?)
+        }
+        None => None,
+    };
 
     // Health and watchdog.
     let health_pub = bus.publisher::<HealthMsg>(Topic::Health, Delivery::Live)?;
@@ -306,6 +351,9 @@ async fn run_async(
     for t in tasks {
         let _ = tokio::time::timeout(Duration::from_secs(3), t).await;
     }
+    if let Some(c) = camera {
+        let _ = tokio::task::spawn_blocking(move || c.join()).await;
+    }
     shared.stop.store(true, Relaxed);
     let summary = tokio::task::spawn_blocking(move || fusion.join())
         .await
@@ -348,6 +396,7 @@ fn spawn_serial(
     let link = Arc::new(LinkCounters::default());
     let device = Device {
         name,
+        port: port.path.display().to_string(),
         link: link.clone(),
         decode,
         last_frames: 0,
@@ -358,6 +407,136 @@ fn spawn_serial(
         }
     });
     (device, task)
+}
+
+/// Starts the CAN driver task on the configured source, feeding `pipe`.
+fn spawn_can(
+    port: CanPort,
+    mut pipe: CanPipeline,
+    counters: Arc<CanCounters>,
+    offset: i64,
+    shutdown: watch::Receiver<bool>,
+) -> Result<tokio::task::JoinHandle<()>> {
+    use super::can::{CandumpLogSource, SlcanSource, run_can};
+    use super::link::Pacing;
+    // Recorded stand-ins carry their recorded times; a live bus is stamped by the
+    // host, so the host's offset applies.
+    let live = !matches!(port, CanPort::Candump { .. });
+    let shift = if live { offset } else { 0 };
+    let push = move |b: &[u8], a: i64, m: u64| pipe.push(b, a + shift, m);
+    let task = match port {
+        CanPort::Candump { path, realtime } => {
+            let pacing = if realtime {
+                Pacing::RealTime
+            } else {
+                Pacing::AsFastAsPossible
+            };
+            let source = CandumpLogSource::new(&path, pacing);
+            tokio::spawn(async move {
+                if let Err(e) = run_can(source, push, &counters, shutdown).await {
+                    tracing::error!("can: {e}");
+                }
+            })
+        }
+        CanPort::Slcan {
+            path,
+            bitrate_bps,
+            iface,
+        } => {
+            let source = SlcanSource::new(&path, bitrate_bps, &iface)
+                .with_context(|| format!("ports.can: {}", path.display()))?;
+            tokio::spawn(async move {
+                if let Err(e) = run_can(source, push, &counters, shutdown).await {
+                    tracing::error!("can: {e}");
+                }
+            })
+        }
+        #[cfg(feature = "socketcan")]
+        CanPort::Socketcan { iface } => {
+            let ids = [
+                crate::drivers::dmi::DMI_CAN_ID,
+                crate::drivers::events::EVENT_CAN_ID,
+            ];
+            let source = super::can::SocketCanSource::new(&iface, &ids);
+            tokio::spawn(async move {
+                if let Err(e) = run_can(source, push, &counters, shutdown).await {
+                    tracing::error!("can: {e}");
+                }
+            })
+        }
+        #[cfg(not(feature = "socketcan"))]
+        CanPort::Socketcan { .. } => {
+            anyhow::bail!("ports.can: this build has no SocketCAN (`--features socketcan`)")
+        }
+    };
+    Ok(task)
+}
+
+/// Starts the camera driver on a thread of its own (its reads block), feeding `pipe`.
+fn spawn_camera(
+    port: CameraPort,
+    device: &crate::capture::devices::CameraDevice,
+    mut pipe: FramePipeline,
+    counters: Arc<CameraCounters>,
+    offset: i64,
+    shutdown: watch::Receiver<bool>,
+) -> Result<std::thread::JoinHandle<()>> {
+    use super::camera::{CaptureFrameSource, FrameMeta, run_camera};
+    use super::link::Pacing;
+    let (width, height) = (device.width, device.height);
+    let body = move || {
+        let result = match port {
+            CameraPort::Capture { path, realtime } => {
+                let pacing = if realtime {
+                    Pacing::RealTime
+                } else {
+                    Pacing::AsFastAsPossible
+                };
+                let source = CaptureFrameSource::new(&path, pacing);
+                // Recorded frames carry their recorded times.
+                let on_frame =
+                    |m: &FrameMeta, px: &[u8]| pipe.push_frame(m, px, bus::mono_ns());
+                run_camera(source, on_frame, &counters, shutdown)
+            }
+            #[cfg(feature = "v4l")]
+            CameraPort::V4l {
+                device,
+                buffers,
+                stamp_to_exposure_s,
+            } => {
+                let source = super::camera::V4lFrameSource::new(super::camera::V4lConfig {
+                    device,
+                    width,
+                    height,
+                    buffers,
+                    stamp_to_exposure_ns: (stamp_to_exposure_s * 1e9).round() as i64,
+                });
+                let on_frame = |m: &FrameMeta, px: &[u8]| {
+                    let shifted = FrameMeta {
+                        arrival_ns: m.arrival_ns + offset,
+                        exposure_unix_ns: m.exposure_unix_ns + offset,
+                        ..*m
+                    };
+                    pipe.push_frame(&shifted, px, bus::mono_ns())
+                };
+                run_camera(source, on_frame, &counters, shutdown)
+            }
+            #[cfg(not(feature = "v4l"))]
+            CameraPort::V4l { .. } => {
+                let _ = (width, height, offset);
+                Err(std::io::Error::other(
+                    "this build has no V4L2 (`--features v4l`)",
+                ))
+            }
+        };
+        if let Err(e) = result {
+            tracing::error!("camera: {e}");
+        }
+    };
+    std::thread::Builder::new()
+        .name("georef-camera".into())
+        .spawn(body)
+        .context("camera thread")
 }
 
 /// A solution as a record of the solution writers.
@@ -436,11 +615,7 @@ fn health(
                 "{}: link {} — check the cable and the port ({}); the driver retries every 2 s",
                 dev.name,
                 link_state::name(row.state),
-                match dev.name {
-                    "ln200" => d.ports.imu.as_ref().map(|p| p.path.display().to_string()),
-                    _ => d.ports.gps.as_ref().map(|p| p.path.display().to_string()),
-                }
-                .unwrap_or_default()
+                dev.port
             );
         }
     }
