@@ -21,6 +21,8 @@ const DURATION_S: f64 = 75.0;
 struct Streams {
     /// (log time ns, is IMU, bytes) in log order.
     msgs: Vec<(u64, bool, Vec<u8>)>,
+    /// The DMI and tape-event CAN frames: (log time ns, candump line without time).
+    can: Vec<(u64, String)>,
     truth: Vec<NavState>,
     week: u32,
 }
@@ -49,18 +51,26 @@ fn simulate(dir: &Path) -> PathBuf {
 fn streams(path: &Path) -> Streams {
     let mut r = capture::open(path).unwrap();
     let mut msgs = Vec::new();
+    let mut can = Vec::new();
     while let Some(item) = r.next_item().unwrap() {
         if let CaptureItem::Message(m) = item {
             match m.channel.topic.as_str() {
                 capture::TOPIC_LN200 => msgs.push((m.log_time, true, m.data)),
                 capture::TOPIC_NMEA => msgs.push((m.log_time, false, m.data)),
+                capture::TOPIC_DMI | capture::TOPIC_EVENTS => {
+                    for line in String::from_utf8(m.data).unwrap().lines() {
+                        can.push((m.log_time, line.to_owned()));
+                    }
+                }
                 _ => {}
             }
         }
     }
+    can.sort();
     let d = georef::app::capture_replay::decode(path).unwrap();
     Streams {
         msgs,
+        can,
         truth: d.truth,
         week: d.week.unwrap(),
     }
@@ -81,7 +91,13 @@ struct Daemon {
     port: u16,
 }
 
-fn start_daemon(dir: &Path, imu: &Path, gps: &Path, offset_ns: i64) -> Daemon {
+fn start_daemon(
+    dir: &Path,
+    imu: &Path,
+    gps: &Path,
+    offset_ns: i64,
+    extra: &[std::ffi::OsString],
+) -> Daemon {
     let prefix = georef::bus::unique_prefix("georef-e2e");
     let port = free_port();
     let log = dir.join(format!("{prefix}.log"));
@@ -96,6 +112,7 @@ fn start_daemon(dir: &Path, imu: &Path, gps: &Path, offset_ns: i64) -> Daemon {
         .arg(format!("127.0.0.1:{port}"))
         .args(["--bus-prefix", &prefix, "--health-period", "1"])
         .arg(format!("--time-offset-ns={offset_ns}"))
+        .args(extra)
         .env_remove("NOTIFY_SOCKET")
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap())
@@ -204,9 +221,11 @@ fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
 }
 
-/// What to do to the IMU link while feeding.
-#[derive(Clone, Copy)]
+/// What to do to the IMU link while feeding, and extra daemon arguments.
+#[derive(Clone, Default)]
 struct Faults {
+    /// Extra arguments of `georef run`.
+    args: Vec<std::ffi::OsString>,
     /// Unplug at this feed time [s] for this long [s].
     unplug: Option<(f64, f64)>,
     /// 1 MB of random bytes into the IMU stream at this feed time [s].
@@ -229,7 +248,7 @@ fn live(dir: &Path, s: &Streams, faults: Faults) -> LiveRun {
     let t0 = Instant::now() + Duration::from_secs(2);
     let now_unix = georef::bus::unix_now_ns();
     let offset = first - (now_unix + 2_000_000_000);
-    let daemon = start_daemon(dir, imu.link(), gps.link(), offset);
+    let daemon = start_daemon(dir, imu.link(), gps.link(), offset, &faults.args);
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let client = gpsd_client(daemon.port, stop.clone());
     // Watch georef/health from this process (as `georef monitor` does).
@@ -329,12 +348,33 @@ fn live_daemon_on_ptys_matches_the_replay() {
     let cap = simulate(dir.path());
     let s = streams(&cap);
     let truth = georef::eval::Reference::new(s.truth.clone()).unwrap();
+    // The DMI and the tape events on a stand-in CAN bus (a candump log at its
+    // recorded pace), camera frames from a stand-in capture, and the recorder on.
+    let can_log = dir.path().join("can.log");
+    write_candump_log(&can_log, &s.can);
+    let frames = dir.path().join("frames.mcap");
+    let sent_frames = write_frames(&frames, s.msgs[0].0);
+    let config = dir.path().join("georef.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[ports.can]\nsource = \"candump\"\npath = {:?}\n\n[ports.camera]\nsource = \"capture\"\npath = {:?}\n",
+            can_log, frames
+        ),
+    )
+    .unwrap();
+    let recording = dir.path().join("recorded.mcap");
     let run = live(
         dir.path(),
         &s,
         Faults {
-            unplug: None,
-            garbage_at: None,
+            args: vec![
+                "--config".into(),
+                config.into(),
+                "--record".into(),
+                recording.clone().into(),
+            ],
+            ..Faults::default()
         },
     );
     assert!(
@@ -382,6 +422,133 @@ fn live_daemon_on_ptys_matches_the_replay() {
             .iter()
             .any(|(_, h)| h.mode == georef::bus::mode::GNSS_AIDED)
     );
+    check_recording(&recording, &s, &sent_frames, &run.log);
+}
+
+/// A `candump -L` log of the capture's CAN frames at their log times.
+fn write_candump_log(path: &Path, can: &[(u64, String)]) {
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    for (t, line) in can {
+        writeln!(
+            f,
+            "({}.{:06}) {line}",
+            t / 1_000_000_000,
+            (t % 1_000_000_000) / 1000
+        )
+        .unwrap();
+    }
+}
+
+/// A capture holding only small camera frames (3 per second for 20 s from `t0`),
+/// each a distinct pattern; returns their pixels.
+fn write_frames(path: &Path, t0: u64) -> Vec<Vec<u8>> {
+    use georef::capture::foxglove::{RawImage, Timestamp};
+    use prost::Message;
+    let mut w = georef::capture::CaptureWriter::create(path, Default::default()).unwrap();
+    let ch = w
+        .add_raw_image_channel(capture::TOPIC_CAMERA, &Default::default())
+        .unwrap();
+    let (width, height) = (64u32, 48u32);
+    let mut sent = Vec::new();
+    for k in 0..60u64 {
+        let t = t0 + 5_000_000_000 + k * 333_333_333;
+        let data: Vec<u8> = (0..width * height)
+            .map(|i| ((i as u64 * (k + 3)) % 251) as u8)
+            .collect();
+        let img = RawImage {
+            timestamp: Some(Timestamp::from_unix_ns(t - 10_000_000)),
+            width,
+            height,
+            encoding: "bayer_rggb8".into(),
+            step: width,
+            data: data.clone(),
+            frame_id: "camera".into(),
+        };
+        w.write(ch, t, t - 10_000_000, &img.encode_to_vec())
+            .unwrap();
+        sent.push(data);
+    }
+    w.finish().unwrap();
+    sent
+}
+
+/// `georef run --record`: every device byte and frame fed is in the recording, no gap
+/// is reported, and the recording replays.
+fn check_recording(path: &Path, s: &Streams, frames: &[Vec<u8>], log: &str) {
+    use georef::capture::foxglove::RawImage;
+    use prost::Message;
+    let mut r = capture::open(path).unwrap();
+    let (mut imu_bytes, mut nmea_bytes, mut can_lines, mut got_frames) =
+        (0, 0, Vec::new(), Vec::new());
+    let (mut gaps, mut nav) = (0, 0);
+    while let Some(item) = r.next_item().unwrap() {
+        let CaptureItem::Message(m) = item else {
+            continue;
+        };
+        match m.channel.topic.as_str() {
+            capture::TOPIC_LN200 => imu_bytes += m.data.len(),
+            capture::TOPIC_NMEA => nmea_bytes += m.data.len(),
+            capture::TOPIC_DMI | capture::TOPIC_EVENTS => {
+                for line in String::from_utf8(m.data).unwrap().lines() {
+                    can_lines.push((m.log_time, line.to_owned()));
+                }
+            }
+            capture::TOPIC_CAMERA => got_frames.push(RawImage::decode(&m.data[..]).unwrap().data),
+            capture::TOPIC_RECORDER_GAPS => gaps += 1,
+            georef::output::mcap::TOPIC_NAV_FIX => nav += 1,
+            _ => {}
+        }
+    }
+    assert!(
+        matches!(r.end, capture::ReadEnd::Complete),
+        "recording damaged: {:?}",
+        r.end
+    );
+    let fed = |imu: bool| -> usize {
+        s.msgs
+            .iter()
+            .filter(|m| m.1 == imu)
+            .map(|m| m.2.len())
+            .sum()
+    };
+    eprintln!(
+        "recording: {imu_bytes} LN-200 bytes, {nmea_bytes} NMEA bytes, {} CAN frames, {} camera frames, {nav} solutions, {gaps} gap records",
+        can_lines.len(),
+        got_frames.len()
+    );
+    assert_eq!(gaps, 0, "the recorder reported gaps\n{log}");
+    assert_eq!(imu_bytes, fed(true), "every LN-200 byte recorded");
+    assert_eq!(nmea_bytes, fed(false), "every NMEA byte recorded");
+    // The CAN log is played from the daemon's start, so all of it is in; each frame
+    // keeps its recorded time.
+    // (The log keeps microseconds.)
+    can_lines.sort();
+    let sent: Vec<_> = s
+        .can
+        .iter()
+        .map(|(t, l)| (t / 1000 * 1000, l.clone()))
+        .collect();
+    assert!(!sent.is_empty());
+    let first_diff = can_lines.iter().zip(&sent).position(|(a, b)| a != b);
+    assert!(
+        can_lines.len() == sent.len() && first_diff.is_none(),
+        "CAN frames: {} recorded, {} sent, first difference at {first_diff:?}: {:?} vs {:?}",
+        can_lines.len(),
+        sent.len(),
+        first_diff.map(|i| &can_lines[i]),
+        first_diff.map(|i| &sent[i]),
+    );
+    assert_eq!(got_frames.len(), frames.len(), "camera frames recorded");
+    assert!(got_frames == frames, "every camera frame, pixel for pixel");
+    assert!(nav > 1000, "solutions recorded: {nav}");
+    // The recording is a capture: it decodes like the simulator's.
+    let d = georef::app::capture_replay::decode(path).unwrap();
+    assert!(d.imu.len() > 10_000, "{} IMU samples decoded", d.imu.len());
+    assert_eq!(
+        d.dmi.len(),
+        s.can.iter().filter(|c| c.1.contains(" 310#")).count()
+    );
+    assert_eq!(d.frames.len(), frames.len());
 }
 
 #[test]
@@ -393,6 +560,7 @@ fn unplugged_imu_reconnects_and_garbage_is_rejected() {
     let faults = Faults {
         unplug: Some((50.0, 1.0)),
         garbage_at: Some(60.0),
+        ..Faults::default()
     };
     let run = live(dir.path(), &s, faults);
     // Reconnected within 3 s of the replug, seen on georef/health.

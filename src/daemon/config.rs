@@ -350,7 +350,8 @@ impl DaemonConfig {
             c.validate().map_err(|e| inv(format!("ports.can: {e}")))?;
         }
         if let Some(c) = &self.ports.camera {
-            c.validate().map_err(|e| inv(format!("ports.camera: {e}")))?;
+            c.validate()
+                .map_err(|e| inv(format!("ports.camera: {e}")))?;
         }
         self.gpsd
             .validate()

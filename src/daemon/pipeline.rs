@@ -2,12 +2,12 @@
 //! The live driver tasks and `georef replay` both push bytes through these, so a
 //! capture is decoded by exactly the code that decoded it on the vehicle.
 
+use super::camera::FrameMeta;
 use crate::bus::{
     self, Bus, BusError, Delivery, DmiMsg, EventMsg, GnssMsg, ImuMsg, Ipc, SliceHeader, Topic,
     device,
 };
 use crate::capture::devices::DeviceConfig;
-use super::camera::FrameMeta;
 use crate::drivers::dmi::{DmiDecoder, DmiDecoderConfig};
 use crate::drivers::events::EventDecoder;
 use crate::drivers::ln200::stream::Ln200Decoder;
@@ -468,9 +468,7 @@ impl FramePipeline {
         };
         let stamp = img.timestamp.map_or(arrival_ns, |t| t.to_unix_ns() as i64);
         self.publish(img.width, img.height, stamp, &img.data, arrival_ns, mono_ns);
-        self.counters
-            .bytes
-            .fetch_add(bytes.len() as u64, Relaxed);
+        self.counters.bytes.fetch_add(bytes.len() as u64, Relaxed);
     }
 
     /// One frame from a camera driver: its pixels go to `georef/frame`, and (when
@@ -504,9 +502,7 @@ impl FramePipeline {
             meta.arrival_ns,
             mono_ns,
         );
-        self.counters
-            .bytes
-            .fetch_add(pixels.len() as u64, Relaxed);
+        self.counters.bytes.fetch_add(pixels.len() as u64, Relaxed);
     }
 
     fn publish(

@@ -494,8 +494,7 @@ fn spawn_camera(
                 };
                 let source = CaptureFrameSource::new(&path, pacing);
                 // Recorded frames carry their recorded times.
-                let on_frame =
-                    |m: &FrameMeta, px: &[u8]| pipe.push_frame(m, px, bus::mono_ns());
+                let on_frame = |m: &FrameMeta, px: &[u8]| pipe.push_frame(m, px, bus::mono_ns());
                 run_camera(source, on_frame, &counters, shutdown)
             }
             #[cfg(feature = "v4l")]
