@@ -283,9 +283,13 @@ fn main() {
     let filter = tracing_subscriber::EnvFilter::try_new(&cli.log).unwrap_or_else(|_| "info".into());
     // Colour only on a terminal: journald and log files get plain text.
     use std::io::IsTerminal;
+    // Lines are written by a logging thread: the fusion loop's thread never blocks on
+    // stderr (a slow journald). When its queue is full, lines are dropped and counted.
+    let (writer, log_guard) = tracing_appender::non_blocking(std::io::stderr());
+    let dropped_lines = writer.error_counter();
     tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(writer)
         .with_ansi(std::io::stderr().is_terminal())
         .with_target(false)
         .init();
@@ -336,6 +340,12 @@ fn main() {
             report,
         } => cmd_eval_kitti00(&data, config.as_deref(), &report),
     };
+    let dropped = dropped_lines.dropped_lines();
+    if dropped > 0 {
+        tracing::warn!("{dropped} log lines were dropped (the log output could not keep up)");
+    }
+    // Flushes the queued lines (`exit` would skip it).
+    drop(log_guard);
     if let Err(e) = result {
         eprintln!("georef: error: {e:#}");
         std::process::exit(1);

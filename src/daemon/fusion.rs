@@ -369,7 +369,10 @@ impl Fusion {
             let s = self.snapshots.get(i);
             (s.imu_count, s.t)
         };
+        let mode_before = self.nav.mode();
         self.nav.clone_from(&self.snapshots.get(i).nav);
+        // The events of the re-run were logged the first time through.
+        self.nav.set_quiet(true);
         self.t_nav = t;
         // Snapshots after `i` are retaken as the intervals are re-integrated.
         self.snapshots.truncate(i + 1);
@@ -383,6 +386,16 @@ impl Fusion {
             if n.is_multiple_of(self.cfg.snapshot_every as u64) {
                 self.snapshot_at(n);
             }
+        }
+        self.nav.set_quiet(false);
+        let mode = self.nav.mode();
+        if mode != mode_before {
+            tracing::info!(
+                t = self.t_nav,
+                from = mode_before.as_str(),
+                to = mode.as_str(),
+                "navigation mode change (a late fix re-applied)"
+            );
         }
     }
 

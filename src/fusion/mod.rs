@@ -14,6 +14,17 @@ use align::StaticAccumulator;
 use detector::StationarityDetector;
 use nalgebra::Vector3;
 
+
+/// Logs an event unless the navigator is re-running buffered data (the fusion loop's
+/// rollbacks), which would log again what was logged the first time through.
+macro_rules! log_event {
+    ($nav:expr, $level:ident, $($arg:tt)+) => {
+        if !$nav.quiet {
+            tracing::$level!($($arg)+)
+        }
+    };
+}
+
 /// What the navigator is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NavMode {
@@ -108,6 +119,8 @@ pub struct Navigator {
     /// Time of the last fix offered to the filter (used or gated).
     last_gnss_used: f64,
     mode: NavMode,
+    /// Events are not logged (re-integration after a rollback).
+    quiet: bool,
     pub stats: NavStats,
 }
 
@@ -138,6 +151,7 @@ impl Clone for Navigator {
             last_untrusted_t: self.last_untrusted_t.clone(),
             last_gnss_used: self.last_gnss_used.clone(),
             mode: self.mode.clone(),
+            quiet: self.quiet.clone(),
             stats: self.stats.clone(),
         }
     }
@@ -161,6 +175,7 @@ impl Clone for Navigator {
         self.last_untrusted_t = src.last_untrusted_t.clone();
         self.last_gnss_used = src.last_gnss_used.clone();
         self.mode = src.mode.clone();
+        self.quiet = src.quiet.clone();
         self.stats = src.stats.clone();
     }
 }
@@ -194,6 +209,7 @@ impl Navigator {
             last_untrusted_t: f64::NEG_INFINITY,
             last_gnss_used: f64::NEG_INFINITY,
             mode: NavMode::Aligning,
+            quiet: false,
             stats: NavStats::default(),
         }
     }
@@ -229,7 +245,7 @@ impl Navigator {
 
     fn set_mode(&mut self, mode: NavMode, t: f64) {
         if mode != self.mode {
-            tracing::info!(
+            log_event!(self, info, 
                 t,
                 from = self.mode.as_str(),
                 to = mode.as_str(),
@@ -267,14 +283,14 @@ impl Navigator {
             && let Err(e) = filter.check()
         {
             self.stats.covariance_faults += 1;
-            tracing::error!(t, "covariance unhealthy: {e}; repaired");
+            log_event!(self, error, t, "covariance unhealthy: {e}; repaired");
             filter.repair_covariance();
         }
         if raw.dt > 1.5 * self.params.imu_dt {
             // The motion during the lost frames is unknown: the hold is as uncertain
             // as an interpolated stretch of the same length.
             self.stats.imu_gaps += 1;
-            tracing::warn!(
+            log_event!(self, warn, 
                 t = raw.t,
                 gap_s = raw.dt,
                 "IMU gap bridged: covariance inflated"
@@ -335,6 +351,11 @@ impl Navigator {
         self.set_mode(mode, t);
     }
 
+    /// Turns event logging off while buffered data is re-run (and on again after).
+    pub fn set_quiet(&mut self, quiet: bool) {
+        self.quiet = quiet;
+    }
+
     /// For a fix that arrived late: true (and counted as decimated) when the filter is
     /// running and the fix lies less than `gnss.update_interval_s` after the last fix
     /// offered, and not before it. Such a fix is skipped by `push_gnss` whenever it is
@@ -385,7 +406,7 @@ impl Navigator {
             let factor = (nis / 3.0).min(1e6);
             filter.inflate_navigation(factor);
             self.stats.gnss_recoveries += 1;
-            tracing::warn!(
+            log_event!(self, warn, 
                 t = fix.t,
                 nis,
                 factor,
@@ -398,7 +419,7 @@ impl Navigator {
                 self.stats.gnss_used += 1;
                 self.stats.gnss_nis_sum += r.nis;
                 if self.rejections_in_row >= self.params.gnss_max_rejections {
-                    tracing::warn!(
+                    log_event!(self, warn, 
                         t = fix.t,
                         nis = r.nis,
                         "GNSS accepted after {} rejections in a row",
@@ -411,7 +432,7 @@ impl Navigator {
             Ok(r) => {
                 self.stats.gnss_rejected += 1;
                 self.rejections_in_row += 1;
-                tracing::warn!(
+                log_event!(self, warn, 
                     t = fix.t,
                     nis = r.nis,
                     gate = self.gnss_gate,
@@ -420,7 +441,7 @@ impl Navigator {
             }
             Err(e) => {
                 self.stats.covariance_faults += 1;
-                tracing::error!(t = fix.t, "GNSS update failed: {e}");
+                log_event!(self, error, t = fix.t, "GNSS update failed: {e}");
             }
         }
         if let Some(v) = measurements::gnss_velocity(
@@ -468,7 +489,7 @@ impl Navigator {
         self.linear_run = if linear { self.linear_run + 1 } else { 0 };
         let untrusted = self.linear_run >= SYNTHETIC_RUN;
         if untrusted && raw.t - self.last_untrusted_t > 1.0 {
-            tracing::warn!(
+            log_event!(self, warn, 
                 t = raw.t,
                 "IMU data exactly linear for {SYNTHETIC_RUN}+ samples (a logger's interpolation): not trusted, covariance inflated"
             );
@@ -542,7 +563,7 @@ impl Navigator {
             self.params.clone(),
         );
         let e = crate::attitude::Euler::from_quaternion(&nav.q_nb);
-        tracing::info!(
+        log_event!(self, info, 
             t,
             averaged_s = self.static_acc.time,
             roll_deg = e.roll.to_degrees(),
@@ -574,7 +595,7 @@ impl Navigator {
         }
         if let Some(f) = align::from_motion(&self.params, &older, &newer) {
             let e = crate::attitude::Euler::from_quaternion(&f.nav().q_nb);
-            tracing::info!(
+            log_event!(self, info, 
                 t = newer.t,
                 speed,
                 yaw_deg = e.yaw.to_degrees(),
