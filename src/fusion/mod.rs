@@ -14,7 +14,6 @@ use align::StaticAccumulator;
 use detector::StationarityDetector;
 use nalgebra::Vector3;
 
-
 /// Logs an event unless the navigator is re-running buffered data (the fusion loop's
 /// rollbacks), which would log again what was logged the first time through.
 macro_rules! log_event {
@@ -245,7 +244,9 @@ impl Navigator {
 
     fn set_mode(&mut self, mode: NavMode, t: f64) {
         if mode != self.mode {
-            log_event!(self, info, 
+            log_event!(
+                self,
+                info,
                 t,
                 from = self.mode.as_str(),
                 to = mode.as_str(),
@@ -290,7 +291,9 @@ impl Navigator {
             // The motion during the lost frames is unknown: the hold is as uncertain
             // as an interpolated stretch of the same length.
             self.stats.imu_gaps += 1;
-            log_event!(self, warn, 
+            log_event!(
+                self,
+                warn,
                 t = raw.t,
                 gap_s = raw.dt,
                 "IMU gap bridged: covariance inflated"
@@ -406,7 +409,9 @@ impl Navigator {
             let factor = (nis / 3.0).min(1e6);
             filter.inflate_navigation(factor);
             self.stats.gnss_recoveries += 1;
-            log_event!(self, warn, 
+            log_event!(
+                self,
+                warn,
                 t = fix.t,
                 nis,
                 factor,
@@ -419,7 +424,9 @@ impl Navigator {
                 self.stats.gnss_used += 1;
                 self.stats.gnss_nis_sum += r.nis;
                 if self.rejections_in_row >= self.params.gnss_max_rejections {
-                    log_event!(self, warn, 
+                    log_event!(
+                        self,
+                        warn,
                         t = fix.t,
                         nis = r.nis,
                         "GNSS accepted after {} rejections in a row",
@@ -432,7 +439,9 @@ impl Navigator {
             Ok(r) => {
                 self.stats.gnss_rejected += 1;
                 self.rejections_in_row += 1;
-                log_event!(self, warn, 
+                log_event!(
+                    self,
+                    warn,
                     t = fix.t,
                     nis = r.nis,
                     gate = self.gnss_gate,
@@ -489,7 +498,9 @@ impl Navigator {
         self.linear_run = if linear { self.linear_run + 1 } else { 0 };
         let untrusted = self.linear_run >= SYNTHETIC_RUN;
         if untrusted && raw.t - self.last_untrusted_t > 1.0 {
-            log_event!(self, warn, 
+            log_event!(
+                self,
+                warn,
                 t = raw.t,
                 "IMU data exactly linear for {SYNTHETIC_RUN}+ samples (a logger's interpolation): not trusted, covariance inflated"
             );
@@ -563,7 +574,9 @@ impl Navigator {
             self.params.clone(),
         );
         let e = crate::attitude::Euler::from_quaternion(&nav.q_nb);
-        log_event!(self, info, 
+        log_event!(
+            self,
+            info,
             t,
             averaged_s = self.static_acc.time,
             roll_deg = e.roll.to_degrees(),
@@ -595,7 +608,9 @@ impl Navigator {
         }
         if let Some(f) = align::from_motion(&self.params, &older, &newer) {
             let e = crate::attitude::Euler::from_quaternion(&f.nav().q_nb);
-            log_event!(self, info, 
+            log_event!(
+                self,
+                info,
                 t = newer.t,
                 speed,
                 yaw_deg = e.yaw.to_degrees(),

@@ -124,7 +124,7 @@ fn check_against_offline(
     latency: impl Fn(usize) -> f64 + Copy,
 ) -> Fusion {
     let reference = offline(imu, gnss, params);
-    let msgs = messages(&imu, &gnss, latency);
+    let msgs = messages(imu, gnss, latency);
     let mut fusion = Fusion::new(params.clone(), FusionConfig::default());
     let mut out = Vec::new();
     for (_, m) in &msgs {
