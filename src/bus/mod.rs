@@ -281,9 +281,15 @@ impl Bus {
     }
 }
 
-/// Waits up to `timeout` for a wake-up on `listener` and drains the pending ones.
+/// Waits up to `timeout` for a wake-up on `listener` and drains the pending ones. A
+/// zero timeout only drains: iceoryx2's socket-based wait would take zero as "no
+/// timeout" and block until the next wake-up, which may never come.
 pub fn wait(listener: &Listener<Ipc>, timeout: Duration) {
-    let _ = listener.timed_wait(|_| {}, timeout);
+    if timeout.is_zero() {
+        let _ = listener.try_wait(|_| {});
+    } else {
+        let _ = listener.timed_wait(|_| {}, timeout);
+    }
 }
 
 /// A subscriber connects its end of a connection only when it next polls

@@ -120,3 +120,22 @@ fn nav_message_round_trips_the_state() {
     assert!((m.sigma_horizontal() - 5f64.sqrt()).abs() < 1e-12);
     assert!((m.rpy[2] - 2.5).abs() < 1e-12);
 }
+
+#[test]
+fn a_zero_timeout_wait_returns_with_nothing_pending() {
+    let prefix = unique_prefix("georef-test-bus");
+    let bus = Bus::new(&prefix).unwrap();
+    let listener = bus.listener(Topic::Wake).unwrap();
+    let notifier = bus.notifier(Topic::Wake).unwrap();
+    // A pending wake-up is drained, and then nothing is pending: neither call blocks
+    // (the fusion loop's last passes after the end of a replay; it hung here once).
+    notifier.notify().unwrap();
+    let t0 = std::time::Instant::now();
+    wait(&listener, std::time::Duration::ZERO);
+    wait(&listener, std::time::Duration::ZERO);
+    assert!(t0.elapsed() < std::time::Duration::from_secs(1));
+    // A real timeout still waits about that long.
+    let t1 = std::time::Instant::now();
+    wait(&listener, std::time::Duration::from_millis(30));
+    assert!(t1.elapsed() >= std::time::Duration::from_millis(25));
+}
