@@ -32,6 +32,34 @@ pub fn bayer_rggb_to_gray(mosaic: &[u8], width: usize, height: usize, gray: &mut
     }
 }
 
+/// 8-bit gray image from an 8-bit Bayer RGGB mosaic: the same 2×2-window mean as
+/// [`bayer_rggb_to_gray`] ((R + 2G + B)/4, centred at (u + ½, v + ½)), rounded to
+/// the nearest integer, for the tracker. `gray` is resized to `width·height`.
+///
+/// Not kornia-imgproc's Bayer conversion: that interpolates full RGB (three
+/// planes) which the tracker would then reduce to gray again; this is one pass
+/// and the window mean is exactly the luminance the detector was tuned on.
+pub fn bayer_rggb_to_gray_u8(mosaic: &[u8], width: usize, height: usize, gray: &mut Vec<u8>) {
+    gray.clear();
+    gray.resize(width * height, 0);
+    if width < 2 || height < 2 || mosaic.len() < width * height {
+        return;
+    }
+    for v in 0..height {
+        let v0 = v.min(height - 2);
+        let (r0, r1) = (
+            &mosaic[v0 * width..(v0 + 1) * width],
+            &mosaic[(v0 + 1) * width..(v0 + 2) * width],
+        );
+        let out = &mut gray[v * width..(v + 1) * width];
+        for (u, o) in out[..width - 1].iter_mut().enumerate() {
+            let s = r0[u] as u16 + r0[u + 1] as u16 + r1[u] as u16 + r1[u + 1] as u16;
+            *o = ((s + 2) >> 2) as u8;
+        }
+        out[width - 1] = out[width - 2];
+    }
+}
+
 /// Selection parameters (OpenCV names).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GoodFeatures {
@@ -315,6 +343,19 @@ mod tests {
             .collect();
         assert!(st.detect(&edge, w, h, &GoodFeatures::default()).is_empty());
         assert!(st.detect(&[], 0, 0, &GoodFeatures::default()).is_empty());
+    }
+
+    #[test]
+    fn demosaic_u8_matches_the_f32_version_rounded() {
+        let (w, h) = (9, 7);
+        let m: Vec<u8> = (0..w * h).map(|i| ((i * 37 + 11) % 256) as u8).collect();
+        let (mut g, mut gu) = (Vec::new(), Vec::new());
+        bayer_rggb_to_gray(&m, w, h, &mut g);
+        bayer_rggb_to_gray_u8(&m, w, h, &mut gu);
+        assert_eq!(gu.len(), w * h);
+        for (a, b) in g.iter().zip(&gu) {
+            assert!((a - *b as f32).abs() <= 0.5, "{a} vs {b}");
+        }
     }
 
     #[test]

@@ -1,6 +1,8 @@
-//! Image-side vision: Bayer demosaicing to gray and corner detection for the
+//! Image-side vision: Bayer demosaicing to gray, corner detection and the KLT
 //! feature tracker.
 
 pub mod corners;
+pub mod track;
 
-pub use corners::{Corner, GoodFeatures, ShiTomasi, bayer_rggb_to_gray};
+pub use corners::{Corner, GoodFeatures, ShiTomasi, bayer_rggb_to_gray, bayer_rggb_to_gray_u8};
+pub use track::{MaskRegion, TrackId, Tracker, TrackerConfig};
