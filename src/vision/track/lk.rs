@@ -116,7 +116,7 @@ pub struct LkParams {
 impl Default for LkParams {
     fn default() -> Self {
         Self {
-            half_window: 5,
+            half_window: 7,
             max_iterations: 20,
             epsilon_px: 0.01,
             min_eigen: 0.1,
