@@ -382,13 +382,13 @@ fn flow_check_finds_the_focus_of_expansion_and_outliers() {
     assert!((foe - foe_true).norm() < 5.0, "{foe} vs {foe_true}");
     let flow_len = |i: usize| (xb[i] - xa[i]).norm();
     let (mut kept_in, mut n_in, mut caught, mut n_out) = (0, 0, 0, 0);
-    for i in 0..xa.len() {
-        if truth[i] {
+    for (i, (&inlier, &ok)) in truth.iter().zip(&field.consistent).enumerate() {
+        if inlier {
             n_in += 1;
-            kept_in += field.consistent[i] as usize;
+            kept_in += ok as usize;
         } else if flow_len(i) >= 3.0 {
             n_out += 1;
-            caught += (!field.consistent[i]) as usize;
+            caught += (!ok) as usize;
         }
     }
     assert!(kept_in as f64 >= 0.98 * n_in as f64, "{kept_in}/{n_in}");
@@ -433,7 +433,7 @@ fn tracks_rendered_frames_consistently_with_the_true_motion() {
     let scene = Scene::from_trajectory(&traj, &params, 2024).unwrap_or_else(|e| panic!("{e}"));
     let mount = CameraMount::survey_van(params.imu_height_m);
     let model = CameraModel::dvc1310c();
-    let mut renderer = Renderer::new(model.clone());
+    let mut renderer = Renderer::new(model);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let mut tr = Tracker::new(TrackerConfig {
         // The hood / dashboard of the survey van's render sits at the bottom.
