@@ -69,13 +69,22 @@ fn bench(c: &mut Criterion) {
     let runs = 20;
     let (mut demosaic, mut pyr, mut track, mut detect, mut total) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let mut stats = Default::default();
+    // Thread CPU time as well as wall time: on a loaded shared machine the wall
+    // time includes waiting for a core.
+    let cpu = || {
+        let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+        t.tv_sec as f64 + 1e-9 * t.tv_nsec as f64
+    };
+    let mut cpu_total = 0.0;
     for _ in 0..runs {
         let mut tr = warm.clone();
+        let c0 = cpu();
         let t0 = Instant::now();
         bayer_rggb_to_gray_u8(&mosaics[2], W, H, &mut gray);
         let t1 = Instant::now();
         stats = tr.process(&gray, W, H);
         total += t0.elapsed().as_secs_f64();
+        cpu_total += cpu() - c0;
         demosaic += (t1 - t0).as_secs_f64();
         let st = tr.stage_times();
         pyr += st.pyramid_s;
@@ -85,12 +94,13 @@ fn bench(c: &mut Criterion) {
     let ms = |s: f64| 1e3 * s / runs as f64;
     println!(
         "vision_track 1300x1030, {live_before} live tracks in: demosaic {:.2} ms, pyramid {:.2} ms, \
-         LK + FB {:.2} ms, detection {:.2} ms, total {:.2} ms  ({stats:?})",
+         LK + FB {:.2} ms, detection {:.2} ms, total {:.2} ms wall, {:.2} ms thread CPU  ({stats:?})",
         ms(demosaic),
         ms(pyr),
         ms(track),
         ms(detect),
-        ms(total)
+        ms(total),
+        ms(cpu_total)
     );
 
     let mut g = c.benchmark_group("vision_track");

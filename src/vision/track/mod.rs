@@ -492,7 +492,12 @@ impl Tracker {
                 self.tracks.push(Track {
                     id: TrackId(self.next_id),
                     first_frame: k,
-                    positions: vec![[x, y]],
+                    positions: {
+                        // Room for the whole history: tracking never reallocates.
+                        let mut v = Vec::with_capacity(self.config.history_frames.max(2));
+                        v.push([x, y]);
+                        v
+                    },
                     age: 1,
                     last_seen: k,
                     alive: true,
