@@ -1,5 +1,5 @@
 //! Tracker statistics on a folder of grey PNG frames with KITTI poses:
-//! `cargo run --release --example track_kitti -- DIR [FB_PX] [LEVELS] [HALF_WIN]`
+//! `cargo run --release --example track_kitti -- DIR [FB_PX] [LEVELS] [HALF_WIN] [PREDICT]`
 //! (DIR holds `image_0/*.png` and `poses.txt`; the KITTI-00 intrinsics are used).
 
 use georef::vision::track::{FlowCheck, MIN_TRACK_LEN, Pinhole};
@@ -22,6 +22,9 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(v) = args.get(4) {
         cfg.lk.half_window = v.parse()?;
+    }
+    if let Some(v) = args.get(5) {
+        cfg.predict = v.parse()?;
     }
     let cam = Pinhole {
         fx: 707.0912,
