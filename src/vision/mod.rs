@@ -2,5 +2,6 @@
 //! feature tracker.
 
 pub mod corners;
+pub mod motion;
 
 pub use corners::{Corner, GoodFeatures, ShiTomasi, bayer_rggb_to_gray};

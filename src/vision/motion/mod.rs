@@ -1,0 +1,3 @@
+//! Relative motion from point correspondences.
+pub mod five_point;
+pub mod geometry;
