@@ -203,8 +203,8 @@ mod tests {
 
     #[test]
     fn iteration_count_matches_the_formula() {
-        // 70 % inliers, 5-point, 99.9 %: ln(0.001)/ln(1 − 0.7⁵) = 34.1 → 35.
-        assert_eq!(needed_iterations(0.999, 0.7, 5, 10_000), 35);
+        // 70 % inliers, 5-point, 99.9 %: ln(0.001)/ln(1 − 0.7⁵) = 37.5 → 38.
+        assert_eq!(needed_iterations(0.999, 0.7, 5, 10_000), 38);
         assert_eq!(needed_iterations(0.999, 1.0, 5, 10_000), 1);
         assert_eq!(needed_iterations(0.999, 0.0, 5, 500), 500);
     }
