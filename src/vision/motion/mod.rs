@@ -387,10 +387,13 @@ pub fn estimate_motion_with_diagnostics(
     r2.sort_by(f64::total_cmp);
     let med = r2.get(r2.len() / 2).copied().unwrap_or(0.0);
     let s2 = (med / 0.455).max((th / 30.0).powi(2));
-    let nv = valid.len();
-    let g_e = gric(valid.iter().map(|&i| sampson(&e_fin, &x0[i], &x1[i]).powi(2) / s2), nv, 3, 5);
+    // GRIC over the E inliers: outliers of every model would otherwise favour the
+    // model with the lower cap (E) by their sheer number.
+    let gidx: Vec<usize> = (0..n).filter(|&i| mask[i]).collect();
+    let nv = gidx.len().max(1);
+    let g_e = gric(gidx.iter().map(|&i| sampson(&e_fin, &x0[i], &x1[i]).powi(2) / s2), nv, 3, 5);
     let g_r = rot.as_ref().map_or(f64::INFINITY, |m| {
-        gric(valid.iter().map(|&i| transfer_error(&m.m, &x0[i], &x1[i]).powi(2) / (2.0 * s2)), nv, 2, 3)
+        gric(gidx.iter().map(|&i| transfer_error(&m.m, &x0[i], &x1[i]).powi(2) / (2.0 * s2)), nv, 2, 3)
     });
     let mut parallax: Vec<f64> = rot.as_ref().map_or_else(Vec::new, |m| {
         (0..n).filter(|&i| mask[i]).map(|i| transfer_error(&m.m, &x0[i], &x1[i])).collect()
@@ -408,7 +411,7 @@ pub fn estimate_motion_with_diagnostics(
     } else {
         let h = fit_homography(x0, x1, &valid, th_transfer, opts.seed ^ 0x89ab_cdef);
         if let Some(h) = &h {
-            g_h = gric(valid.iter().map(|&i| transfer_error(&h.m, &x0[i], &x1[i]).powi(2) / (2.0 * s2)), nv, 2, 8);
+            g_h = gric(gidx.iter().map(|&i| transfer_error(&h.m, &x0[i], &x1[i]).powi(2) / (2.0 * s2)), nv, 2, 8);
             diag.n_inliers_homography = h.n_inliers;
             let explained = (0..n).filter(|&i| mask[i] && h.inliers[i]).count();
             if g_h < g_e && explained as f64 >= opts.planar_inlier_ratio * n_in as f64 {
