@@ -79,7 +79,10 @@ fn fit_robust(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let th2 = th * th;
     let cost_of = |m: &Matrix3<f64>| -> f64 {
-        valid.iter().map(|&i| transfer_error(m, &x0[i], &x1[i]).powi(2).min(th2)).sum()
+        valid
+            .iter()
+            .map(|&i| transfer_error(m, &x0[i], &x1[i]).powi(2).min(th2))
+            .sum()
     };
     let mut best: Option<(f64, Matrix3<f64>)> = extra.map(|m| (cost_of(&m), m));
     let mut needed = max_iterations;
@@ -88,19 +91,35 @@ fn fit_robust(
     while it < needed {
         it += 1;
         idx.clear();
-        idx.extend(rand::seq::index::sample(&mut rng, valid.len(), sample_size).iter().map(|k| valid[k]));
+        idx.extend(
+            rand::seq::index::sample(&mut rng, valid.len(), sample_size)
+                .iter()
+                .map(|k| valid[k]),
+        );
         let Some(m) = solve(&idx) else { continue };
         let c = cost_of(&m);
         if best.as_ref().is_none_or(|b| c < b.0) {
-            let n = valid.iter().filter(|&&i| transfer_error(&m, &x0[i], &x1[i]) < th).count();
-            needed = super::ransac::needed_iterations(0.999, n as f64 / valid.len() as f64, sample_size, max_iterations);
+            let n = valid
+                .iter()
+                .filter(|&&i| transfer_error(&m, &x0[i], &x1[i]) < th)
+                .count();
+            needed = super::ransac::needed_iterations(
+                0.999,
+                n as f64 / valid.len() as f64,
+                sample_size,
+                max_iterations,
+            );
             best = Some((c, m));
         }
     }
     let (_, mut m) = best?;
     // Least-squares refit on the inliers (twice: inliers may grow).
     for _ in 0..2 {
-        let inl: Vec<usize> = valid.iter().copied().filter(|&i| transfer_error(&m, &x0[i], &x1[i]) < th).collect();
+        let inl: Vec<usize> = valid
+            .iter()
+            .copied()
+            .filter(|&i| transfer_error(&m, &x0[i], &x1[i]) < th)
+            .collect();
         if inl.len() < sample_size {
             break;
         }
@@ -117,7 +136,11 @@ fn fit_robust(
             n_inliers += 1;
         }
     }
-    Some(PointModel { m, inliers, n_inliers })
+    Some(PointModel {
+        m,
+        inliers,
+        n_inliers,
+    })
 }
 
 /// Pure-rotation model `x0 ∝ R_c0_c1 x1` by RANSAC on 2-point Kabsch samples and a
@@ -131,12 +154,18 @@ pub fn fit_rotation(
     seed: u64,
     prior: Option<Matrix3<f64>>,
 ) -> Option<PointModel> {
-    fit_robust(x0, x1, valid, th, seed, 2, 200, prior, |idx| kabsch(x0, x1, idx))
+    fit_robust(x0, x1, valid, th, seed, 2, 200, prior, |idx| {
+        kabsch(x0, x1, idx)
+    })
 }
 
 /// Homography `x0 ∝ H x1` by normalised DLT (Hartley normalisation, smallest
 /// eigenvector of `AᵀA`); `n ≥ 4`.
-pub fn homography_dlt(x0: &[Vector2<f64>], x1: &[Vector2<f64>], idx: &[usize]) -> Option<Matrix3<f64>> {
+pub fn homography_dlt(
+    x0: &[Vector2<f64>],
+    x1: &[Vector2<f64>],
+    idx: &[usize],
+) -> Option<Matrix3<f64>> {
     if idx.len() < 4 {
         return None;
     }
@@ -149,8 +178,28 @@ pub fn homography_dlt(x0: &[Vector2<f64>], x1: &[Vector2<f64>], idx: &[usize]) -
         let u = t0 * homog(a);
         let v = t1 * homog(b);
         // u × (H v) = 0: two independent rows.
-        let r1 = [0.0, 0.0, 0.0, -u.z * v.x, -u.z * v.y, -u.z * v.z, u.y * v.x, u.y * v.y, u.y * v.z];
-        let r2 = [u.z * v.x, u.z * v.y, u.z * v.z, 0.0, 0.0, 0.0, -u.x * v.x, -u.x * v.y, -u.x * v.z];
+        let r1 = [
+            0.0,
+            0.0,
+            0.0,
+            -u.z * v.x,
+            -u.z * v.y,
+            -u.z * v.z,
+            u.y * v.x,
+            u.y * v.y,
+            u.y * v.z,
+        ];
+        let r2 = [
+            u.z * v.x,
+            u.z * v.y,
+            u.z * v.z,
+            0.0,
+            0.0,
+            0.0,
+            -u.x * v.x,
+            -u.x * v.y,
+            -u.x * v.z,
+        ];
         for row in [r1, r2] {
             for r in 0..9 {
                 for c in 0..9 {
@@ -179,7 +228,9 @@ pub fn fit_homography(
     th: f64,
     seed: u64,
 ) -> Option<PointModel> {
-    fit_robust(x0, x1, valid, th, seed, 4, 300, None, |idx| homography_dlt(x0, x1, idx))
+    fit_robust(x0, x1, valid, th, seed, 4, 300, None, |idx| {
+        homography_dlt(x0, x1, idx)
+    })
 }
 
 /// Torr's Geometric Robust Information Criterion (lower is better) for a model of

@@ -65,7 +65,11 @@ const PROD: [[u8; 20]; 20] = {
     while i < 20 {
         let mut j = 0;
         while j < 20 {
-            let (a, b, c) = (EXP[i].0 + EXP[j].0, EXP[i].1 + EXP[j].1, EXP[i].2 + EXP[j].2);
+            let (a, b, c) = (
+                EXP[i].0 + EXP[j].0,
+                EXP[i].1 + EXP[j].1,
+                EXP[i].2 + EXP[j].2,
+            );
             if a + b + c <= 3 {
                 t[i][j] = mono(a, b, c) as u8;
             }
@@ -122,7 +126,17 @@ pub fn five_point(x0: &[Vector2<f64>; 5], x1: &[Vector2<f64>; 5]) -> Vec<Matrix3
     let mut a = SMatrix::<f64, 9, 9>::zeros();
     for i in 0..5 {
         let (p, q) = (x0[i], x1[i]);
-        let row = [q.x * p.x, q.x * p.y, q.x, q.y * p.x, q.y * p.y, q.y, p.x, p.y, 1.0];
+        let row = [
+            q.x * p.x,
+            q.x * p.y,
+            q.x,
+            q.y * p.x,
+            q.y * p.y,
+            q.y,
+            p.x,
+            p.y,
+            1.0,
+        ];
         for (c, v) in row.iter().enumerate() {
             a[(i, c)] = *v;
         }
@@ -133,8 +147,7 @@ pub fn five_point(x0: &[Vector2<f64>; 5], x1: &[Vector2<f64>; 5]) -> Vec<Matrix3
     let svd = a.svd(false, true);
     let Some(v_t) = svd.v_t else { return out };
     // Singular values are sorted decreasingly: rows 5..9 of Vᵀ span the null space.
-    let basis: [[f64; 9]; 4] =
-        std::array::from_fn(|k| std::array::from_fn(|j| v_t[(5 + k, j)]));
+    let basis: [[f64; 9]; 4] = std::array::from_fn(|k| std::array::from_fn(|j| v_t[(5 + k, j)]));
     // E entries as linear polynomials x X + y Y + z Z + W.
     let lin_x = mono(1, 0, 0);
     let lin_y = mono(0, 1, 0);
@@ -155,7 +168,10 @@ pub fn five_point(x0: &[Vector2<f64>; 5], x1: &[Vector2<f64>; 5]) -> Vec<Matrix3
     let mut rows: Vec<Poly> = Vec::with_capacity(10);
     let det = {
         let m = |a: usize, b: usize, c: usize, d: usize| {
-            add(&mul(&e[a][b], &e[c][d]), &scale(&mul(&e[a][d], &e[c][b]), -1.0))
+            add(
+                &mul(&e[a][b], &e[c][d]),
+                &scale(&mul(&e[a][d], &e[c][b]), -1.0),
+            )
         };
         let c0 = mul(&e[0][0], &m(1, 1, 2, 2));
         let c1 = mul(&e[0][1], &m(1, 0, 2, 2));
@@ -191,7 +207,9 @@ pub fn five_point(x0: &[Vector2<f64>; 5], x1: &[Vector2<f64>; 5]) -> Vec<Matrix3
             c_bas[(i, j)] = p[10 + j];
         }
     }
-    let Some(g) = c_cub.lu().solve(&c_bas) else { return out };
+    let Some(g) = c_cub.lu().solve(&c_bas) else {
+        return out;
+    };
     if !g.iter().all(|v| v.is_finite()) {
         return out;
     }
@@ -208,7 +226,9 @@ pub fn five_point(x0: &[Vector2<f64>; 5], x1: &[Vector2<f64>; 5]) -> Vec<Matrix3
             m[(bi, k - 10)] = 1.0;
         }
     }
-    let Some(schur) = Schur::try_new(m, 1e-14, 1000) else { return out };
+    let Some(schur) = Schur::try_new(m, 1e-14, 1000) else {
+        return out;
+    };
     let eig = schur.complex_eigenvalues();
     for lam in eig.iter() {
         if lam.im.abs() > 1e-8 * (1.0 + lam.re.abs()) {
@@ -223,7 +243,9 @@ pub fn five_point(x0: &[Vector2<f64>; 5], x1: &[Vector2<f64>; 5]) -> Vec<Matrix3
         }
         let a9 = ml.fixed_view::<10, 9>(0, 0).into_owned();
         let b = -ml.column(9).into_owned();
-        let Ok(v) = a9.svd(true, true).solve(&b, 1e-14) else { continue };
+        let Ok(v) = a9.svd(true, true).solve(&b, 1e-14) else {
+            continue;
+        };
         let (y, z) = (v[7], v[8]);
         if !(x.is_finite() && y.is_finite() && z.is_finite()) {
             continue;
@@ -258,12 +280,20 @@ mod tests {
                 rng.random_range(-0.3..0.3),
             ))
             .matrix();
-            let c = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))
-                .normalize();
+            let c = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            )
+            .normalize();
             let mut x0 = [Vector2::zeros(); 5];
             let mut x1 = [Vector2::zeros(); 5];
             for i in 0..5 {
-                let p0 = Vector3::new(rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), rng.random_range(4.0..10.0));
+                let p0 = Vector3::new(
+                    rng.random_range(-2.0..2.0),
+                    rng.random_range(-2.0..2.0),
+                    rng.random_range(4.0..10.0),
+                );
                 let p1 = r.transpose() * (p0 - c);
                 x0[i] = Vector2::new(p0.x / p0.z, p0.y / p0.z);
                 x1[i] = Vector2::new(p1.x / p1.z, p1.y / p1.z);
@@ -281,9 +311,17 @@ mod tests {
                 for i in 0..5 {
                     assert!(sampson(e, &x0[i], &x1[i]).abs() < 1e-8);
                 }
-                let mut s: Vec<f64> = e.svd(false, false).singular_values.iter().copied().collect();
+                let mut s: Vec<f64> = e
+                    .svd(false, false)
+                    .singular_values
+                    .iter()
+                    .copied()
+                    .collect();
                 s.sort_by(|a, b| b.total_cmp(a));
-                assert!(s[2] < 1e-6 && (s[0] - s[1]).abs() < 1e-4, "singular values {s:?}");
+                assert!(
+                    s[2] < 1e-6 && (s[0] - s[1]).abs() < 1e-4,
+                    "singular values {s:?}"
+                );
             }
         }
     }
@@ -293,6 +331,10 @@ mod tests {
         let x = [Vector2::new(f64::NAN, 0.0); 5];
         assert!(five_point(&x, &x).is_empty());
         let z = [Vector2::zeros(); 5];
-        assert!(five_point(&z, &z).iter().all(|e| e.iter().all(|v| v.is_finite())));
+        assert!(
+            five_point(&z, &z)
+                .iter()
+                .all(|e| e.iter().all(|v| v.is_finite()))
+        );
     }
 }

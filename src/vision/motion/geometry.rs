@@ -38,7 +38,11 @@ pub fn hartley_transform(pts: &[Vector2<f64>]) -> Matrix3<f64> {
     let n = pts.len().max(1) as f64;
     let c = pts.iter().fold(Vector2::zeros(), |a, p| a + p) / n;
     let mean_d = pts.iter().map(|p| (p - c).norm()).sum::<f64>() / n;
-    let s = if mean_d > 1e-12 { std::f64::consts::SQRT_2 / mean_d } else { 1.0 };
+    let s = if mean_d > 1e-12 {
+        std::f64::consts::SQRT_2 / mean_d
+    } else {
+        1.0
+    };
     Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0)
 }
 
@@ -200,14 +204,23 @@ mod tests {
     use super::*;
     use nalgebra::Rotation3;
 
-    fn scene() -> (Matrix3<f64>, Vector3<f64>, Vec<Vector2<f64>>, Vec<Vector2<f64>>) {
+    fn scene() -> (
+        Matrix3<f64>,
+        Vector3<f64>,
+        Vec<Vector2<f64>>,
+        Vec<Vector2<f64>>,
+    ) {
         let r_c0_c1 = *Rotation3::from_euler_angles(0.02, -0.05, 0.03).matrix();
         let c1 = Vector3::new(0.3, -0.1, 1.0).normalize();
         let mut x0 = Vec::new();
         let mut x1 = Vec::new();
         for i in 0..40 {
             let f = i as f64;
-            let p0 = Vector3::new((f * 0.37).sin() * 3.0, (f * 0.71).cos() * 2.0, 4.0 + (f * 0.13).sin() * 2.0);
+            let p0 = Vector3::new(
+                (f * 0.37).sin() * 3.0,
+                (f * 0.71).cos() * 2.0,
+                4.0 + (f * 0.13).sin() * 2.0,
+            );
             let p1 = r_c0_c1.transpose() * (p0 - c1);
             x0.push(Vector2::new(p0.x / p0.z, p0.y / p0.z));
             x1.push(Vector2::new(p1.x / p1.z, p1.y / p1.z));

@@ -192,7 +192,11 @@ pub struct MotionDiagnostics {
 }
 
 /// Estimates the relative motion; see the module doc. Never returns NaN.
-pub fn estimate_motion(x0: &[Vector2<f64>], x1: &[Vector2<f64>], opts: &MotionOptions) -> RelativeMotion {
+pub fn estimate_motion(
+    x0: &[Vector2<f64>],
+    x1: &[Vector2<f64>],
+    opts: &MotionOptions,
+) -> RelativeMotion {
     estimate_motion_with_diagnostics(x0, x1, opts).0
 }
 
@@ -227,7 +231,11 @@ fn refine_rotation(
     }
     let res = |r: &Matrix3<f64>, i: usize| -> Vector2<f64> {
         let p = r * geometry::homog(&x1[i]);
-        if p.z > 1e-9 { x0[i] - Vector2::new(p.x / p.z, p.y / p.z) } else { Vector2::new(1e3, 1e3) }
+        if p.z > 1e-9 {
+            x0[i] - Vector2::new(p.x / p.z, p.y / p.z)
+        } else {
+            Vector2::new(1e3, 1e3)
+        }
     };
     let mut r = *r0;
     let dof = (2 * idx.len() - 3) as f64;
@@ -274,13 +282,25 @@ pub fn estimate_motion_with_diagnostics(
 ) -> (RelativeMotion, MotionDiagnostics) {
     let n = x0.len().min(x1.len());
     let valid: Vec<usize> = (0..n)
-        .filter(|&i| x0[i].iter().chain(x1[i].iter()).all(|v| v.is_finite() && v.abs() < 1e6))
+        .filter(|&i| {
+            x0[i]
+                .iter()
+                .chain(x1[i].iter())
+                .all(|v| v.is_finite() && v.abs() < 1e6)
+        })
         .collect();
-    let mut diag = MotionDiagnostics { n_valid: valid.len(), gric: [f64::INFINITY; 3], ..Default::default() };
+    let mut diag = MotionDiagnostics {
+        n_valid: valid.len(),
+        gric: [f64::INFINITY; 3],
+        ..Default::default()
+    };
     let prior = opts
         .rotation_prior
         .filter(|(q, s)| q.coords.iter().all(|v| v.is_finite()) && s.is_finite() && *s > 0.0)
-        .map(|(q, s)| RotationPrior { r_c0_c1: q.to_rotation_matrix().into_inner(), sigma: s });
+        .map(|(q, s)| RotationPrior {
+            r_c0_c1: q.to_rotation_matrix().into_inner(),
+            sigma: s,
+        });
     let fallback = |inliers: Vec<bool>| -> RelativeMotion {
         let n_inliers = inliers.iter().filter(|b| **b).count();
         RelativeMotion {
@@ -305,7 +325,14 @@ pub fn estimate_motion_with_diagnostics(
 
     // Pure-rotation competitor (cheap; needed by the degeneracy test).
     let th_transfer = th * TRANSFER_THRESHOLD_FACTOR;
-    let rot = fit_rotation(x0, x1, &valid, th_transfer, opts.seed ^ 0x0123_4567, prior.map(|p| p.r_c0_c1));
+    let rot = fit_rotation(
+        x0,
+        x1,
+        &valid,
+        th_transfer,
+        opts.seed ^ 0x0123_4567,
+        prior.map(|p| p.r_c0_c1),
+    );
 
     let params = RansacParams {
         threshold: th,
@@ -346,13 +373,24 @@ pub fn estimate_motion_with_diagnostics(
     let (mut r, mut c) = to_c0_c1(&r10, &t1);
     let mut cov: Option<Matrix5<f64>> = None;
     let mut sigma = {
-        let s: f64 = idx.iter().map(|&i| sampson(&e, &x0[i], &x1[i]).powi(2)).sum();
+        let s: f64 = idx
+            .iter()
+            .map(|&i| sampson(&e, &x0[i], &x1[i]).powi(2))
+            .sum();
         (s / (idx.len().saturating_sub(5).max(1)) as f64).sqrt()
     };
     if opts.refine {
         let mut idx = idx.clone();
         for _round in 0..4 {
-            let Some(rf) = refine(&r, &c, x0, x1, &idx, prior.as_ref(), opts.max_refine_iterations) else {
+            let Some(rf) = refine(
+                &r,
+                &c,
+                x0,
+                x1,
+                &idx,
+                prior.as_ref(),
+                opts.max_refine_iterations,
+            ) else {
                 break;
             };
             diag.refine_iterations += rf.iterations;
@@ -383,7 +421,10 @@ pub fn estimate_motion_with_diagnostics(
     // Model selection. Noise scale: robust (median) from the E inliers' Sampson
     // distances, floored so that noise-free data do not make every model "bad".
     let e_fin = essential_from_c0_c1(&r, &c);
-    let mut r2: Vec<f64> = (0..n).filter(|&i| mask[i]).map(|i| sampson(&e_fin, &x0[i], &x1[i]).powi(2)).collect();
+    let mut r2: Vec<f64> = (0..n)
+        .filter(|&i| mask[i])
+        .map(|i| sampson(&e_fin, &x0[i], &x1[i]).powi(2))
+        .collect();
     r2.sort_by(f64::total_cmp);
     let med = r2.get(r2.len() / 2).copied().unwrap_or(0.0);
     let s2 = (med / 0.455).max((th / 30.0).powi(2));
@@ -391,17 +432,37 @@ pub fn estimate_motion_with_diagnostics(
     // model with the lower cap (E) by their sheer number.
     let gidx: Vec<usize> = (0..n).filter(|&i| mask[i]).collect();
     let nv = gidx.len().max(1);
-    let g_e = gric(gidx.iter().map(|&i| sampson(&e_fin, &x0[i], &x1[i]).powi(2) / s2), nv, 3, 5);
+    let g_e = gric(
+        gidx.iter()
+            .map(|&i| sampson(&e_fin, &x0[i], &x1[i]).powi(2) / s2),
+        nv,
+        3,
+        5,
+    );
     let g_r = rot.as_ref().map_or(f64::INFINITY, |m| {
-        gric(gidx.iter().map(|&i| transfer_error(&m.m, &x0[i], &x1[i]).powi(2) / (2.0 * s2)), nv, 2, 3)
+        gric(
+            gidx.iter()
+                .map(|&i| transfer_error(&m.m, &x0[i], &x1[i]).powi(2) / (2.0 * s2)),
+            nv,
+            2,
+            3,
+        )
     });
     let mut parallax: Vec<f64> = rot.as_ref().map_or_else(Vec::new, |m| {
-        (0..n).filter(|&i| mask[i]).map(|i| transfer_error(&m.m, &x0[i], &x1[i])).collect()
+        (0..n)
+            .filter(|&i| mask[i])
+            .map(|i| transfer_error(&m.m, &x0[i], &x1[i]))
+            .collect()
     });
     parallax.sort_by(f64::total_cmp);
-    diag.median_parallax = parallax.get(parallax.len() / 2).copied().unwrap_or(f64::INFINITY);
+    diag.median_parallax = parallax
+        .get(parallax.len() / 2)
+        .copied()
+        .unwrap_or(f64::INFINITY);
     diag.n_inliers_rotation = rot.as_ref().map_or(0, |m| m.n_inliers);
-    let no_translation = rot.as_ref().is_some_and(|m| m.n_inliers >= opts.min_inliers)
+    let no_translation = rot
+        .as_ref()
+        .is_some_and(|m| m.n_inliers >= opts.min_inliers)
         && (g_r < g_e || diag.median_parallax < opts.min_parallax);
 
     let mut status = MotionStatus::Ok;
@@ -411,7 +472,13 @@ pub fn estimate_motion_with_diagnostics(
     } else {
         let h = fit_homography(x0, x1, &valid, th_transfer, opts.seed ^ 0x89ab_cdef);
         if let Some(h) = &h {
-            g_h = gric(gidx.iter().map(|&i| transfer_error(&h.m, &x0[i], &x1[i]).powi(2) / (2.0 * s2)), nv, 2, 8);
+            g_h = gric(
+                gidx.iter()
+                    .map(|&i| transfer_error(&h.m, &x0[i], &x1[i]).powi(2) / (2.0 * s2)),
+                nv,
+                2,
+                8,
+            );
             diag.n_inliers_homography = h.n_inliers;
             let explained = (0..n).filter(|&i| mask[i] && h.inliers[i]).count();
             if g_h < g_e && explained as f64 >= opts.planar_inlier_ratio * n_in as f64 {

@@ -97,7 +97,11 @@ pub fn needed_iterations(confidence: f64, w: f64, s: usize, max: usize) -> usize
         return max;
     }
     let n = (1.0 - confidence).ln() / (1.0 - ws).ln();
-    if n.is_finite() { (n.ceil() as usize).clamp(1, max) } else { max }
+    if n.is_finite() {
+        (n.ceil() as usize).clamp(1, max)
+    } else {
+        max
+    }
 }
 
 /// Rotation angle between two rotation matrices [rad].
@@ -107,7 +111,11 @@ pub fn rotation_angle_between(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
 
 /// Two-point solver under a known rotation: with `R = R_c0_c1`, each
 /// correspondence says `c · (x0 × R x1) = 0`, so `c ∝ n₁ × n₂`.
-fn two_point(r_c0_c1: &Matrix3<f64>, x0: [&Vector2<f64>; 2], x1: [&Vector2<f64>; 2]) -> Option<Matrix3<f64>> {
+fn two_point(
+    r_c0_c1: &Matrix3<f64>,
+    x0: [&Vector2<f64>; 2],
+    x1: [&Vector2<f64>; 2],
+) -> Option<Matrix3<f64>> {
     let n1 = homog(x0[0]).cross(&(r_c0_c1 * homog(x1[0])));
     let n2 = homog(x0[1]).cross(&(r_c0_c1 * homog(x1[1])));
     let c = n1.cross(&n2);
@@ -181,13 +189,28 @@ pub fn ransac_essential(
         }
         if let Some(pr) = prior {
             sample(&mut rng, valid, 2, &mut idx);
-            hyps.extend(two_point(&pr.r_c0_c1, [&x0[idx[0]], &x0[idx[1]]], [&x1[idx[0]], &x1[idx[1]]]));
+            hyps.extend(two_point(
+                &pr.r_c0_c1,
+                [&x0[idx[0]], &x0[idx[1]]],
+                [&x1[idx[0]], &x1[idx[1]]],
+            ));
         }
         for e in &hyps {
             let (cost, mask, n) = score(e, x0, x1, valid, p.threshold);
             if best.as_ref().is_none_or(|b| cost < b.cost) {
-                needed = needed_iterations(p.confidence, n as f64 / valid.len() as f64, s_term, p.max_iterations);
-                best = Some(RansacResult { e: *e, inliers: mask, n_inliers: n, cost, iterations: 0 });
+                needed = needed_iterations(
+                    p.confidence,
+                    n as f64 / valid.len() as f64,
+                    s_term,
+                    p.max_iterations,
+                );
+                best = Some(RansacResult {
+                    e: *e,
+                    inliers: mask,
+                    n_inliers: n,
+                    cost,
+                    iterations: 0,
+                });
             }
         }
     }

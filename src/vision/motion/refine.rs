@@ -17,14 +17,22 @@ use nalgebra::{Matrix3, Matrix5, Rotation3, SMatrix, Vector2, Vector3, Vector5};
 /// (`c ≈ ẑ`) `b1 ≈ x̂` (right) and `b2 ≈ ŷ` (down); when `|c_y| > 0.9`,
 /// `b1 = normalise(c × ẑ)` instead.
 pub fn translation_tangent_basis(c: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    let b1 = if c.y.abs() > 0.9 { c.cross(&Vector3::z()) } else { Vector3::y().cross(c) };
+    let b1 = if c.y.abs() > 0.9 {
+        c.cross(&Vector3::z())
+    } else {
+        Vector3::y().cross(c)
+    };
     let b1 = b1.normalize();
     let b2 = c.cross(&b1);
     (b1, b2)
 }
 
 /// Applies the perturbation `δ = [δθ; δt]` (see the module doc).
-pub fn retract(r: &Matrix3<f64>, c: &Vector3<f64>, d: &Vector5<f64>) -> (Matrix3<f64>, Vector3<f64>) {
+pub fn retract(
+    r: &Matrix3<f64>,
+    c: &Vector3<f64>,
+    d: &Vector5<f64>,
+) -> (Matrix3<f64>, Vector3<f64>) {
     let (b1, b2) = translation_tangent_basis(c);
     let dr = Rotation3::from_scaled_axis(Vector3::new(d[0], d[1], d[2]));
     let c2 = (c + b1 * d[3] + b2 * d[4]).normalize();
@@ -34,7 +42,12 @@ pub fn retract(r: &Matrix3<f64>, c: &Vector3<f64>, d: &Vector5<f64>) -> (Matrix3
 /// Error of an estimate `(r, c)` against the truth `(r_true, c_true)` in the
 /// coordinates of the covariance: `[log(R_true Rᵀ)` (camera-0 axes)`, b1·c_true,
 /// b2·c_true]` with the tangent basis at `c` — so that `retract(r, c, err) ≈ truth`.
-pub fn pose_error(r: &Matrix3<f64>, c: &Vector3<f64>, r_true: &Matrix3<f64>, c_true: &Vector3<f64>) -> Vector5<f64> {
+pub fn pose_error(
+    r: &Matrix3<f64>,
+    c: &Vector3<f64>,
+    r_true: &Matrix3<f64>,
+    c_true: &Vector3<f64>,
+) -> Vector5<f64> {
     let dr = Rotation3::from_matrix_unchecked(r_true * r.transpose()).scaled_axis();
     let (b1, b2) = translation_tangent_basis(c);
     Vector5::new(dr.x, dr.y, dr.z, b1.dot(c_true), b2.dot(c_true))
@@ -68,7 +81,14 @@ pub struct Refined {
     pub studentized: Vec<f64>,
 }
 
-fn residuals(r: &Matrix3<f64>, c: &Vector3<f64>, x0: &[Vector2<f64>], x1: &[Vector2<f64>], idx: &[usize], out: &mut Vec<f64>) {
+fn residuals(
+    r: &Matrix3<f64>,
+    c: &Vector3<f64>,
+    x0: &[Vector2<f64>],
+    x1: &[Vector2<f64>],
+    idx: &[usize],
+    out: &mut Vec<f64>,
+) {
     let e = essential_from_c0_c1(r, c);
     out.clear();
     out.extend(idx.iter().map(|&i| sampson(&e, &x0[i], &x1[i])));
@@ -79,7 +99,14 @@ fn prior_residual(r: &Matrix3<f64>, p: &RotationPrior) -> Vector3<f64> {
 }
 
 /// Numerical Jacobian (central differences) of the Sampson residuals, `n×5` rows.
-fn jacobian(r: &Matrix3<f64>, c: &Vector3<f64>, x0: &[Vector2<f64>], x1: &[Vector2<f64>], idx: &[usize], jac: &mut Vec<[f64; 5]>) {
+fn jacobian(
+    r: &Matrix3<f64>,
+    c: &Vector3<f64>,
+    x0: &[Vector2<f64>],
+    x1: &[Vector2<f64>],
+    idx: &[usize],
+    jac: &mut Vec<[f64; 5]>,
+) {
     const H: f64 = 1e-7;
     jac.clear();
     jac.resize(idx.len(), [0.0; 5]);
@@ -133,7 +160,11 @@ pub fn refine(
     }
     let mut res = Vec::with_capacity(n);
     let mut jac = Vec::with_capacity(n);
-    let sigma_of = |res: &[f64]| -> f64 { (res.iter().map(|v| v * v).sum::<f64>() / (n - 5) as f64).sqrt().max(1e-12) };
+    let sigma_of = |res: &[f64]| -> f64 {
+        (res.iter().map(|v| v * v).sum::<f64>() / (n - 5) as f64)
+            .sqrt()
+            .max(1e-12)
+    };
     let (mut r, mut c) = (*r0, c0.normalize());
     residuals(&r, &c, x0, x1, idx, &mut res);
     let sigma0 = sigma_of(&res);
@@ -232,9 +263,17 @@ mod tests {
 
     #[test]
     fn tangent_basis_is_orthonormal_and_right_handed() {
-        for c in [Vector3::z(), Vector3::y(), -Vector3::y(), Vector3::new(0.3, -0.5, 0.8).normalize(), Vector3::x()] {
+        for c in [
+            Vector3::z(),
+            Vector3::y(),
+            -Vector3::y(),
+            Vector3::new(0.3, -0.5, 0.8).normalize(),
+            Vector3::x(),
+        ] {
             let (b1, b2) = translation_tangent_basis(&c);
-            assert!(b1.dot(&c).abs() < 1e-12 && b2.dot(&c).abs() < 1e-12 && b1.dot(&b2).abs() < 1e-12);
+            assert!(
+                b1.dot(&c).abs() < 1e-12 && b2.dot(&c).abs() < 1e-12 && b1.dot(&b2).abs() < 1e-12
+            );
             assert!((b1.norm() - 1.0).abs() < 1e-12 && (b2.norm() - 1.0).abs() < 1e-12);
             assert!((b1.cross(&b2) - c).norm() < 1e-12);
         }

@@ -30,7 +30,12 @@ pub struct LocalKfParams {
 
 impl Default for LocalKfParams {
     fn default() -> Self {
-        Self { q_rate: 0.1, q_quat: 1e-4, r_translation: 0.01, r_quat: 1e-5 }
+        Self {
+            q_rate: 0.1,
+            q_quat: 1e-4,
+            r_translation: 0.01,
+            r_quat: 1e-5,
+        }
     }
 }
 
@@ -55,11 +60,19 @@ fn omega(w: &Vector3<f64>) -> SMatrix<f64, 4, 4> {
 impl VisionLocalKf {
     /// Starts at translation `t0`, zero rate and orientation `q0` with the
     /// diagonal initial variances `p_t`, `p_rate`, `p_q`.
-    pub fn new(t0: Vector3<f64>, q0: UnitQuaternion<f64>, p_t: f64, p_rate: f64, p_q: f64, params: LocalKfParams) -> Self {
+    pub fn new(
+        t0: Vector3<f64>,
+        q0: UnitQuaternion<f64>,
+        p_t: f64,
+        p_rate: f64,
+        p_q: f64,
+        params: LocalKfParams,
+    ) -> Self {
         let mut x = Vec10::zeros();
         x.fixed_rows_mut::<3>(0).copy_from(&t0);
         let c = q0.coords; // (x, y, z, w) in nalgebra
-        x.fixed_rows_mut::<4>(6).copy_from(&Vector4::new(c.w, c.x, c.y, c.z));
+        x.fixed_rows_mut::<4>(6)
+            .copy_from(&Vector4::new(c.w, c.x, c.y, c.z));
         let mut p = Mat10::zeros();
         for k in 0..3 {
             p[(k, k)] = p_t;
@@ -192,7 +205,11 @@ impl<const N: usize> MedianMovingAverage<N> {
             let mut c: Vec<f64> = self.raw.iter().map(|s| s[k]).collect();
             c.sort_by(f64::total_cmp);
             let m = c.len();
-            if m % 2 == 1 { c[m / 2] } else { 0.5 * (c[m / 2 - 1] + c[m / 2]) }
+            if m % 2 == 1 {
+                c[m / 2]
+            } else {
+                0.5 * (c[m / 2 - 1] + c[m / 2])
+            }
         });
         self.medians.push_back(med);
         if self.medians.len() > self.average_window {
@@ -204,7 +221,11 @@ impl<const N: usize> MedianMovingAverage<N> {
 }
 
 /// Batch form of [`MedianMovingAverage`] over a whole series.
-pub fn median_moving_average<const N: usize>(series: &[[f64; N]], median_window: usize, average_window: usize) -> Vec<[f64; N]> {
+pub fn median_moving_average<const N: usize>(
+    series: &[[f64; N]],
+    median_window: usize,
+    average_window: usize,
+) -> Vec<[f64; N]> {
     let mut f = MedianMovingAverage::new(median_window, average_window);
     series.iter().map(|v| f.push(*v)).collect()
 }
@@ -233,14 +254,26 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let noise = Normal::new(0.0, 0.1).expect("valid");
         let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3);
-        let params = LocalKfParams { q_rate: 1e-4, q_quat: 1e-8, r_translation: 0.01, r_quat: 1e-4 };
+        let params = LocalKfParams {
+            q_rate: 1e-4,
+            q_quat: 1e-8,
+            r_translation: 0.01,
+            r_quat: 1e-4,
+        };
         let mut kf = VisionLocalKf::new(Vector3::zeros(), q, 1.0, 1.0, 1e-2, params);
         let (mut raw_err, mut kf_err) = (0.0, 0.0);
         for k in 1..=200 {
             let truth = Vector3::new(1.0, 0.0, 0.5) * (k as f64 * 0.1);
             kf.predict(0.1, None);
-            let meas = truth + Vector3::new(noise.sample(&mut rng), noise.sample(&mut rng), noise.sample(&mut rng));
-            let qn = UnitQuaternion::from_scaled_axis(Vector3::new(noise.sample(&mut rng), 0.0, 0.0) * 0.01) * q;
+            let meas = truth
+                + Vector3::new(
+                    noise.sample(&mut rng),
+                    noise.sample(&mut rng),
+                    noise.sample(&mut rng),
+                );
+            let qn = UnitQuaternion::from_scaled_axis(
+                Vector3::new(noise.sample(&mut rng), 0.0, 0.0) * 0.01,
+            ) * q;
             kf.update(&meas, &qn);
             if k > 50 {
                 raw_err += (meas - truth).norm_squared();
@@ -248,7 +281,11 @@ mod tests {
             }
         }
         assert!(kf_err < 0.3 * raw_err, "kf {kf_err} raw {raw_err}");
-        assert!((kf.rate() - Vector3::new(1.0, 0.0, 0.5)).norm() < 0.2, "{}", kf.rate());
+        assert!(
+            (kf.rate() - Vector3::new(1.0, 0.0, 0.5)).norm() < 0.2,
+            "{}",
+            kf.rate()
+        );
         assert!(kf.orientation().angle_to(&q) < 0.01);
         assert!((0..10).all(|k| kf.covariance()[(k, k)] > 0.0));
     }
@@ -256,7 +293,14 @@ mod tests {
     #[test]
     fn local_kf_propagates_the_quaternion_with_a_rate() {
         let params = LocalKfParams::default();
-        let mut kf = VisionLocalKf::new(Vector3::zeros(), UnitQuaternion::identity(), 1.0, 1.0, 1e-6, params);
+        let mut kf = VisionLocalKf::new(
+            Vector3::zeros(),
+            UnitQuaternion::identity(),
+            1.0,
+            1.0,
+            1e-6,
+            params,
+        );
         let w = Vector3::new(0.0, 0.0, 0.5);
         for _ in 0..10 {
             kf.predict(0.1, Some(w));

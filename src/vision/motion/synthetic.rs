@@ -39,7 +39,13 @@ pub fn project_scene<R: Rng>(
 ) -> Scene {
     let noise = Normal::new(0.0, sigma.max(0.0)).ok();
     let nz = |rng: &mut R| noise.as_ref().map_or(0.0, |d| d.sample(rng));
-    let mut s = Scene { x0: vec![], x1: vec![], r_c0_c1: *r_c0_c1, c1_c0: *c1_c0, is_outlier: vec![] };
+    let mut s = Scene {
+        x0: vec![],
+        x1: vec![],
+        r_c0_c1: *r_c0_c1,
+        c1_c0: *c1_c0,
+        is_outlier: vec![],
+    };
     for p0 in points_c0 {
         let p1 = r_c0_c1.transpose() * (p0 - c1_c0);
         if p0.z < 0.1 || p1.z < 0.1 {
@@ -69,7 +75,13 @@ pub fn project_scene<R: Rng>(
 
 /// `n` points spread in a frustum: depth uniform in `[z_min, z_max]`, lateral
 /// position uniform within the half field of view at that depth.
-pub fn frustum_points<R: Rng>(rng: &mut R, n: usize, z_min: f64, z_max: f64, tan_half_fov: Vector2<f64>) -> Vec<Vector3<f64>> {
+pub fn frustum_points<R: Rng>(
+    rng: &mut R,
+    n: usize,
+    z_min: f64,
+    z_max: f64,
+    tan_half_fov: Vector2<f64>,
+) -> Vec<Vector3<f64>> {
     (0..n)
         .map(|_| {
             let z = rng.random_range(z_min..z_max);
@@ -86,7 +98,13 @@ pub fn frustum_points<R: Rng>(rng: &mut R, n: usize, z_min: f64, z_max: f64, tan
 /// camera `height` metres above a flat ground: a fraction `vertical` of the points
 /// on two vertical façades / rows of posts at `x = ±lateral`, the rest on the
 /// ground (`y = height`), all 4–60 m ahead.
-pub fn road_points<R: Rng>(rng: &mut R, n: usize, height: f64, lateral: f64, vertical: f64) -> Vec<Vector3<f64>> {
+pub fn road_points<R: Rng>(
+    rng: &mut R,
+    n: usize,
+    height: f64,
+    lateral: f64,
+    vertical: f64,
+) -> Vec<Vector3<f64>> {
     (0..n)
         .map(|_| {
             let z = rng.random_range(4.0..60.0);
@@ -102,7 +120,15 @@ pub fn road_points<R: Rng>(rng: &mut R, n: usize, height: f64, lateral: f64, ver
 
 /// A random rotation with angle uniform in `[0, max_angle]` about a random axis.
 pub fn random_rotation<R: Rng>(rng: &mut R, max_angle: f64) -> Matrix3<f64> {
-    let axis = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
-    let axis = if axis.norm() > 1e-6 { axis.normalize() } else { Vector3::z() };
+    let axis = Vector3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+    );
+    let axis = if axis.norm() > 1e-6 {
+        axis.normalize()
+    } else {
+        Vector3::z()
+    };
     *Rotation3::from_scaled_axis(axis * rng.random_range(0.0..=max_angle)).matrix()
 }

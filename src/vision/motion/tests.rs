@@ -1,6 +1,8 @@
 //! Synthetic end-to-end tests of `estimate_motion` (deterministic seeds).
 
-use super::synthetic::{FOCAL_PX, Scene, frustum_points, project_scene, random_rotation, road_points};
+use super::synthetic::{
+    FOCAL_PX, Scene, frustum_points, project_scene, random_rotation, road_points,
+};
 use super::*;
 use nalgebra::{Rotation3, Vector2, Vector3};
 use proptest::prelude::*;
@@ -19,21 +21,31 @@ fn wide_fov() -> Vector2<f64> {
 }
 
 fn rot_err_deg(m: &RelativeMotion, s: &Scene) -> f64 {
-    Rotation3::from_matrix_unchecked(m.q_c0_c1.to_rotation_matrix().into_inner() * s.r_c0_c1.transpose())
-        .angle()
-        .to_degrees()
+    Rotation3::from_matrix_unchecked(
+        m.q_c0_c1.to_rotation_matrix().into_inner() * s.r_c0_c1.transpose(),
+    )
+    .angle()
+    .to_degrees()
 }
 
 fn t_err_deg(m: &RelativeMotion, s: &Scene) -> f64 {
-    m.t_c0.dot(&s.c1_c0.normalize()).clamp(-1.0, 1.0).acos().to_degrees()
+    m.t_c0
+        .dot(&s.c1_c0.normalize())
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
 }
 
 /// (recall of true inliers, fraction of true outliers flagged as inliers).
 fn inlier_recovery(m: &RelativeMotion, s: &Scene) -> (f64, f64) {
     let ni = s.is_outlier.iter().filter(|o| !**o).count().max(1) as f64;
     let no = s.is_outlier.iter().filter(|o| **o).count().max(1) as f64;
-    let tp = (0..s.x0.len()).filter(|&i| m.inliers[i] && !s.is_outlier[i]).count() as f64;
-    let fp = (0..s.x0.len()).filter(|&i| m.inliers[i] && s.is_outlier[i]).count() as f64;
+    let tp = (0..s.x0.len())
+        .filter(|&i| m.inliers[i] && !s.is_outlier[i])
+        .count() as f64;
+    let fp = (0..s.x0.len())
+        .filter(|&i| m.inliers[i] && s.is_outlier[i])
+        .count() as f64;
     (tp / ni, fp / no)
 }
 
@@ -60,13 +72,19 @@ fn general_motion_with_noise_and_outliers() {
         let m = estimate_motion(&s.x0, &s.x1, &MotionOptions::default());
         assert_eq!(m.status, MotionStatus::Ok, "seed {seed}");
         let (recall, fp) = inlier_recovery(&m, &s);
-        assert!(recall > 0.95 && fp < 0.05, "seed {seed}: recall {recall}, outliers accepted {fp}");
+        assert!(
+            recall > 0.95 && fp < 0.05,
+            "seed {seed}: recall {recall}, outliers accepted {fp}"
+        );
         rot.push(rot_err_deg(&m, &s));
         tra.push(t_err_deg(&m, &s));
     }
     rot.sort_by(f64::total_cmp);
     tra.sort_by(f64::total_cmp);
-    println!("rotation error median {:.4}° max {:.4}°, translation median {:.3}° max {:.3}°", rot[10], rot[19], tra[10], tra[19]);
+    println!(
+        "rotation error median {:.4}° max {:.4}°, translation median {:.3}° max {:.3}°",
+        rot[10], rot[19], tra[10], tra[19]
+    );
     assert!(rot[10] < 0.05 && rot[19] < 0.15, "{rot:?}");
     assert!(tra[10] < 1.0 && tra[19] < 3.0, "{tra:?}");
 }
@@ -74,13 +92,21 @@ fn general_motion_with_noise_and_outliers() {
 #[test]
 fn eight_point_solver_also_works_in_ransac() {
     let s = general_scene(3, 500, 0.3);
-    let opts = MotionOptions { solver: MinimalSolver::EightPoint, ..Default::default() };
+    let opts = MotionOptions {
+        solver: MinimalSolver::EightPoint,
+        ..Default::default()
+    };
     let (m, d) = estimate_motion_with_diagnostics(&s.x0, &s.x1, &opts);
     assert_eq!(m.status, MotionStatus::Ok);
     assert!(rot_err_deg(&m, &s) < 0.1 && t_err_deg(&m, &s) < 2.0);
     let (_, d5) = estimate_motion_with_diagnostics(&s.x0, &s.x1, &MotionOptions::default());
     // 8-point samples need more draws than 5-point ones at 30 % outliers.
-    assert!(d.ransac_iterations > d5.ransac_iterations, "{} vs {}", d.ransac_iterations, d5.ransac_iterations);
+    assert!(
+        d.ransac_iterations > d5.ransac_iterations,
+        "{} vs {}",
+        d.ransac_iterations,
+        d5.ransac_iterations
+    );
 }
 
 #[test]
@@ -99,10 +125,22 @@ fn pure_rotation_reports_no_translation_with_the_right_rotation() {
         let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
         let r = random_rotation(&mut rng, 5f64.to_radians());
         let pts = frustum_points(&mut rng, 400, 3.0, 30.0, wide_fov());
-        let s = project_scene(&mut rng, &pts, &r, &Vector3::zeros(), SIGMA, 0.3, wide_fov() * 1.3);
+        let s = project_scene(
+            &mut rng,
+            &pts,
+            &r,
+            &Vector3::zeros(),
+            SIGMA,
+            0.3,
+            wide_fov() * 1.3,
+        );
         let m = estimate_motion(&s.x0, &s.x1, &MotionOptions::default());
         assert_eq!(m.status, MotionStatus::NoTranslation, "seed {seed}");
-        assert!(rot_err_deg(&m, &s) < 0.05, "seed {seed}: {}", rot_err_deg(&m, &s));
+        assert!(
+            rot_err_deg(&m, &s) < 0.05,
+            "seed {seed}: {}",
+            rot_err_deg(&m, &s)
+        );
         assert!(m.covariance[(3, 3)] >= UNINFORMATIVE_VARIANCE);
         assert!(m.covariance[(0, 0)] < 1e-6);
     }
@@ -112,7 +150,15 @@ fn pure_rotation_reports_no_translation_with_the_right_rotation() {
 fn static_camera_reports_no_translation_and_identity() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let pts = frustum_points(&mut rng, 300, 2.0, 10.0, wide_fov());
-    let s = project_scene(&mut rng, &pts, &Matrix3::identity(), &Vector3::zeros(), SIGMA * 0.5, 0.1, wide_fov());
+    let s = project_scene(
+        &mut rng,
+        &pts,
+        &Matrix3::identity(),
+        &Vector3::zeros(),
+        SIGMA * 0.5,
+        0.1,
+        wide_fov(),
+    );
     let m = estimate_motion(&s.x0, &s.x1, &MotionOptions::default());
     assert_eq!(m.status, MotionStatus::NoTranslation);
     assert_eq!(m.status.to_string(), "no translation");
@@ -125,7 +171,15 @@ fn small_translation_with_far_points_is_no_translation() {
     let r = random_rotation(&mut rng, 2f64.to_radians());
     let pts = frustum_points(&mut rng, 300, 50.0, 200.0, wide_fov());
     // 2 cm at ≥ 50 m: parallax ≤ 0.3 px.
-    let s = project_scene(&mut rng, &pts, &r, &Vector3::new(0.0, 0.0, 0.02), SIGMA, 0.2, wide_fov() * 1.3);
+    let s = project_scene(
+        &mut rng,
+        &pts,
+        &r,
+        &Vector3::new(0.0, 0.0, 0.02),
+        SIGMA,
+        0.2,
+        wide_fov() * 1.3,
+    );
     let m = estimate_motion(&s.x0, &s.x1, &MotionOptions::default());
     assert_eq!(m.status, MotionStatus::NoTranslation);
     assert!(rot_err_deg(&m, &s) < 0.05);
@@ -143,7 +197,15 @@ fn planar_scene_is_flagged() {
             Vector3::new(u, v, 8.0 + 0.3 * u)
         })
         .collect();
-    let s = project_scene(&mut rng, &pts, &r, &Vector3::new(0.5, 0.1, 0.3), SIGMA, 0.3, wide_fov() * 1.3);
+    let s = project_scene(
+        &mut rng,
+        &pts,
+        &r,
+        &Vector3::new(0.5, 0.1, 0.3),
+        SIGMA,
+        0.3,
+        wide_fov() * 1.3,
+    );
     let m = estimate_motion(&s.x0, &s.x1, &MotionOptions::default());
     assert_eq!(m.status, MotionStatus::Planar);
     assert_eq!(m.status.to_string(), "planar");
@@ -164,10 +226,20 @@ fn too_few_points() {
     // All outliers: random pairs.
     let mut rng = ChaCha8Rng::seed_from_u64(12);
     let x1: Vec<Vector2<f64>> = (0..200)
-        .map(|_| Vector2::new(rand::Rng::random_range(&mut rng, -0.6..0.6), rand::Rng::random_range(&mut rng, -0.4..0.4)))
+        .map(|_| {
+            Vector2::new(
+                rand::Rng::random_range(&mut rng, -0.6..0.6),
+                rand::Rng::random_range(&mut rng, -0.4..0.4),
+            )
+        })
         .collect();
     let m = estimate_motion(&s.x0[..200], &x1, &MotionOptions::default());
-    assert!(m.status != MotionStatus::Ok, "{:?} with {} inliers", m.status, m.n_inliers);
+    assert!(
+        m.status != MotionStatus::Ok,
+        "{:?} with {} inliers",
+        m.status,
+        m.n_inliers
+    );
 }
 
 #[test]
@@ -187,7 +259,15 @@ fn forward_scene(seed: u64, yaw_deg: f64) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let r = *Rotation3::from_euler_angles(0.001, yaw_deg.to_radians(), -0.002).matrix();
     let pts = frustum_points(&mut rng, 600, 5.0, 60.0, fov());
-    project_scene(&mut rng, &pts, &r, &Vector3::new(0.02, 0.01, 1.5), SIGMA, 0.3, fov())
+    project_scene(
+        &mut rng,
+        &pts,
+        &r,
+        &Vector3::new(0.02, 0.01, 1.5),
+        SIGMA,
+        0.3,
+        fov(),
+    )
 }
 
 #[test]
@@ -196,8 +276,16 @@ fn forward_motion_along_the_optical_axis() {
         let s = forward_scene(200 + seed, 0.3);
         let m = estimate_motion(&s.x0, &s.x1, &MotionOptions::default());
         assert_eq!(m.status, MotionStatus::Ok, "seed {seed}");
-        assert!(rot_err_deg(&m, &s) < 0.05, "seed {seed}: rot {}", rot_err_deg(&m, &s));
-        assert!(t_err_deg(&m, &s) < 2.0, "seed {seed}: t {}", t_err_deg(&m, &s));
+        assert!(
+            rot_err_deg(&m, &s) < 0.05,
+            "seed {seed}: rot {}",
+            rot_err_deg(&m, &s)
+        );
+        assert!(
+            t_err_deg(&m, &s) < 2.0,
+            "seed {seed}: t {}",
+            t_err_deg(&m, &s)
+        );
         assert!(m.t_c0.z > 0.99);
     }
 }
@@ -212,7 +300,15 @@ fn road_scene_ground_plane_and_vertical_structure() {
         let yaw = rand::Rng::random_range(&mut rng, -1.0f64..1.0).to_radians();
         let r = *Rotation3::from_euler_angles(0.0, yaw, 0.0).matrix();
         let pts = road_points(&mut rng, 900, height, 6.0, 0.35);
-        let s = project_scene(&mut rng, &pts, &r, &Vector3::new(0.0, 0.0, 1.5), SIGMA, 0.3, fov());
+        let s = project_scene(
+            &mut rng,
+            &pts,
+            &r,
+            &Vector3::new(0.0, 0.0, 1.5),
+            SIGMA,
+            0.3,
+            fov(),
+        );
         assert!(s.x0.len() > 300, "{} visible", s.x0.len());
         let m = estimate_motion(&s.x0, &s.x1, &MotionOptions::default());
         assert_eq!(m.status, MotionStatus::Ok, "seed {seed}");
@@ -221,7 +317,10 @@ fn road_scene_ground_plane_and_vertical_structure() {
     }
     rot.sort_by(f64::total_cmp);
     tra.sort_by(f64::total_cmp);
-    println!("road: rotation median {:.4}° max {:.4}°, translation median {:.3}° max {:.3}°", rot[5], rot[9], tra[5], tra[9]);
+    println!(
+        "road: rotation median {:.4}° max {:.4}°, translation median {:.3}° max {:.3}°",
+        rot[5], rot[9], tra[5], tra[9]
+    );
     // 0.5 px noise over a KITTI-sized image: the predicted 1σ is ≈ 0.03° per axis.
     assert!(rot[5] < 0.08 && rot[9] < 0.15, "{rot:?}");
     assert!(tra[5] < 2.0, "{tra:?}");
@@ -235,13 +334,35 @@ fn rotation_prior_helps_and_gates() {
     let mut rng = ChaCha8Rng::seed_from_u64(400);
     let r = *Rotation3::from_euler_angles(0.01, 0.02, 0.005).matrix();
     let pts = frustum_points(&mut rng, 400, 5.0, 40.0, fov());
-    let s = project_scene(&mut rng, &pts, &r, &Vector3::new(0.05, 0.0, 1.5), SIGMA, 0.6, fov());
-    let base = MotionOptions { max_iterations: 60, ..Default::default() };
+    let s = project_scene(
+        &mut rng,
+        &pts,
+        &r,
+        &Vector3::new(0.05, 0.0, 1.5),
+        SIGMA,
+        0.6,
+        fov(),
+    );
+    let base = MotionOptions {
+        max_iterations: 60,
+        ..Default::default()
+    };
     let without = estimate_motion(&s.x0, &s.x1, &base);
     let q_true = UnitQuaternion::from_matrix(&r);
-    let with = estimate_motion(&s.x0, &s.x1, &MotionOptions { rotation_prior: Some((q_true, 1e-3)), ..base.clone() });
+    let with = estimate_motion(
+        &s.x0,
+        &s.x1,
+        &MotionOptions {
+            rotation_prior: Some((q_true, 1e-3)),
+            ..base.clone()
+        },
+    );
     assert_eq!(with.status, MotionStatus::Ok);
-    assert!(rot_err_deg(&with, &s) < 0.05, "with prior {}", rot_err_deg(&with, &s));
+    assert!(
+        rot_err_deg(&with, &s) < 0.05,
+        "with prior {}",
+        rot_err_deg(&with, &s)
+    );
     assert!(t_err_deg(&with, &s) < 2.0);
     let (rw, rwo) = (rot_err_deg(&with, &s), rot_err_deg(&without, &s));
     println!("60 % outliers, 60 samples: rotation error with prior {rw:.4}°, without {rwo:.4}°");
@@ -250,8 +371,16 @@ fn rotation_prior_helps_and_gates() {
     assert!(with.covariance[(1, 1)] < 1e-6);
     // A biased prior (0.2° off, σ = 0.05°) is combined, not copied: the estimate lies
     // between the data-only solution and the prior.
-    let off = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.2f64.to_radians(), 0.0)) * q_true;
-    let biased = estimate_motion(&s.x0, &s.x1, &MotionOptions { rotation_prior: Some((off, 0.05f64.to_radians())), ..base });
+    let off =
+        UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.2f64.to_radians(), 0.0)) * q_true;
+    let biased = estimate_motion(
+        &s.x0,
+        &s.x1,
+        &MotionOptions {
+            rotation_prior: Some((off, 0.05f64.to_radians())),
+            ..base
+        },
+    );
     let e_b = rot_err_deg(&biased, &s);
     assert!(e_b > 0.0 && e_b < 0.2, "biased prior result {e_b}");
 }
@@ -267,7 +396,12 @@ fn nees_stats(trials: u64, outliers: f64) -> (f64, f64) {
         let s = project_scene(&mut rng, &pts, &r, &c, SIGMA, outliers, wide_fov() * 1.3);
         let m = estimate_motion(&s.x0, &s.x1, &MotionOptions::default());
         assert_eq!(m.status, MotionStatus::Ok);
-        let e = pose_error(&m.q_c0_c1.to_rotation_matrix().into_inner(), &m.t_c0, &s.r_c0_c1, &s.c1_c0.normalize());
+        let e = pose_error(
+            &m.q_c0_c1.to_rotation_matrix().into_inner(),
+            &m.t_c0,
+            &s.r_c0_c1,
+            &s.c1_c0.normalize(),
+        );
         let p_inv = m.covariance.try_inverse().expect("invertible");
         all.push((e.transpose() * p_inv * e)[(0, 0)]);
     }
@@ -280,7 +414,9 @@ fn covariance_is_consistent_nees() {
     // NEES of the 5-vector error has mean 5 when the covariance is right; 95 % band
     // of χ²(5·200)/200: 5 ± 0.62.
     let (nees, med) = nees_stats(200, 0.0);
-    println!("NEES over 200 trials without outliers: mean {nees:.3} (expected 5), median {med:.3} (expected 4.35)");
+    println!(
+        "NEES over 200 trials without outliers: mean {nees:.3} (expected 5), median {med:.3} (expected 4.35)"
+    );
     assert!((4.2..5.8).contains(&nees), "NEES {nees}");
 }
 
@@ -291,7 +427,9 @@ fn covariance_with_outliers_nees() {
     // biases the estimate beyond its covariance, which inflates the mean; the
     // median of χ²₅ is 4.35 and must hold for the typical trial.
     let (nees, med) = nees_stats(200, 0.3);
-    println!("NEES over 200 trials with 30 % outliers: mean {nees:.3} (expected 5), median {med:.3} (expected 4.35)");
+    println!(
+        "NEES over 200 trials with 30 % outliers: mean {nees:.3} (expected 5), median {med:.3} (expected 4.35)"
+    );
     assert!((3.6..5.3).contains(&med), "median NEES {med}");
 }
 
@@ -319,4 +457,3 @@ proptest! {
         prop_assert!(recall > 0.9 && fp < 0.1, "recall {} fp {}", recall, fp);
     }
 }
-
