@@ -62,6 +62,7 @@ pub struct PointModel {
     pub n_inliers: usize,
 }
 
+#[allow(clippy::too_many_arguments)] // private helper shared by two public fits
 fn fit_robust(
     x0: &[Vector2<f64>],
     x1: &[Vector2<f64>],

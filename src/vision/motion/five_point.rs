@@ -182,21 +182,25 @@ pub fn five_point(x0: &[Vector2<f64>; 5], x1: &[Vector2<f64>; 5]) -> Vec<Matrix3
     let eet: [[Poly; 3]; 3] = std::array::from_fn(|r| {
         std::array::from_fn(|c| {
             let mut p = [0.0; 20];
-            for k in 0..3 {
-                p = add(&p, &mul(&e[r][k], &e[c][k]));
+            for (a, b) in e[r].iter().zip(&e[c]) {
+                p = add(&p, &mul(a, b));
             }
             p
         })
     });
     let tr = add(&add(&eet[0][0], &eet[1][1]), &eet[2][2]);
-    for r in 0..3 {
+    for eet_r in &eet {
         for c in 0..3 {
-            let mut p = scale(&mul(&tr, &e[r][c]), -0.5);
-            for k in 0..3 {
-                p = add(&p, &mul(&eet[r][k], &e[k][c]));
+            let mut p = [0.0; 20];
+            for (a, e_k) in eet_r.iter().zip(&e) {
+                p = add(&p, &mul(a, &e_k[c]));
             }
             rows.push(p);
         }
+    }
+    // 2 E Eᵀ E − tr(E Eᵀ) E = 0, halved: (E Eᵀ E)_rc − ½ tr(E Eᵀ) E_rc.
+    for (k, e_rc) in e.iter().flatten().enumerate() {
+        rows[1 + k] = add(&rows[1 + k], &scale(&mul(&tr, e_rc), -0.5));
     }
     // 3. Gauss–Jordan: G = C_cubic⁻¹ C_basis.
     let mut c_cub = SMatrix::<f64, 10, 10>::zeros();

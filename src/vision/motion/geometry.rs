@@ -204,12 +204,14 @@ mod tests {
     use super::*;
     use nalgebra::Rotation3;
 
-    fn scene() -> (
+    type Pose2View = (
         Matrix3<f64>,
         Vector3<f64>,
         Vec<Vector2<f64>>,
         Vec<Vector2<f64>>,
-    ) {
+    );
+
+    fn scene() -> Pose2View {
         let r_c0_c1 = *Rotation3::from_euler_angles(0.02, -0.05, 0.03).matrix();
         let c1 = Vector3::new(0.3, -0.1, 1.0).normalize();
         let mut x0 = Vec::new();

@@ -106,7 +106,7 @@ impl Default for MotionOptions {
             rotation_prior: None,
             prior_gate_sigmas: 5.0,
             prior_gate_floor_rad: 0.5f64.to_radians(),
-            seed: 0x5eed_0f_e55e,
+            seed: 0x005e_ed0f_e55e,
             solver: MinimalSolver::FivePoint,
             refine: true,
             max_refine_iterations: 20,
