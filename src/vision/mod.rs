@@ -2,6 +2,7 @@
 //! feature tracker.
 
 pub mod corners;
+pub mod motion;
 pub mod track;
 
 pub use corners::{Corner, GoodFeatures, ShiTomasi, bayer_rggb_to_gray, bayer_rggb_to_gray_u8};
