@@ -126,6 +126,7 @@ impl CameraDevice {
             k2: self.k2,
             p1: self.p1,
             p2: self.p2,
+            lens: crate::vision::LensModel::Inverse,
         }
     }
 }

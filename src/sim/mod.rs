@@ -28,6 +28,7 @@ mod outages;
 mod profile;
 mod route;
 pub mod scenario;
+pub mod target;
 mod tapes;
 mod trajectory;
 

@@ -10,13 +10,16 @@
 //! * [`Renderer`] — ray-cast 1300×1030 8-bit Bayer RGGB frames with lens
 //!   distortion, shot and read noise; deterministic for a given seed.
 
-mod model;
 mod mount;
 mod render;
 mod scene;
 pub mod texture;
 
-pub use model::{CameraModel, DVC1310C_PIXEL_PITCH_MM, DVC1310C_SIZE_PX, TABLE7, Table7};
+/// The project's one camera model lives in [`crate::vision::camera_model`]; these
+/// re-exports keep the simulator's paths working.
+pub use crate::vision::camera_model::{
+    CameraModel, DVC1310C_PIXEL_PITCH_MM, DVC1310C_SIZE_PX, LensModel, TABLE7, Table7,
+};
 pub use mount::{
     CAMERA_HEIGHT_M, CameraMount, CameraPose, DEFAULT_CAMERA_FORWARD_M, DEFAULT_IMU_HEIGHT_M,
     LocalFrame, TABLE8_RPY_RAD, c_vc_axes, camera_pose,

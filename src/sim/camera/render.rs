@@ -18,7 +18,7 @@
 //! the scene, the pose and the frame seed, so the bytes are identical for any
 //! thread count.
 
-use super::model::CameraModel;
+use crate::vision::camera_model::CameraModel;
 use super::mount::CameraPose;
 use super::scene::{Material, Primitive, Scene, Shape};
 use super::texture::{
