@@ -63,6 +63,9 @@ enum Command {
     Capture(CaptureCommand),
     /// Compare a solution with a reference trajectory.
     Eval(EvalArgs),
+    /// Sensor calibration: `camera` intrinsics from circle-grid images.
+    #[command(subcommand)]
+    Calibrate(georef::app::calibrate::CalibrateCommand),
     /// The built-in demonstration: simulate a highway run, replay it with and without
     /// GNSS outages, and print the accuracy summary.
     Demo(DemoArgs),
@@ -329,6 +332,7 @@ fn main() {
         Command::Simulate(a) => cmd_simulate(a),
         Command::Capture(c) => cmd_capture(c),
         Command::Eval(a) => cmd_eval(a),
+        Command::Calibrate(c) => georef::app::calibrate::run(c),
         Command::Demo(a) => cmd_demo(a),
         Command::EvalKitti00 {
             data,

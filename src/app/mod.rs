@@ -1,6 +1,7 @@
 //! The command implementations behind the `georef` binary, as library functions so
 //! tests and benchmarks run exactly what the command line runs.
 
+pub mod calibrate;
 pub mod capture_replay;
 pub mod capture_sim;
 pub mod capture_tools;

@@ -233,8 +233,8 @@ pub enum GridError {
     TooFew { found: usize, needed: usize },
     #[error("the blob neighbourhood is not a grid: {0}")]
     NotAGrid(&'static str),
-    #[error("found a {0} × {1} grid, not {2} × {3}")]
-    WrongSize(usize, usize, usize, usize),
+    #[error("grew {4} nodes spanning {0} × {1}, not the {2} × {3} grid")]
+    WrongSize(usize, usize, usize, usize, usize),
 }
 
 /// Orders blobs into the `rows × cols` grid; returns blob indices row-major
@@ -356,7 +356,8 @@ pub fn order_grid(
                 continue;
             }
             if coord[k].is_some() {
-                return Err(GridError::NotAGrid("a blob was reached at two grid positions"));
+                // A poor prediction reached a placed blob: no link here.
+                continue;
             }
             at.insert(key, k);
             coord[k] = Some(key);
@@ -367,7 +368,7 @@ pub fn order_grid(
     let (jmin, jmax) = at.keys().fold((i64::MAX, i64::MIN), |(lo, hi), k| (lo.min(k.1), hi.max(k.1)));
     let (ni, nj) = ((imax - imin + 1) as usize, (jmax - jmin + 1) as usize);
     if at.len() != needed || !((ni == cols && nj == rows) || (ni == rows && nj == cols)) {
-        return Err(GridError::WrongSize(nj.min(ni), ni.max(nj), rows, cols));
+        return Err(GridError::WrongSize(nj.min(ni), ni.max(nj), rows, cols, at.len()));
     }
     // (row, col) of lattice node (i, j): first with i along X when it has `cols`
     // nodes (if rows = cols, i is X).

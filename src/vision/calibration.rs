@@ -558,12 +558,6 @@ pub fn calibrate(
         .map(|o| homography(&plane, &o.centres_px))
         .collect::<Option<_>>()
         .ok_or(CalibrationError::Init("a homography is degenerate"))?;
-    let k = zhang_intrinsics(&hs, width, height).ok_or(CalibrationError::Init("no valid intrinsics"))?;
-    let mut params = vec![k[0], k[1], k[2], k[3], 0.0, 0.0, 0.0, 0.0];
-    for hm in &hs {
-        let pose = pose_from_homography(hm, &k).ok_or(CalibrationError::Init("a pose failed"))?;
-        params.extend_from_slice(&pose_params(&pose));
-    }
     let mut problem = Problem {
         obs,
         grid_t,
@@ -571,6 +565,50 @@ pub fn calibrate(
         height,
         lens: opts.lens,
         radius_m: opts.radius_m.unwrap_or(0.25 * grid.spacing_m),
+    };
+    // Start: Zhang's closed form when it gives a valid camera. Under strong
+    // distortion (the DVC-1310C's 3.5× barrel) the homographies are not those of
+    // any pinhole and it fails; then focal lengths f = fx = fy on a log grid with
+    // the principal point at the image centre are tried, each refined for a few
+    // iterations, and the lowest cost wins. Distortion starts at zero.
+    let centre = (0.5 * (width as f64 - 1.0), 0.5 * (height as f64 - 1.0));
+    let scale = width.max(height) as f64;
+    let mut starts: Vec<[f64; 4]> = zhang_intrinsics(&hs, width, height).into_iter().collect();
+    if starts.is_empty() {
+        starts.extend(
+            (0..10).map(|k| {
+                let f = scale * 0.5 * 1.5f64.powi(k);
+                [f, f, centre.0, centre.1]
+            }),
+        );
+    }
+    let first = if opts.lens == LensModel::Inverse {
+        Space::Ideal
+    } else {
+        Space::Pixel(CentreModel::Point)
+    };
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    for k in &starts {
+        let mut p = vec![k[0], k[1], k[2], k[3], 0.0, 0.0, 0.0, 0.0];
+        let mut ok = true;
+        for hm in &hs {
+            match pose_from_homography(hm, k) {
+                Some(pose) => p.extend_from_slice(&pose_params(&pose)),
+                None => ok = false,
+            }
+        }
+        if !ok || (starts.len() > 1 && problem.solve(&mut p, first, 10).is_err()) {
+            continue;
+        }
+        if let Some(r) = problem.residuals(&p, first) {
+            let cost: f64 = r.iter().map(|x| x * x).sum();
+            if best.as_ref().is_none_or(|(c, _)| cost < *c) {
+                best = Some((cost, p));
+            }
+        }
+    }
+    let Some((_, mut params)) = best else {
+        return Err(CalibrationError::Init("no starting camera projects the views"));
     };
     let mut iterations = 0;
     if opts.lens == LensModel::Inverse {
