@@ -3,6 +3,7 @@
 //! focal lengths halved, the same normalized distortion) to keep the test short;
 //! the full 1300 × 1030 figures are in the README.
 //! Acceptance: fx, fy, cx, cy within 0.1 %, distortion recovered, RMS ≤ 0.1 px.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers: a panic is the failure report
 
 use georef::vision::CameraModel;
 use georef::vision::camera_model::CameraFile;
@@ -27,7 +28,14 @@ fn calibration_of_15_simulated_views_meets_the_acceptance_figures() {
     let dir = tempfile::tempdir().expect("tempdir");
     let images = dir.path().join("views");
     let images_s = images.to_str().expect("utf-8 path");
-    georef(&["calibrate", "simulate-target", "--out", images_s, "--scale", "0.5"]);
+    georef(&[
+        "calibrate",
+        "simulate-target",
+        "--out",
+        images_s,
+        "--scale",
+        "0.5",
+    ]);
     let truth = CameraModel::from_toml(&images.join("truth.toml")).expect("truth");
     assert_eq!((truth.width, truth.height), (650, 515));
     let out_toml = dir.path().join("camera.toml");
@@ -134,5 +142,8 @@ fn the_point_centre_model_is_measurably_worse() {
     };
     let (point, boundary) = (rms("point"), rms("boundary"));
     eprintln!("RMS point {point} px, boundary {boundary} px");
-    assert!(point > 5.0 * boundary && point > 0.05, "{point} vs {boundary}");
+    assert!(
+        point > 5.0 * boundary && point > 0.05,
+        "{point} vs {boundary}"
+    );
 }

@@ -123,7 +123,7 @@ pub fn simulate_target(a: &SimulateTargetArgs, out: &mut impl Write) -> Result<(
         Some(p) => CameraModel::from_toml(p)?,
         None => CameraModel::dvc1310c(),
     };
-    if !(a.scale > 0.0) {
+    if a.scale.is_nan() || a.scale <= 0.0 {
         bail!("--scale must be positive");
     }
     let cam = scaled(&base, a.scale);
@@ -145,7 +145,12 @@ pub fn simulate_target(a: &SimulateTargetArgs, out: &mut impl Write) -> Result<(
             ..TargetRender::default()
         };
         let img = render_target(&cam, &grid, pose, &cfg);
-        write_gray_png(&a.out.join(format!("view_{k:02}.png")), cam.width, cam.height, &img)?;
+        write_gray_png(
+            &a.out.join(format!("view_{k:02}.png")),
+            cam.width,
+            cam.height,
+            &img,
+        )?;
     }
     std::fs::write(a.out.join("truth.toml"), cam.to_toml())?;
     writeln!(
@@ -224,11 +229,19 @@ pub fn calibrate_camera(a: &CameraArgs, out: &mut impl Write) -> Result<()> {
         res.iterations,
         t0.elapsed().as_secs_f64(),
         res.radius_m,
-        if a.radius.is_some() { "given" } else { "from blob areas" },
+        if a.radius.is_some() {
+            "given"
+        } else {
+            "from blob areas"
+        },
         a.centre_model.name()
     )?;
     writeln!(out, "reprojection RMS {:.4} px", res.rms_px)?;
-    let per_view: Vec<String> = res.per_view_rms_px.iter().map(|r| format!("{r:.3}")).collect();
+    let per_view: Vec<String> = res
+        .per_view_rms_px
+        .iter()
+        .map(|r| format!("{r:.3}"))
+        .collect();
     writeln!(out, "per-view RMS [px]: {}", per_view.join(" "))?;
     writeln!(out, "parameter      value            1σ")?;
     for (name, v, sd) in [
@@ -255,7 +268,8 @@ pub fn calibrate_camera(a: &CameraArgs, out: &mut impl Write) -> Result<()> {
         centre_model: a.centre_model.name().to_string(),
         sigma: res.sigma,
     });
-    std::fs::write(&a.out, file.to_toml_string()).with_context(|| format!("writing {}", a.out.display()))?;
+    std::fs::write(&a.out, file.to_toml_string())
+        .with_context(|| format!("writing {}", a.out.display()))?;
     writeln!(out, "wrote {}", a.out.display())?;
     Ok(())
 }

@@ -28,8 +28,8 @@ mod outages;
 mod profile;
 mod route;
 pub mod scenario;
-pub mod target;
 mod tapes;
+pub mod target;
 mod trajectory;
 
 pub use dmi::{DmiSimConfig, DmiSimOutput, simulate_dmi};

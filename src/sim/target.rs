@@ -29,7 +29,11 @@ pub struct CircleGrid {
 impl CircleGrid {
     /// Centre of circle (row, col) in the target frame [m].
     pub fn centre_t(&self, row: usize, col: usize) -> Vector3<f64> {
-        Vector3::new(col as f64 * self.spacing_m, row as f64 * self.spacing_m, 0.0)
+        Vector3::new(
+            col as f64 * self.spacing_m,
+            row as f64 * self.spacing_m,
+            0.0,
+        )
     }
 
     /// All centres, row-major (index = row·cols + col).
@@ -73,7 +77,7 @@ impl TargetPose {
             return None;
         }
         let lambda = n_c.dot(&self.t_c) / denom;
-        if !(lambda > 0.0) {
+        if lambda.is_nan() || lambda <= 0.0 {
             return None;
         }
         let p_t = self.r_ct.inverse() * (ray_c * lambda - self.t_c);
@@ -122,8 +126,12 @@ pub fn render_target(
     let plane_at = |u: f64, v: f64| pose.intersect(&cam.pixel_ray(Vector2::new(u, v)));
     // Nearest circle centre (clamped to the grid) and the distance to it.
     let nearest = |p: Vector2<f64>| -> f64 {
-        let c = (p.x / grid.spacing_m).round().clamp(0.0, grid.cols as f64 - 1.0);
-        let r = (p.y / grid.spacing_m).round().clamp(0.0, grid.rows as f64 - 1.0);
+        let c = (p.x / grid.spacing_m)
+            .round()
+            .clamp(0.0, grid.cols as f64 - 1.0);
+        let r = (p.y / grid.spacing_m)
+            .round()
+            .clamp(0.0, grid.rows as f64 - 1.0);
         (p - Vector2::new(c, r) * grid.spacing_m).norm()
     };
     let inside = |p: Option<Vector2<f64>>| p.is_some_and(|p| nearest(p) <= grid.radius_m);
@@ -345,9 +353,15 @@ mod tests {
         assert!((mu / m0 - 150.3).abs() < 0.01 && (mv / m0 - 110.7).abs() < 0.01);
         // Deterministic, and the noise seed matters.
         let noisy = TargetRender::default();
-        assert_eq!(render_target(&cam, &g, &pose, &noisy), render_target(&cam, &g, &pose, &noisy));
+        assert_eq!(
+            render_target(&cam, &g, &pose, &noisy),
+            render_target(&cam, &g, &pose, &noisy)
+        );
         let other = TargetRender { seed: 2, ..noisy };
-        assert_ne!(render_target(&cam, &g, &pose, &noisy), render_target(&cam, &g, &pose, &other));
+        assert_ne!(
+            render_target(&cam, &g, &pose, &noisy),
+            render_target(&cam, &g, &pose, &other)
+        );
     }
 
     #[test]

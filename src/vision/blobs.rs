@@ -56,7 +56,11 @@ pub fn otsu(img: &[u8]) -> (u8, f64, f64) {
         hist[p as usize] += 1;
     }
     let total = img.len() as f64;
-    let sum_all: f64 = hist.iter().enumerate().map(|(i, &n)| i as f64 * n as f64).sum();
+    let sum_all: f64 = hist
+        .iter()
+        .enumerate()
+        .map(|(i, &n)| i as f64 * n as f64)
+        .sum();
     let (mut best, mut best_t) = (-1.0, 128usize);
     let (mut w0, mut s0) = (0.0, 0.0);
     for t in 1..256 {
@@ -290,7 +294,11 @@ pub fn order_grid(
         .map(|(i, c)| (i, (c - centres[seed]).norm()))
         .collect();
     nb.sort_by(|a, b| a.1.total_cmp(&b.1));
-    let d: Vec<Vector2<f64>> = nb.iter().take(8).map(|(i, _)| centres[*i] - centres[seed]).collect();
+    let d: Vec<Vector2<f64>> = nb
+        .iter()
+        .take(8)
+        .map(|(i, _)| centres[*i] - centres[seed])
+        .collect();
     let cosang = |a: &Vector2<f64>, b: &Vector2<f64>| a.dot(b) / (a.norm() * b.norm());
     let mut axes: Vec<Vector2<f64>> = Vec::new();
     for i in 0..d.len() {
@@ -302,9 +310,9 @@ pub fn order_grid(
         }
     }
     axes.sort_by(|a, b| a.norm().total_cmp(&b.norm()));
-    let a0 = *axes
-        .first()
-        .ok_or(GridError::NotAGrid("no opposite neighbour pair at the seed"))?;
+    let a0 = *axes.first().ok_or(GridError::NotAGrid(
+        "no opposite neighbour pair at the seed",
+    ))?;
     let b0 = *axes
         .iter()
         .find(|b| cosang(&a0, b).abs() < 0.7)
@@ -364,11 +372,21 @@ pub fn order_grid(
             queue.push_back(k);
         }
     }
-    let (imin, imax) = at.keys().fold((i64::MAX, i64::MIN), |(lo, hi), k| (lo.min(k.0), hi.max(k.0)));
-    let (jmin, jmax) = at.keys().fold((i64::MAX, i64::MIN), |(lo, hi), k| (lo.min(k.1), hi.max(k.1)));
+    let (imin, imax) = at.keys().fold((i64::MAX, i64::MIN), |(lo, hi), k| {
+        (lo.min(k.0), hi.max(k.0))
+    });
+    let (jmin, jmax) = at.keys().fold((i64::MAX, i64::MIN), |(lo, hi), k| {
+        (lo.min(k.1), hi.max(k.1))
+    });
     let (ni, nj) = ((imax - imin + 1) as usize, (jmax - jmin + 1) as usize);
     if at.len() != needed || !((ni == cols && nj == rows) || (ni == rows && nj == cols)) {
-        return Err(GridError::WrongSize(nj.min(ni), ni.max(nj), rows, cols, at.len()));
+        return Err(GridError::WrongSize(
+            nj.min(ni),
+            ni.max(nj),
+            rows,
+            cols,
+            at.len(),
+        ));
     }
     // (row, col) of lattice node (i, j): first with i along X when it has `cols`
     // nodes (if rows = cols, i is X).
@@ -422,7 +440,10 @@ mod tests {
         for r in 0..rows {
             for c in 0..cols {
                 let (x, y) = (c as f64 - 0.5 * cols as f64, r as f64 - 0.5 * rows as f64);
-                let (xr, yr) = (x * roll.cos() - y * roll.sin(), x * roll.sin() + y * roll.cos());
+                let (xr, yr) = (
+                    x * roll.cos() - y * roll.sin(),
+                    x * roll.sin() + y * roll.cos(),
+                );
                 let z = 20.0 + tilt * xr;
                 pts.push(Vector2::new(400.0 + 900.0 * xr / z, 300.0 + 900.0 * yr / z));
             }
@@ -471,14 +492,21 @@ mod tests {
     fn a_mirrored_or_incomplete_grid_is_handled() {
         let pts = projected_grid(4, 6, 0.1, 0.2);
         // Mirror image (v → −v): the ordering flips rows to keep X × Y positive.
-        let mirrored: Vec<Vector2<f64>> = pts.iter().map(|p| Vector2::new(p.x, 600.0 - p.y)).collect();
+        let mirrored: Vec<Vector2<f64>> =
+            pts.iter().map(|p| Vector2::new(p.x, 600.0 - p.y)).collect();
         let order = order_grid(&mirrored, 4, 6).unwrap();
         let ex = mirrored[order[1]] - mirrored[order[0]];
         let ey = mirrored[order[6]] - mirrored[order[0]];
         assert!(ex.x * ey.y - ex.y * ey.x > 0.0);
         // Wrong size and missing blobs are errors.
-        assert!(matches!(order_grid(&pts, 5, 6), Err(GridError::TooFew { .. })));
-        assert!(matches!(order_grid(&pts, 3, 8), Err(GridError::WrongSize(..))));
+        assert!(matches!(
+            order_grid(&pts, 5, 6),
+            Err(GridError::TooFew { .. })
+        ));
+        assert!(matches!(
+            order_grid(&pts, 3, 8),
+            Err(GridError::WrongSize(..))
+        ));
         let mut holes = pts.clone();
         holes.remove(8);
         holes.push(Vector2::new(5000.0, 5000.0));

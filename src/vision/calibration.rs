@@ -30,8 +30,8 @@
 //! iteration.
 
 use crate::sim::target::{CircleGrid, TargetPose};
-use crate::vision::camera_model::{IntrinsicsSigma, LensModel};
 use crate::vision::CameraModel;
+use crate::vision::camera_model::{IntrinsicsSigma, LensModel};
 use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, SVD, Vector2, Vector3};
 
 /// How a blob centroid is predicted (see the module documentation).
@@ -348,10 +348,17 @@ impl Problem<'_> {
 
     /// Levenberg–Marquardt with Marquardt's diagonal scaling. Returns the number
     /// of iterations.
-    fn solve(&self, params: &mut Vec<f64>, space: Space, max_iter: usize) -> Result<usize, CalibrationError> {
+    fn solve(
+        &self,
+        params: &mut Vec<f64>,
+        space: Space,
+        max_iter: usize,
+    ) -> Result<usize, CalibrationError> {
         let mut r = self
             .residuals(params, space)
-            .ok_or(CalibrationError::Solve("the initial guess does not project"))?;
+            .ok_or(CalibrationError::Solve(
+                "the initial guess does not project",
+            ))?;
         let mut cost: f64 = r.iter().map(|x| x * x).sum();
         let mut lambda = 1e-3;
         let mut it = 0;
@@ -359,7 +366,9 @@ impl Problem<'_> {
             it += 1;
             let j = self
                 .jacobian(params, &r, space)
-                .ok_or(CalibrationError::Solve("a Jacobian evaluation left the lens model"))?;
+                .ok_or(CalibrationError::Solve(
+                    "a Jacobian evaluation left the lens model",
+                ))?;
             let jt = j.transpose();
             let jtj = &jt * &j;
             let g = &jt * DVector::from_column_slice(&r);
@@ -373,7 +382,11 @@ impl Problem<'_> {
                     lambda *= 10.0;
                     continue;
                 };
-                let cand: Vec<f64> = params.iter().zip(delta.iter()).map(|(p, d)| p + d).collect();
+                let cand: Vec<f64> = params
+                    .iter()
+                    .zip(delta.iter())
+                    .map(|(p, d)| p + d)
+                    .collect();
                 if let Some(rc) = self.residuals(&cand, space) {
                     let cc: f64 = rc.iter().map(|x| x * x).sum();
                     if cc < cost {
@@ -495,7 +508,8 @@ fn zhang_intrinsics(hs: &[Matrix3<f64>], w: usize, h: usize) -> Option<[f64; 4]>
             rhs[2 * k + 1] = -(h1[2] * h1[2] - h2[2] * h2[2]);
         }
         let x = SVD::new(a, true, true).solve(&rhs, 1e-15).ok()?;
-        (x[0] > 0.0 && x[1] > 0.0).then(|| [x[0].sqrt().recip() / s, x[1].sqrt().recip() / s, c0x, c0y])
+        (x[0] > 0.0 && x[1] > 0.0)
+            .then(|| [x[0].sqrt().recip() / s, x[1].sqrt().recip() / s, c0x, c0y])
     };
     let valid = |k: &[f64; 4]| {
         k.iter().all(|v| v.is_finite())
@@ -575,12 +589,10 @@ pub fn calibrate(
     let scale = width.max(height) as f64;
     let mut starts: Vec<[f64; 4]> = zhang_intrinsics(&hs, width, height).into_iter().collect();
     if starts.is_empty() {
-        starts.extend(
-            (0..10).map(|k| {
-                let f = scale * 0.5 * 1.5f64.powi(k);
-                [f, f, centre.0, centre.1]
-            }),
-        );
+        starts.extend((0..10).map(|k| {
+            let f = scale * 0.5 * 1.5f64.powi(k);
+            [f, f, centre.0, centre.1]
+        }));
     }
     let first = if opts.lens == LensModel::Inverse {
         Space::Ideal
@@ -608,20 +620,31 @@ pub fn calibrate(
         }
     }
     let Some((_, mut params)) = best else {
-        return Err(CalibrationError::Init("no starting camera projects the views"));
+        return Err(CalibrationError::Init(
+            "no starting camera projects the views",
+        ));
     };
     let mut iterations = 0;
     if opts.lens == LensModel::Inverse {
         iterations += problem.solve(&mut params, Space::Ideal, opts.max_iterations)?;
     }
-    iterations += problem.solve(&mut params, Space::Pixel(CentreModel::Point), opts.max_iterations)?;
+    iterations += problem.solve(
+        &mut params,
+        Space::Pixel(CentreModel::Point),
+        opts.max_iterations,
+    )?;
     if opts.centre_model != CentreModel::Point {
         if opts.radius_m.is_none() {
-            problem.radius_m = estimate_radius(&problem, &params).ok_or(CalibrationError::Solve(
-                "the circle radius could not be estimated from the blob areas",
-            ))?;
+            problem.radius_m =
+                estimate_radius(&problem, &params).ok_or(CalibrationError::Solve(
+                    "the circle radius could not be estimated from the blob areas",
+                ))?;
         }
-        iterations += problem.solve(&mut params, Space::Pixel(opts.centre_model), opts.max_iterations)?;
+        iterations += problem.solve(
+            &mut params,
+            Space::Pixel(opts.centre_model),
+            opts.max_iterations,
+        )?;
     }
     let space = Space::Pixel(opts.centre_model);
     let r = problem
@@ -656,7 +679,9 @@ pub fn calibrate(
         },
         rms_px: (ssr / points as f64).sqrt(),
         per_view_rms_px,
-        poses: (0..obs.len()).map(|v| pose_from(&params[N_INTR + 6 * v..N_INTR + 6 * v + 6])).collect(),
+        poses: (0..obs.len())
+            .map(|v| pose_from(&params[N_INTR + 6 * v..N_INTR + 6 * v + 6]))
+            .collect(),
         radius_m: problem.radius_m,
         points,
         iterations,
@@ -752,14 +777,27 @@ mod tests {
         let pts: Vec<Vector2<f64>> = (0..20_000)
             .map(|k| {
                 let a = k as f64 * std::f64::consts::TAU / 20_000.0;
-                project_point(&cam, &pose, &(c_t + Vector3::new(a.cos(), a.sin(), 0.0) * r)).unwrap()
+                project_point(
+                    &cam,
+                    &pose,
+                    &(c_t + Vector3::new(a.cos(), a.sin(), 0.0) * r),
+                )
+                .unwrap()
             })
             .collect();
-        let (umin, umax) = pts.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.x), b.max(p.x)));
-        let (vmin, vmax) = pts.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.y), b.max(p.y)));
+        let (umin, umax) = pts
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.x), b.max(p.x)));
+        let (vmin, vmax) = pts
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.y), b.max(p.y)));
         let bbox = Vector2::new(0.5 * (umin + umax), 0.5 * (vmin + vmax));
         assert!((conic - bbox).norm() < 1e-3, "{conic} vs {bbox}");
-        assert!((conic - point).norm() > 0.2, "bias {}", (conic - point).norm());
+        assert!(
+            (conic - point).norm() > 0.2,
+            "bias {}",
+            (conic - point).norm()
+        );
         // Without distortion the boundary centroid is the conic centre.
         let (b, _) = boundary_centroid(&cam, &pose, &c_t, r).unwrap();
         assert!((b - conic).norm() < 1e-3, "{b} vs {conic}");
@@ -782,13 +820,21 @@ mod tests {
                 .centres_t()
                 .iter()
                 .zip(&o.centres_px)
-                .map(|(c, m)| (predict_centre(&cam, &pose, c, grid.radius_m, model).unwrap() - m).norm())
+                .map(|(c, m)| {
+                    (predict_centre(&cam, &pose, c, grid.radius_m, model).unwrap() - m).norm()
+                })
                 .collect();
             let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
             (rms, e.iter().copied().fold(0.0, f64::max))
         };
-        let (point, conic, boundary) = (err(CentreModel::Point), err(CentreModel::Conic), err(CentreModel::Boundary));
-        eprintln!("centroid errors (rms, max) px: point {point:?}, conic {conic:?}, boundary {boundary:?}");
+        let (point, conic, boundary) = (
+            err(CentreModel::Point),
+            err(CentreModel::Conic),
+            err(CentreModel::Boundary),
+        );
+        eprintln!(
+            "centroid errors (rms, max) px: point {point:?}, conic {conic:?}, boundary {boundary:?}"
+        );
         assert!(point.1 > 0.1, "the bias should be visible: {point:?}");
         assert!(boundary.0 < 0.03 && boundary.1 < 0.08, "{boundary:?}");
         assert!(boundary.0 < 0.5 * point.0);

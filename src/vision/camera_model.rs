@@ -277,7 +277,6 @@ impl CameraModel {
     }
 }
 
-
 /// Errors of the calibration-file readers.
 #[derive(Debug, thiserror::Error)]
 pub enum CameraFileError {
@@ -520,7 +519,10 @@ impl CameraModel {
             ));
         }
         if !(p[0] > 0.0 && p[5] > 0.0 && p[1] == 0.0 && p[4] == 0.0 && p[10] == 1.0) {
-            return Err(format_err(path, "P0 is not a rectified [f 0 cx; 0 f cy; 0 0 1] matrix"));
+            return Err(format_err(
+                path,
+                "P0 is not a rectified [f 0 cx; 0 f cy; 0 0 1] matrix",
+            ));
         }
         let (width, height) = path
             .parent()
@@ -559,8 +561,7 @@ impl CameraModel {
         }
         let dist = match yaml_scalar(&text, "distortion_model") {
             None | Some("radial-tangential") | Some("radtan") => {
-                yaml_flow_numbers(&text, "distortion_coefficients")
-                    .unwrap_or_else(|| vec![0.0; 4])
+                yaml_flow_numbers(&text, "distortion_coefficients").unwrap_or_else(|| vec![0.0; 4])
             }
             Some(m) => {
                 return Err(format_err(
@@ -576,7 +577,10 @@ impl CameraModel {
             .filter(|r| r.len() == 2 && r.iter().all(|v| *v >= 1.0))
             .ok_or_else(|| format_err(path, "resolution: [w, h] missing"))?;
         if dist.len() != 4 {
-            return Err(format_err(path, "distortion_coefficients must have 4 values"));
+            return Err(format_err(
+                path,
+                "distortion_coefficients must have 4 values",
+            ));
         }
         Ok(Self {
             width: res[0] as usize,
@@ -620,8 +624,7 @@ impl CameraModel {
                     continue;
                 };
                 let p = self.normalized_to_pixel(d);
-                if !(p.x >= 0.0 && p.y >= 0.0 && p.x <= (w - 1) as f64 && p.y <= (h - 1) as f64)
-                {
+                if !(p.x >= 0.0 && p.y >= 0.0 && p.x <= (w - 1) as f64 && p.y <= (h - 1) as f64) {
                     continue;
                 }
                 let (x0, y0) = ((p.x as usize).min(w - 2), (p.y as usize).min(h - 2));
@@ -629,7 +632,8 @@ impl CameraModel {
                 let at = |x: usize, y: usize| f64::from(src[y * w + x]);
                 let top = at(x0, y0) * (1.0 - ax) + at(x0 + 1, y0) * ax;
                 let bot = at(x0, y0 + 1) * (1.0 - ax) + at(x0 + 1, y0 + 1) * ax;
-                out[v * target.width + u] = (top * (1.0 - ay) + bot * ay).round().clamp(0.0, 255.0) as u8;
+                out[v * target.width + u] =
+                    (top * (1.0 - ay) + bot * ay).round().clamp(0.0, 255.0) as u8;
             }
         }
         out
@@ -639,7 +643,9 @@ impl CameraModel {
 /// Width and height of a PNG file, `None` if it cannot be read.
 fn png_size(path: &Path) -> Option<(usize, usize)> {
     let file = std::fs::File::open(path).ok()?;
-    let reader = png::Decoder::new(std::io::BufReader::new(file)).read_info().ok()?;
+    let reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .ok()?;
     let info = reader.info();
     Some((info.width as usize, info.height as usize))
 }
@@ -744,7 +750,10 @@ mod tests {
             let d = c.pixel_to_normalized(px);
             let ideal = c.undistort(d);
             let ratio = ideal.norm() / d.norm();
-            assert!((2.5..5.0).contains(&ratio), "corner ({u},{v}) ratio {ratio}");
+            assert!(
+                (2.5..5.0).contains(&ratio),
+                "corner ({u},{v}) ratio {ratio}"
+            );
             let back = c.normalized_to_pixel(c.distort(ideal).unwrap());
             assert!((back - px).norm() < 1e-6, "({u},{v}) -> {back}");
             assert!((c.project(&Vector3::new(ideal.x, ideal.y, 1.0)).unwrap() - px).norm() < 0.01);
@@ -783,13 +792,23 @@ mod tests {
     fn kitti_calib_with_and_without_prefix() {
         let dir = tempfile::tempdir().unwrap();
         let bare = dir.path().join("bare.txt");
-        let p1 = KITTI_P0.replace("6.018873000000e+02 0.0", "6.018873000000e+02 -3.798145000000e+02");
+        let p1 = KITTI_P0.replace(
+            "6.018873000000e+02 0.0",
+            "6.018873000000e+02 -3.798145000000e+02",
+        );
         std::fs::write(&bare, format!("{KITTI_P0}\n{p1}")).unwrap();
         let prefixed = dir.path().join("prefixed.txt");
-        std::fs::write(&prefixed, format!("P0: {KITTI_P0}\nP1: {p1}\nP2: {KITTI_P0}\n")).unwrap();
+        std::fs::write(
+            &prefixed,
+            format!("P0: {KITTI_P0}\nP1: {p1}\nP2: {KITTI_P0}\n"),
+        )
+        .unwrap();
         for path in [&bare, &prefixed] {
             let c = CameraModel::from_kitti_calib(path, (1226, 370)).unwrap();
-            assert_eq!((c.fx, c.fy, c.cx, c.cy), (707.0912, 707.0912, 601.8873, 183.1104));
+            assert_eq!(
+                (c.fx, c.fy, c.cx, c.cy),
+                (707.0912, 707.0912, 601.8873, 183.1104)
+            );
             assert_eq!((c.width, c.height), (1226, 370));
             assert_eq!((c.k1, c.k2, c.p1, c.p2), (0.0, 0.0, 0.0, 0.0));
         }
@@ -821,7 +840,11 @@ mod tests {
         let path = dir.path().join("sensor.yaml");
         std::fs::write(&path, EUROC_YAML).unwrap();
         assert_eq!(CameraModel::from_euroc_yaml(&path).unwrap(), euroc_cam0());
-        std::fs::write(&path, EUROC_YAML.replace("radial-tangential", "equidistant")).unwrap();
+        std::fs::write(
+            &path,
+            EUROC_YAML.replace("radial-tangential", "equidistant"),
+        )
+        .unwrap();
         assert!(CameraModel::from_euroc_yaml(&path).is_err());
         std::fs::write(&path, EUROC_YAML.replace("intrinsics", "intrinsix")).unwrap();
         assert!(CameraModel::from_euroc_yaml(&path).is_err());
@@ -843,7 +866,10 @@ mod tests {
         }
         let minimal = "width_px = 640\nheight_px = 480\nfx_px = 500.0\nfy_px = 500.0\ncx_px = 319.5\ncy_px = 239.5\n";
         std::fs::write(&path, minimal).unwrap();
-        assert_eq!(CameraModel::from_toml(&path).unwrap(), CameraModel::pinhole(640, 480, 500.0));
+        assert_eq!(
+            CameraModel::from_toml(&path).unwrap(),
+            CameraModel::pinhole(640, 480, 500.0)
+        );
         std::fs::write(&path, format!("{minimal}focal = 3.0\n")).unwrap();
         assert!(CameraModel::from_toml(&path).is_err());
         std::fs::write(&path, minimal.replace("500.0\nfy", "-1.0\nfy")).unwrap();

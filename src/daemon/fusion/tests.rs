@@ -108,7 +108,10 @@ fn late_fixes_at_10_hz_skip_the_rollback_for_decimated_ones_and_stay_exact() {
     let fusion = check_against_offline(&imu, &gnss, &params, latency);
     let (applied, decimated) = (fusion.stats.late_applied, fusion.stats.late_decimated);
     // Once aligned, one fix in ten is used and rolled back for.
-    assert!(decimated > 7 * applied, "{applied} applied, {decimated} decimated");
+    assert!(
+        decimated > 7 * applied,
+        "{applied} applied, {decimated} decimated"
+    );
     assert!(applied > 0);
 }
 
@@ -121,7 +124,7 @@ fn check_against_offline(
     latency: impl Fn(usize) -> f64 + Copy,
 ) -> Fusion {
     let reference = offline(imu, gnss, params);
-    let msgs = messages(&imu, &gnss, latency);
+    let msgs = messages(imu, gnss, latency);
     let mut fusion = Fusion::new(params.clone(), FusionConfig::default());
     let mut out = Vec::new();
     for (_, m) in &msgs {
@@ -137,7 +140,10 @@ fn check_against_offline(
         .iter()
         .position(|r| r.nav.t.to_bits() == out[0].t.to_bits())
         .expect("the first real-time epoch is an offline epoch");
-    assert!(skip <= 70, "real time aligned {skip} epochs after the offline pass");
+    assert!(
+        skip <= 70,
+        "real time aligned {skip} epochs after the offline pass"
+    );
     let reference = &reference[skip..];
     assert_eq!(out.len(), reference.len());
     // Epochs with no fix in flight (every fix up to the epoch has arrived) are the
@@ -168,9 +174,15 @@ fn check_against_offline(
         .filter(|&k| ns(gnss[k].t + latency(k)) < last_arrival)
         .map(|k| gnss[k])
         .collect();
-    let offline_stats = replay(imu, &received, params, &ReplayOptions::default(), |_| Ok(()))
-        .unwrap()
-        .stats;
+    let offline_stats = replay(
+        imu,
+        &received,
+        params,
+        &ReplayOptions::default(),
+        |_| Ok(()),
+    )
+    .unwrap()
+    .stats;
     assert_eq!(fusion.nav_stats(), &offline_stats);
     fusion
 }

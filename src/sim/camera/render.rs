@@ -18,13 +18,13 @@
 //! the scene, the pose and the frame seed, so the bytes are identical for any
 //! thread count.
 
-use crate::vision::camera_model::CameraModel;
 use super::mount::CameraPose;
 use super::scene::{Material, Primitive, Scene, Shape};
 use super::texture::{
     Footprint, band_coverage, fbm2, fbm2_aniso, fbm3, floor_fast, hash3, pulse_coverage, unit,
     value2,
 };
+use crate::vision::camera_model::CameraModel;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::Rng;
 use std::sync::Mutex;
