@@ -29,6 +29,7 @@ mod profile;
 mod route;
 pub mod scenario;
 mod tapes;
+pub mod target;
 mod trajectory;
 
 pub use dmi::{DmiSimConfig, DmiSimOutput, simulate_dmi};

@@ -1,9 +1,14 @@
-//! Image-side vision: Bayer demosaicing to gray, corner detection and the KLT
-//! feature tracker.
+//! Image-side vision: the camera model and its calibration, Bayer demosaicing to
+//! gray, corner detection, the KLT feature tracker and relative motion from point
+//! correspondences.
 
+pub mod blobs;
+pub mod calibration;
+pub mod camera_model;
 pub mod corners;
 pub mod motion;
 pub mod track;
 
+pub use camera_model::{CameraModel, LensModel};
 pub use corners::{Corner, GoodFeatures, ShiTomasi, bayer_rggb_to_gray, bayer_rggb_to_gray_u8};
 pub use track::{MaskRegion, TrackId, Tracker, TrackerConfig};
