@@ -66,6 +66,8 @@ enum Command {
     /// Sensor calibration: `camera` intrinsics from circle-grid images.
     #[command(subcommand)]
     Calibrate(georef::app::calibrate::CalibrateCommand),
+    /// Relative camera motion between frames of a data set (rel.csv).
+    Vo(georef::app::vo::VoArgs),
     /// The built-in demonstration: simulate a highway run, replay it with and without
     /// GNSS outages, and print the accuracy summary.
     Demo(DemoArgs),
@@ -337,6 +339,7 @@ fn main() {
         Command::Capture(c) => cmd_capture(c),
         Command::Eval(a) => cmd_eval(a),
         Command::Calibrate(c) => georef::app::calibrate::run(c),
+        Command::Vo(a) => georef::app::vo::run(a),
         Command::Demo(a) => cmd_demo(a),
         Command::EvalKitti00 {
             data,

@@ -11,3 +11,4 @@ pub mod monitor;
 pub mod replay;
 pub mod scenario;
 pub mod simulate;
+pub mod vo;
