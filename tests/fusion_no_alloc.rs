@@ -6,47 +6,12 @@
 //! This binary holds one test only: the counter is process-wide, and the test
 //! harness's other threads would otherwise count too.
 
-// A global allocator is an `unsafe` trait; this test's counter is the only unsafe code
-// outside FFI.
-#![allow(unsafe_code)]
-
 use georef::app::simulate::{SimOptions, installation_config, simulate};
 use georef::bus::{GnssMsg, ImuMsg};
 use georef::daemon::fusion::{Fusion, FusionConfig};
 use georef::sim::Route;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
-
-#[derive(Debug)]
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-// SAFETY: forwards every call to the system allocator unchanged; the counter is an
-// atomic and allocates nothing.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Relaxed) {
-            ALLOCATIONS.fetch_add(1, Relaxed);
-        }
-        // SAFETY: the caller's contract is passed on as is.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: as above.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Relaxed) {
-            ALLOCATIONS.fetch_add(1, Relaxed);
-        }
-        // SAFETY: as above.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+mod common;
+use common::counting_alloc::{self, Counting};
 
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
@@ -90,15 +55,14 @@ fn the_fusion_core_allocates_nothing_after_construction() {
 
     let mut fusion = Fusion::new(params, FusionConfig::default());
     let mut solutions = 0u64;
-    COUNTING.store(true, Relaxed);
+    counting_alloc::start();
     for (_, m) in &msgs {
         match m {
             Ok(i) => solutions += u64::from(fusion.on_imu(i).is_some()),
             Err(g) => fusion.on_gnss(g),
         }
     }
-    COUNTING.store(false, Relaxed);
-    let allocations = ALLOCATIONS.load(Relaxed);
+    let allocations = counting_alloc::stop();
     let s = fusion.stats;
     println!(
         "{} IMU epochs, {solutions} solutions, {} rollbacks ({} intervals re-integrated), {} late fixes decimated: {allocations} allocations",

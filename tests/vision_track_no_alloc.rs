@@ -4,43 +4,9 @@
 //!
 //! One test only in this binary: the counter is process-wide.
 
-// A global allocator is an `unsafe` trait; this test's counter is the only unsafe code.
-#![allow(unsafe_code)]
-
 use georef::vision::track::lk::{LkParams, LkScratch, Pyramid, track_point};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
-
-#[derive(Debug)]
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-// SAFETY: forwards every call to the system allocator unchanged; the counter is an
-// atomic and allocates nothing.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Relaxed) {
-            ALLOCATIONS.fetch_add(1, Relaxed);
-        }
-        // SAFETY: the caller's contract is passed on as is.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: as above.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Relaxed) {
-            ALLOCATIONS.fetch_add(1, Relaxed);
-        }
-        // SAFETY: as above.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+mod common;
+use common::counting_alloc::{self, Counting};
 
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
@@ -68,7 +34,7 @@ fn pyramid_and_lk_allocate_nothing_after_the_first_frame() {
     for (k, f) in frames.iter().enumerate() {
         // Counting starts once both pyramids and the scratch have been used.
         if k == 2 {
-            COUNTING.store(true, Relaxed);
+            counting_alloc::start();
         }
         std::mem::swap(&mut prev, &mut cur);
         cur.build(f, w, h, 4);
@@ -82,7 +48,7 @@ fn pyramid_and_lk_allocate_nothing_after_the_first_frame() {
             }
         }
     }
-    COUNTING.store(false, Relaxed);
+    let allocations = counting_alloc::stop();
     assert!(tracked > 900, "{tracked}");
-    assert_eq!(ALLOCATIONS.load(Relaxed), 0, "allocations after warm-up");
+    assert_eq!(allocations, 0, "allocations after warm-up");
 }
