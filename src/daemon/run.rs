@@ -417,27 +417,31 @@ fn spawn_can(
     offset: i64,
     shutdown: watch::Receiver<bool>,
 ) -> Result<tokio::task::JoinHandle<()>> {
-    use super::can::{CandumpLogSource, SlcanSource, run_can};
-    use super::link::Pacing;
+    use super::can::{CanSource, CandumpLogSource, SlcanSource, run_can};
     // Recorded stand-ins carry their recorded times; a live bus is stamped by the
     // host, so the host's offset applies.
     let live = !matches!(port, CanPort::Candump { .. });
     let shift = if live { offset } else { 0 };
     let push = move |b: &[u8], a: i64, m: u64| pipe.push(b, a + shift, m);
-    let task = match port {
-        CanPort::Candump { path, realtime } => {
-            let pacing = if realtime {
-                Pacing::RealTime
-            } else {
-                Pacing::AsFastAsPossible
-            };
-            let source = CandumpLogSource::new(&path, pacing);
-            tokio::spawn(async move {
-                if let Err(e) = run_can(source, push, &counters, shutdown).await {
-                    tracing::error!("can: {e}");
-                }
-            })
-        }
+    fn spawn<S: CanSource + 'static>(
+        source: S,
+        push: impl FnMut(&[u8], i64, u64) + Send + 'static,
+        counters: Arc<CanCounters>,
+        shutdown: watch::Receiver<bool>,
+    ) -> tokio::task::JoinHandle<()> {
+        tokio::spawn(async move {
+            if let Err(e) = run_can(source, push, &counters, shutdown).await {
+                tracing::error!("can: {e}");
+            }
+        })
+    }
+    Ok(match port {
+        CanPort::Candump { path, realtime } => spawn(
+            CandumpLogSource::new(&path, pacing(realtime)),
+            push,
+            counters,
+            shutdown,
+        ),
         CanPort::Slcan {
             path,
             bitrate_bps,
@@ -445,11 +449,7 @@ fn spawn_can(
         } => {
             let source = SlcanSource::new(&path, bitrate_bps, &iface)
                 .with_context(|| format!("ports.can: {}", path.display()))?;
-            tokio::spawn(async move {
-                if let Err(e) = run_can(source, push, &counters, shutdown).await {
-                    tracing::error!("can: {e}");
-                }
-            })
+            spawn(source, push, counters, shutdown)
         }
         #[cfg(feature = "socketcan")]
         CanPort::Socketcan { iface } => {
@@ -458,18 +458,22 @@ fn spawn_can(
                 crate::drivers::events::EVENT_CAN_ID,
             ];
             let source = super::can::SocketCanSource::new(&iface, &ids);
-            tokio::spawn(async move {
-                if let Err(e) = run_can(source, push, &counters, shutdown).await {
-                    tracing::error!("can: {e}");
-                }
-            })
+            spawn(source, push, counters, shutdown)
         }
         #[cfg(not(feature = "socketcan"))]
         CanPort::Socketcan { .. } => {
             anyhow::bail!("ports.can: this build has no SocketCAN (`--features socketcan`)")
         }
-    };
-    Ok(task)
+    })
+}
+
+/// A recorded stand-in's pacing: `realtime = true` plays it at its recorded rate.
+fn pacing(realtime: bool) -> super::link::Pacing {
+    if realtime {
+        super::link::Pacing::RealTime
+    } else {
+        super::link::Pacing::AsFastAsPossible
+    }
 }
 
 /// Starts the camera driver on a thread of its own (its reads block), feeding `pipe`.
@@ -482,17 +486,11 @@ fn spawn_camera(
     shutdown: watch::Receiver<bool>,
 ) -> Result<std::thread::JoinHandle<()>> {
     use super::camera::{CaptureFrameSource, FrameMeta, run_camera};
-    use super::link::Pacing;
     let (width, height) = (device.width, device.height);
     let body = move || {
         let result = match port {
             CameraPort::Capture { path, realtime } => {
-                let pacing = if realtime {
-                    Pacing::RealTime
-                } else {
-                    Pacing::AsFastAsPossible
-                };
-                let source = CaptureFrameSource::new(&path, pacing);
+                let source = CaptureFrameSource::new(&path, pacing(realtime));
                 // Recorded frames carry their recorded times.
                 let on_frame = |m: &FrameMeta, px: &[u8]| pipe.push_frame(m, px, bus::mono_ns());
                 run_camera(source, on_frame, &counters, shutdown)
