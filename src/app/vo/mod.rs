@@ -1,0 +1,576 @@
+//! `georef vo`: relative camera motion between frames of a data set, from the KLT
+//! tracker (`vision::track`), the camera model (`vision::camera_model`) and the
+//! essential-matrix estimator (`vision::motion`), written as `rel.csv`.
+//!
+//! Frames are processed in order with a lookahead of [`LOOKAHEAD`] frames, so that a
+//! pair (a, b) is estimated from tracks seen in at least [`MIN_TRACK_LEN`] frames
+//! (the seed's rule), counting frames after b. With `--poses` (KITTI `poses.txt`, the
+//! default for `--format kitti` when present) the rotation and translation-direction
+//! errors against the reference are printed.
+
+mod capture;
+mod dataset;
+pub mod gyro;
+
+use crate::sim::target::read_gray_png;
+use crate::vision::bayer_rggb_to_gray_u8;
+use crate::vision::motion::{MotionOptions, estimate_motion};
+use crate::vision::{CameraModel, Tracker, TrackerConfig};
+use anyhow::{Context, Result, bail};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Tracks used for motion are seen in at least this many frames (the seed's rule).
+pub const MIN_TRACK_LEN: usize = 5;
+/// Frames processed after b before the pair (a, b) is estimated.
+pub const LOOKAHEAD: usize = MIN_TRACK_LEN - 1;
+
+#[derive(clap::Args, Debug)]
+pub struct VoArgs {
+    /// Data set folder (KITTI odometry sequence, EuRoC `mav0`'s parent or `mav0`).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    #[arg(long, value_enum)]
+    pub format: VoFormat,
+    /// Camera model: our TOML; default the data set's own calibration.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Use every K-th frame (3 on 10 Hz KITTI is the seed's ~3 frames/s).
+    #[arg(long, default_value_t = 1)]
+    pub stride: usize,
+    /// First frame index.
+    #[arg(long, default_value_t = 0)]
+    pub start: usize,
+    /// Number of frames to use (after striding); default all.
+    #[arg(long)]
+    pub count: Option<usize>,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Reference poses (KITTI `poses.txt` layout) to evaluate against.
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
+    /// Tracks used for motion are seen in at least this many frames.
+    #[arg(long, default_value_t = MIN_TRACK_LEN)]
+    pub min_track_len: usize,
+    /// Do not use the data set's gyro as a rotation prior.
+    #[arg(long)]
+    pub no_gyro_prior: bool,
+    /// Per-pair errors against the reference, as CSV.
+    #[arg(long)]
+    pub errors: Option<PathBuf>,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VoFormat {
+    /// KITTI odometry sequence: `image_0/`, `calib.txt`, `times.txt`, `poses.txt`.
+    Kitti,
+    /// EuRoC ASL layout: `mav0/cam0` (and `mav0/imu0` as the gyro reference).
+    Euroc,
+    /// A georef capture (`.mcap`) with `/camera/image`; the LN-200 gives the gyro
+    /// prior, `/truth/nav` (simulated captures) the reference.
+    Capture,
+}
+
+/// A frame of a data set: its index, time [s] and image, not yet decoded (frames
+/// the stride skips are never decoded).
+#[derive(Debug, Clone)]
+pub struct RawFrame {
+    pub index: usize,
+    pub t: f64,
+    pub image: RawImage,
+}
+
+#[derive(Debug, Clone)]
+pub enum RawImage {
+    /// An 8-bit PNG file (grey or colour, reduced to grey).
+    Png(PathBuf),
+    /// 8-bit Bayer RGGB mosaic, row-major.
+    BayerRggb { width: usize, height: usize, data: Vec<u8> },
+    /// 8-bit grey, row-major.
+    Gray { width: usize, height: usize, data: Vec<u8> },
+}
+
+impl RawImage {
+    /// Width, height and 8-bit grey pixels.
+    pub fn to_gray(&self) -> Result<(usize, usize, Vec<u8>)> {
+        match self {
+            Self::Png(p) => read_gray_png(p).with_context(|| format!("{}", p.display())),
+            Self::BayerRggb { width, height, data } => {
+                let mut gray = Vec::new();
+                bayer_rggb_to_gray_u8(data, *width, *height, &mut gray);
+                Ok((*width, *height, gray))
+            }
+            Self::Gray { width, height, data } => Ok((*width, *height, data.clone())),
+        }
+    }
+}
+
+/// Frames in time order (a capture is read as it goes, so memory stays at a few frames).
+pub type Frames = Box<dyn Iterator<Item = Result<RawFrame>>>;
+
+/// What a data set gives besides its frames.
+#[allow(missing_debug_implementations)] // holds an iterator and a trait object
+pub struct Dataset {
+    pub frames: Frames,
+    pub camera: CameraModel,
+    /// The data set's own reference for the evaluation, if it has one.
+    pub reference: Option<Box<dyn Reference>>,
+    /// Gyro-predicted rotation between two frame times, if the data set has a gyro.
+    pub gyro: Option<gyro::GyroPrior>,
+}
+
+/// A reference relative motion for a pair of frames.
+pub trait Reference {
+    /// A short description for the report.
+    fn name(&self) -> String;
+    /// `R_c0_c1` (camera-1 coordinates into camera-0 coordinates) and, when the
+    /// reference has positions, camera 1's centre in camera-0 coordinates [m].
+    fn relative(&self, row: &RelRow) -> Option<(Matrix3<f64>, Option<Vector3<f64>>)>;
+    /// Pairs whose reference is not a measurement (e.g. interpolated across a gap),
+    /// reported and left out of the figures; see [`constant_increments`].
+    fn unmeasured(&self) -> Vec<usize> {
+        Vec::new()
+    }
+}
+
+/// One `rel.csv` row.
+#[derive(Debug, Clone)]
+pub struct RelRow {
+    pub frame0: usize,
+    pub frame1: usize,
+    pub t0: f64,
+    pub t1: f64,
+    /// Rotates camera-1 coordinates into camera-0 coordinates.
+    pub q_c0_c1: UnitQuaternion<f64>,
+    /// Unit direction of camera 1's centre in camera-0 coordinates.
+    pub t_c0: Vector3<f64>,
+    pub inliers: usize,
+    pub status: String,
+}
+
+pub const REL_HEADER: &str = "frame0,frame1,t0,t1,qw,qx,qy,qz,tx,ty,tz,inliers,status";
+
+pub fn run(a: VoArgs) -> Result<()> {
+    if a.stride == 0 {
+        bail!("--stride must be at least 1");
+    }
+    if a.min_track_len < 2 {
+        bail!("--min-track-len must be at least 2");
+    }
+    let ds = open_dataset(&a)?;
+    let camera = match &a.calib {
+        Some(p) => CameraModel::from_toml(p).with_context(|| format!("{}", p.display()))?,
+        None => ds.camera,
+    };
+    let reference: Option<Box<dyn Reference>> = match &a.poses {
+        Some(p) => Some(Box::new(KittiPoses::read(p)?)),
+        None => ds.reference,
+    };
+    tracing::info!(
+        "vo: {} (stride {}, start {}), camera {}×{} fx {:.2} fy {:.2} cx {:.2} cy {:.2}, gyro prior {}",
+        a.dataset.display(),
+        a.stride,
+        a.start,
+        camera.width,
+        camera.height,
+        camera.fx,
+        camera.fy,
+        camera.cx,
+        camera.cy,
+        if ds.gyro.is_some() && !a.no_gyro_prior { "on" } else { "off" }
+    );
+    let frames = ds
+        .frames
+        .skip(a.start)
+        .step_by(a.stride)
+        .take(a.count.unwrap_or(usize::MAX));
+    let settings = VoSettings {
+        min_track_len: a.min_track_len,
+        gyro: if a.no_gyro_prior { None } else { ds.gyro },
+        ..VoSettings::default()
+    };
+    let rows = estimate(frames, &camera, &settings)?;
+    if rows.is_empty() {
+        bail!("fewer than 2 frames selected");
+    }
+    write_rel(&a.out, &rows)?;
+    println!("{} pairs written to {}", rows.len(), a.out.display());
+    let mut counts = std::collections::BTreeMap::<&str, usize>::new();
+    for r in &rows {
+        *counts.entry(r.status.as_str()).or_default() += 1;
+    }
+    let counts: Vec<String> = counts.iter().map(|(s, n)| format!("{n} {s}")).collect();
+    println!("status: {}", counts.join(", "));
+    let mags: Vec<f64> = rows.iter().map(|r| r.q_c0_c1.angle().to_degrees()).collect();
+    println!(
+        "rotation per pair: median {:.4}° max {:.4}°",
+        quantile(&mags, 0.5),
+        quantile(&mags, 1.0)
+    );
+    if let Some(reference) = reference {
+        report(&rows, reference.as_ref(), a.errors.as_deref())?;
+    }
+    Ok(())
+}
+
+/// Prints the figures against `reference` (all pairs, and without the pairs whose
+/// reference is not a measurement) and optionally writes the per-pair errors.
+fn report(rows: &[RelRow], reference: &dyn Reference, errors_csv: Option<&Path>) -> Result<()> {
+    let unmeasured = reference.unmeasured();
+    let e = evaluate(rows, reference, &[]);
+    let line = |what: &str, e: &VoErrors| {
+        let dir = if e.dir_deg.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; translation direction median {:.2}° p90 {:.2}°",
+                quantile(&e.dir_deg, 0.5),
+                quantile(&e.dir_deg, 0.9)
+            )
+        };
+        println!(
+            "against {} ({what}): {} pairs, rotation error median {:.4}° p90 {:.4}° max {:.4}°{dir}",
+            reference.name(),
+            e.rot_deg.len(),
+            quantile(&e.rot_deg, 0.5),
+            quantile(&e.rot_deg, 0.9),
+            quantile(&e.rot_deg, 1.0),
+        );
+    };
+    line("all pairs", &e);
+    if !unmeasured.is_empty() {
+        let frames: Vec<String> = unmeasured.iter().map(usize::to_string).collect();
+        println!(
+            "reference not measured (constant increments: interpolated) from frame to frame+1 for frames {}",
+            frames.join(" ")
+        );
+        line("measured reference only", &evaluate(rows, reference, &unmeasured));
+    }
+    if let Some(p) = errors_csv {
+        let mut f = std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("{}", p.display()))?,
+        );
+        writeln!(f, "frame0,frame1,rotation_error_deg,direction_error_deg,reference_measured")?;
+        for (k, r) in e.rows.iter().enumerate() {
+            let d = e.row_dir[k].map_or(String::new(), |d| format!("{d:.6}"));
+            writeln!(
+                f,
+                "{},{},{:.6},{},{}",
+                rows[*r].frame0,
+                rows[*r].frame1,
+                e.rot_deg[k],
+                d,
+                !spans(&rows[*r], &unmeasured)
+            )?;
+        }
+        f.flush()?;
+    }
+    Ok(())
+}
+
+fn open_dataset(a: &VoArgs) -> Result<Dataset> {
+    match a.format {
+        VoFormat::Kitti => dataset::kitti(&a.dataset),
+        VoFormat::Euroc => dataset::euroc(&a.dataset),
+        VoFormat::Capture => capture::open(&a.dataset),
+    }
+}
+
+/// How `estimate` works through the frames.
+#[derive(Debug)]
+pub struct VoSettings {
+    /// Tracks used for motion are seen in at least this many frames; the pair (a, b)
+    /// is estimated `min_track_len − 1` frames after b.
+    pub min_track_len: usize,
+    pub tracker: TrackerConfig,
+    pub motion: MotionOptions,
+    /// The gyro-predicted rotation as a prior of the motion estimate.
+    pub gyro: Option<gyro::GyroPrior>,
+}
+
+impl Default for VoSettings {
+    fn default() -> Self {
+        Self {
+            min_track_len: MIN_TRACK_LEN,
+            tracker: TrackerConfig::default(),
+            motion: MotionOptions::default(),
+            gyro: None,
+        }
+    }
+}
+
+/// Tracks every frame and estimates each consecutive pair.
+pub fn estimate(
+    frames: impl Iterator<Item = Result<RawFrame>>,
+    camera: &CameraModel,
+    s: &VoSettings,
+) -> Result<Vec<RelRow>> {
+    let lookahead = s.min_track_len.saturating_sub(1);
+    let mut tracker = Tracker::new(s.tracker.clone());
+    let mut seen: Vec<(usize, f64)> = Vec::new();
+    let mut rows = Vec::new();
+    let pair = |tracker: &Tracker, seen: &[(usize, f64)], k: usize| -> RelRow {
+        let ((i0, t0), (i1, t1)) = (seen[k], seen[k + 1]);
+        let (pa, pb, _) = tracker.correspondences(k as u64, k as u64 + 1, s.min_track_len);
+        let norm = |p: &Vector2<f64>| camera.pixel_to_normalized(*p);
+        let x0: Vec<Vector2<f64>> = pa.iter().map(norm).collect();
+        let x1: Vec<Vector2<f64>> = pb.iter().map(norm).collect();
+        let mut opts = s.motion.clone();
+        if let Some(g) = &s.gyro {
+            opts.rotation_prior = g.prior(t0, t1);
+        }
+        let m = estimate_motion(&x0, &x1, &opts);
+        RelRow {
+            frame0: i0,
+            frame1: i1,
+            t0,
+            t1,
+            q_c0_c1: m.q_c0_c1,
+            t_c0: m.t_c0.into_inner(),
+            inliers: m.n_inliers,
+            status: m.status.to_string(),
+        }
+    };
+    for (k, f) in frames.enumerate() {
+        let f = f?;
+        let (w, h, gray) = f.image.to_gray()?;
+        if (w, h) != (camera.width, camera.height) {
+            bail!(
+                "frame {}: {w}×{h} pixels, the camera model is {}×{}",
+                f.index,
+                camera.width,
+                camera.height
+            );
+        }
+        tracker.process(&gray, w, h);
+        seen.push((f.index, f.t));
+        // Pair (j, j+1) once `lookahead` frames after j+1 are in.
+        if k > lookahead {
+            rows.push(pair(&tracker, &seen, k - lookahead - 1));
+        }
+    }
+    // The last pairs, with the lookahead there is.
+    let first_left = seen.len().saturating_sub(lookahead + 1);
+    for j in first_left..seen.len().saturating_sub(1) {
+        rows.push(pair(&tracker, &seen, j));
+    }
+    Ok(rows)
+}
+
+pub fn write_rel(path: &Path, rows: &[RelRow]) -> Result<()> {
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("{}", path.display()))?,
+    );
+    writeln!(f, "{REL_HEADER}")?;
+    for r in rows {
+        let q = r.q_c0_c1.quaternion();
+        writeln!(
+            f,
+            "{},{},{:.6},{:.6},{:.9},{:.9},{:.9},{:.9},{:.9},{:.9},{:.9},{},{}",
+            r.frame0,
+            r.frame1,
+            r.t0,
+            r.t1,
+            q.w,
+            q.i,
+            q.j,
+            q.k,
+            r.t_c0.x,
+            r.t_c0.y,
+            r.t_c0.z,
+            r.inliers,
+            r.status
+        )?;
+    }
+    f.flush()?;
+    Ok(())
+}
+
+/// KITTI `poses.txt`: per line the 3×4 `[R|t]` of camera i in camera 0's frame.
+pub fn read_kitti_poses(path: &Path) -> Result<Vec<(Matrix3<f64>, Vector3<f64>)>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    let mut out = Vec::new();
+    for (n, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(str::parse)
+            .collect::<Result<_, _>>()
+            .with_context(|| format!("{} line {}", path.display(), n + 1))?;
+        if v.len() != 12 {
+            bail!(
+                "{} line {}: {} numbers, not 12",
+                path.display(),
+                n + 1,
+                v.len()
+            );
+        }
+        let r = Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]);
+        out.push((r, Vector3::new(v[3], v[7], v[11])));
+    }
+    Ok(out)
+}
+
+/// Per-pair errors against a reference [deg].
+#[derive(Debug, Default)]
+pub struct VoErrors {
+    pub rot_deg: Vec<f64>,
+    pub dir_deg: Vec<f64>,
+    /// Index into the rows of each `rot_deg` entry.
+    pub rows: Vec<usize>,
+    /// Direction error of each `rot_deg` entry, where there is one.
+    pub row_dir: Vec<Option<f64>>,
+}
+
+/// Rotation error (angle of R̂ᵀR) and translation-direction error of every row the
+/// reference covers, leaving out the rows spanning a frame increment in `skip`.
+pub fn evaluate(rows: &[RelRow], reference: &dyn Reference, skip: &[usize]) -> VoErrors {
+    let mut e = VoErrors::default();
+    for (k, r) in rows.iter().enumerate() {
+        if spans(r, skip) {
+            continue;
+        }
+        let Some((r_ab, t_ab)) = reference.relative(r) else {
+            continue;
+        };
+        let r_est = r.q_c0_c1.to_rotation_matrix();
+        let err = Rotation3::from_matrix(&(r_est.matrix().transpose() * r_ab));
+        e.rot_deg.push(err.angle().to_degrees());
+        e.rows.push(k);
+        let dir = t_ab
+            .filter(|t| t.norm() > 1e-6 && r.t_c0.norm() > 0.5 && r.status == "ok")
+            .map(|t| {
+                let c = (t.normalize().dot(&r.t_c0.normalize())).clamp(-1.0, 1.0);
+                c.acos().to_degrees()
+            });
+        if let Some(d) = dir {
+            e.dir_deg.push(d);
+        }
+        e.row_dir.push(dir);
+    }
+    e
+}
+
+/// Reference poses in the KITTI `poses.txt` layout, indexed by frame.
+#[derive(Debug)]
+pub struct KittiPoses {
+    name: String,
+    poses: Vec<(Matrix3<f64>, Vector3<f64>)>,
+}
+
+impl KittiPoses {
+    pub fn read(path: &Path) -> Result<Self> {
+        Ok(Self {
+            name: path.display().to_string(),
+            poses: read_kitti_poses(path)?,
+        })
+    }
+}
+
+impl Reference for KittiPoses {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn relative(&self, row: &RelRow) -> Option<(Matrix3<f64>, Option<Vector3<f64>>)> {
+        let (ra, ta) = self.poses.get(row.frame0)?;
+        let (rb, tb) = self.poses.get(row.frame1)?;
+        // Camera b in camera a: R_ab = R_aᵀ R_b, t_ab = R_aᵀ (t_b − t_a).
+        Some((ra.transpose() * rb, Some(ra.transpose() * (tb - ta))))
+    }
+
+    fn unmeasured(&self) -> Vec<usize> {
+        constant_increments(&self.poses)
+    }
+}
+
+/// Frames `i` whose reference rotation increment to `i + 1` repeats a neighbour's to
+/// within [`CONSTANT_INCREMENT_RAD`] in every component, in runs of at least three.
+/// A measured trajectory never does that (a car's attitude wanders by 1e-4–4e-3 rad
+/// per frame in `kitti-odom-a`); a reference interpolated or extrapolated across a
+/// gap in its own source does. Frames 0–10 of `kitti-odom-a` are such a run: their
+/// increments agree to ≤ 8.4e-6 rad, the rounding of its 7-digit matrices.
+/// Tolerance of [`constant_increments`]: twice the rounding of 7-digit pose files,
+/// a seventh of the smallest natural change seen.
+pub const CONSTANT_INCREMENT_RAD: f64 = 2e-5;
+
+pub fn constant_increments(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Vec<usize> {
+    let inc: Vec<Vector3<f64>> = poses
+        .windows(2)
+        .map(|w| {
+            // The vee of the antisymmetric part (sin θ · axis): linear in the file's
+            // rounding, where the trace-based angle would amplify it to √ε.
+            let m = w[0].0.transpose() * w[1].0;
+            Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]) * 0.5
+        })
+        .collect();
+    let same = |i: usize, j: usize| (inc[i] - inc[j]).amax() < CONSTANT_INCREMENT_RAD;
+    let mut out = Vec::new();
+    let mut start = 0;
+    for i in 1..=inc.len() {
+        if i < inc.len() && same(i - 1, i) {
+            continue;
+        }
+        if i - start >= 3 {
+            out.extend(start..i);
+        }
+        start = i;
+    }
+    out
+}
+
+/// Whether the row's frames span one of the increments `i → i + 1` in `increments`.
+fn spans(r: &RelRow, increments: &[usize]) -> bool {
+    increments.iter().any(|&i| i >= r.frame0.min(r.frame1) && i < r.frame0.max(r.frame1))
+}
+
+/// The `q` quantile (nearest rank) of `v`; NaN when empty.
+pub fn quantile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[((q * (s.len() - 1) as f64).round() as usize).min(s.len() - 1)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn evaluation_of_the_reference_itself_is_zero_and_of_a_known_error_is_that_error() {
+        let yaw = |a: f64| *Rotation3::from_axis_angle(&Vector3::y_axis(), a).matrix();
+        let poses = vec![
+            (Matrix3::identity(), Vector3::zeros()),
+            (yaw(0.01), Vector3::new(0.0, 0.0, 1.0)),
+        ];
+        let row = |q: UnitQuaternion<f64>, t: Vector3<f64>| RelRow {
+            frame0: 0,
+            frame1: 1,
+            t0: 0.0,
+            t1: 0.1,
+            q_c0_c1: q,
+            t_c0: t,
+            inliers: 100,
+            status: "ok".into(),
+        };
+        let exact = row(
+            UnitQuaternion::from_matrix(&yaw(0.01)),
+            Vector3::new(0.0, 0.0, 1.0),
+        );
+        let e = evaluate(&[exact], &poses);
+        assert!(e.rot_deg[0] < 1e-9 && e.dir_deg[0] < 1e-6);
+        let off = row(
+            UnitQuaternion::from_matrix(&yaw(0.01 + 0.001)),
+            Vector3::new(0.0, 0.1f64.sin(), 0.1f64.cos()),
+        );
+        let e = evaluate(&[off], &poses);
+        assert!((e.rot_deg[0] - 0.001f64.to_degrees()).abs() < 1e-9);
+        assert!((e.dir_deg[0] - 0.1f64.to_degrees()).abs() < 1e-9);
+    }
+}
