@@ -545,10 +545,13 @@ mod tests {
     #[test]
     fn evaluation_of_the_reference_itself_is_zero_and_of_a_known_error_is_that_error() {
         let yaw = |a: f64| *Rotation3::from_axis_angle(&Vector3::y_axis(), a).matrix();
-        let poses = vec![
-            (Matrix3::identity(), Vector3::zeros()),
-            (yaw(0.01), Vector3::new(0.0, 0.0, 1.0)),
-        ];
+        let poses = KittiPoses {
+            name: "test".into(),
+            poses: vec![
+                (Matrix3::identity(), Vector3::zeros()),
+                (yaw(0.01), Vector3::new(0.0, 0.0, 1.0)),
+            ],
+        };
         let row = |q: UnitQuaternion<f64>, t: Vector3<f64>| RelRow {
             frame0: 0,
             frame1: 1,
@@ -563,14 +566,49 @@ mod tests {
             UnitQuaternion::from_matrix(&yaw(0.01)),
             Vector3::new(0.0, 0.0, 1.0),
         );
-        let e = evaluate(&[exact], &poses);
+        let e = evaluate(&[exact], &poses, &[]);
         assert!(e.rot_deg[0] < 1e-9 && e.dir_deg[0] < 1e-6);
         let off = row(
             UnitQuaternion::from_matrix(&yaw(0.01 + 0.001)),
             Vector3::new(0.0, 0.1f64.sin(), 0.1f64.cos()),
         );
-        let e = evaluate(&[off], &poses);
+        let e = evaluate(&[off], &poses, &[]);
         assert!((e.rot_deg[0] - 0.001f64.to_degrees()).abs() < 1e-9);
         assert!((e.dir_deg[0] - 0.1f64.to_degrees()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn constant_rotation_increments_are_found_and_measured_ones_are_not() {
+        // A wandering attitude (as measured), with frames 3–8 interpolated at a
+        // constant rate, rounded to 7 digits as in KITTI pose files.
+        let round7 = |m: Matrix3<f64>| m.map(|v| format!("{v:.6e}").parse::<f64>().unwrap());
+        let mut r = Matrix3::identity();
+        let mut poses = Vec::new();
+        for i in 0..15 {
+            poses.push((round7(r), Vector3::new(0.0, 0.0, i as f64)));
+            let w = if (3..9).contains(&i) {
+                Vector3::new(1e-4, -7e-4, 7e-4)
+            } else {
+                let s = (i as f64 * 1.7).sin();
+                Vector3::new(3e-4 * s, -7e-4 + 5e-4 * s, 7e-4 - 4e-4 * (i as f64).cos())
+            };
+            r *= Rotation3::from_scaled_axis(w).matrix();
+        }
+        assert_eq!(constant_increments(&poses), (3..9).collect::<Vec<_>>());
+        // A pair spanning one of them is left out; one beside them is not.
+        let row = |a: usize, b: usize| RelRow {
+            frame0: a,
+            frame1: b,
+            t0: 0.0,
+            t1: 0.0,
+            q_c0_c1: UnitQuaternion::identity(),
+            t_c0: Vector3::z(),
+            inliers: 0,
+            status: "ok".into(),
+        };
+        let skip = constant_increments(&poses);
+        assert!(spans(&row(8, 11), &skip));
+        assert!(!spans(&row(9, 12), &skip));
+        assert!(spans(&row(0, 3), &[2]) && !spans(&row(0, 3), &[3]));
     }
 }
