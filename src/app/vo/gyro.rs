@@ -62,7 +62,8 @@ impl GyroPrior {
     /// `R_b0_b1` (body at t1 into body at t0), or None where the increments do not
     /// cover `[t0, t1]`.
     fn body_rotation(&self, t0: f64, t1: f64) -> Option<Rotation3<f64>> {
-        if !(t1 > t0) {
+        // Also false for NaN times.
+        if t1.partial_cmp(&t0) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         let first = self.increments.partition_point(|(_, end, _)| *end <= t0);
