@@ -25,6 +25,9 @@ use std::path::{Path, PathBuf};
 pub const MIN_TRACK_LEN: usize = 5;
 /// Frames processed after b before the pair (a, b) is estimated.
 pub const LOOKAHEAD: usize = MIN_TRACK_LEN - 1;
+/// 1σ of the tracking error common to all tracks of a pair [px], added to the
+/// rotation covariance (`MotionOptions::rotation_sigma_floor` = this / fx).
+pub const ROTATION_FLOOR_PX: f64 = 0.15;
 
 #[derive(clap::Args, Debug)]
 pub struct VoArgs {
@@ -59,6 +62,9 @@ pub struct VoArgs {
     /// Per-pair errors against the reference, as CSV.
     #[arg(long)]
     pub errors: Option<PathBuf>,
+    /// Rotation covariance floor: 1σ of an image shift common to all tracks [px].
+    #[arg(long, default_value_t = ROTATION_FLOOR_PX)]
+    pub rotation_floor_px: f64,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -147,6 +153,9 @@ pub struct RelRow {
     pub t_c0: Vector3<f64>,
     pub inliers: usize,
     pub status: String,
+    /// Covariance of the rotation error `log(R_true R̂ᵀ)` [rad², camera-0 axes] from
+    /// the estimator (not written to `rel.csv`; the evaluation checks it).
+    pub rot_cov: Matrix3<f64>,
 }
 
 pub const REL_HEADER: &str = "frame0,frame1,t0,t1,qw,qx,qy,qz,tx,ty,tz,inliers,status";
@@ -188,6 +197,7 @@ pub fn run(a: VoArgs) -> Result<()> {
     let settings = VoSettings {
         min_track_len: a.min_track_len,
         gyro: if a.no_gyro_prior { None } else { ds.gyro },
+        rotation_floor_px: a.rotation_floor_px,
         ..VoSettings::default()
     };
     let rows = estimate(frames, &camera, &settings)?;
@@ -237,6 +247,17 @@ fn report(rows: &[RelRow], reference: &dyn Reference, errors_csv: Option<&Path>)
             quantile(&e.rot_deg, 0.9),
             quantile(&e.rot_deg, 1.0),
         );
+        if !e.rot_nees.is_empty() {
+            let n = e.rot_nees.len() as f64;
+            // χ²₃: mean 3, median 2.37, 95 % below 7.81.
+            println!(
+                "  rotation NEES ({} pairs): mean {:.2} median {:.2} (χ²₃: 3, 2.37), {:.0} % above 7.81 (χ²₃: 5 %)",
+                e.rot_nees.len(),
+                e.rot_nees.iter().sum::<f64>() / n,
+                quantile(&e.rot_nees, 0.5),
+                100.0 * e.rot_nees.iter().filter(|x| **x > 7.81).count() as f64 / n
+            );
+        }
     };
     line("all pairs", &e);
     if !unmeasured.is_empty() {
@@ -287,6 +308,8 @@ pub struct VoSettings {
     pub motion: MotionOptions,
     /// The gyro-predicted rotation as a prior of the motion estimate.
     pub gyro: Option<gyro::GyroPrior>,
+    /// See [`ROTATION_FLOOR_PX`].
+    pub rotation_floor_px: f64,
 }
 
 impl Default for VoSettings {
@@ -296,6 +319,7 @@ impl Default for VoSettings {
             tracker: TrackerConfig::default(),
             motion: MotionOptions::default(),
             gyro: None,
+            rotation_floor_px: ROTATION_FLOOR_PX,
         }
     }
 }
@@ -317,6 +341,7 @@ pub fn estimate(
         let x0: Vec<Vector2<f64>> = pa.iter().map(norm).collect();
         let x1: Vec<Vector2<f64>> = pb.iter().map(norm).collect();
         let mut opts = s.motion.clone();
+        opts.rotation_sigma_floor = s.rotation_floor_px / camera.fx;
         if let Some(g) = &s.gyro {
             opts.rotation_prior = g.prior(t0, t1);
         }
@@ -330,6 +355,7 @@ pub fn estimate(
             t_c0: m.t_c0.into_inner(),
             inliers: m.n_inliers,
             status: m.status.to_string(),
+            rot_cov: m.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
         }
     };
     for (k, f) in frames.enumerate() {
@@ -424,6 +450,9 @@ pub struct VoErrors {
     pub rows: Vec<usize>,
     /// Direction error of each `rot_deg` entry, where there is one.
     pub row_dir: Vec<Option<f64>>,
+    /// Rotation NEES `δθᵀ P⁻¹ δθ` (χ² with 3 degrees of freedom when the covariance
+    /// is honest), for the rows with an invertible covariance.
+    pub rot_nees: Vec<f64>,
 }
 
 /// Rotation error (angle of R̂ᵀR) and translation-direction error of every row the
@@ -441,6 +470,17 @@ pub fn evaluate(rows: &[RelRow], reference: &dyn Reference, skip: &[usize]) -> V
         let err = Rotation3::from_matrix(&(r_est.matrix().transpose() * r_ab));
         e.rot_deg.push(err.angle().to_degrees());
         e.rows.push(k);
+        // The estimator's error convention: R_true = Exp(δθ) R̂, camera-0 axes.
+        // (from_matrix re-orthonormalises: reference files are rounded.)
+        let dtheta = Rotation3::from_matrix(&(r_ab * r_est.matrix().transpose())).scaled_axis();
+        let informative = r.rot_cov.iter().all(|v| v.is_finite()) && r.rot_cov.trace() < 1.0;
+        if let Some(info) = r.rot_cov.try_inverse().filter(|_| informative) {
+            let nees = (dtheta.transpose() * info * dtheta)[0];
+            if nees.is_finite() {
+                e.rot_nees.push(nees);
+            }
+
+        }
         let dir = t_ab
             .filter(|t| t.norm() > 1e-6 && r.t_c0.norm() > 0.5 && r.status == "ok")
             .map(|t| {
@@ -561,6 +601,7 @@ mod tests {
             t_c0: t,
             inliers: 100,
             status: "ok".into(),
+            rot_cov: Matrix3::identity() * 1e-8,
         };
         let exact = row(
             UnitQuaternion::from_matrix(&yaw(0.01)),
@@ -605,6 +646,7 @@ mod tests {
             t_c0: Vector3::z(),
             inliers: 0,
             status: "ok".into(),
+            rot_cov: Matrix3::identity(),
         };
         let skip = constant_increments(&poses);
         assert!(spans(&row(8, 11), &skip));

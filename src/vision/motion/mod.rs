@@ -94,6 +94,13 @@ pub struct MotionOptions {
     /// Planar: the homography must be preferred by GRIC and explain at least this
     /// fraction of the essential-matrix inliers.
     pub planar_inlier_ratio: f64,
+    /// 1σ per axis added in quadrature to the rotation covariance [rad per unit of
+    /// normalised image coordinates, i.e. a shift common to all tracks]. The
+    /// residual-based covariance assumes independent track errors; the shared part
+    /// (texture, exposure and pyramid effects that move every track alike) does not
+    /// average out with the number of tracks. See `rotation_floor_px` in the README
+    /// for how it was measured.
+    pub rotation_sigma_floor: f64,
 }
 
 impl Default for MotionOptions {
@@ -112,6 +119,7 @@ impl Default for MotionOptions {
             max_refine_iterations: 20,
             min_parallax: 1e-3,
             planar_inlier_ratio: 0.9,
+            rotation_sigma_floor: 0.0,
         }
     }
 }
@@ -514,6 +522,12 @@ pub fn estimate_motion_with_diagnostics(
     }
     if !finite_motion(&out) {
         return (fallback(vec![false; n]), diag);
+    }
+    let floor = opts.rotation_sigma_floor.powi(2);
+    if floor.is_finite() && floor > 0.0 {
+        for k in 0..3 {
+            out.covariance[(k, k)] += floor;
+        }
     }
     (out, diag)
 }
