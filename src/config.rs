@@ -37,6 +37,8 @@ pub struct Config {
     pub zupt: ZuptConfig,
     pub alignment: AlignmentConfig,
     pub initial_sigma: InitialSigmaConfig,
+    /// The camera front end (`georef vo`): tracker, track rule, mask.
+    pub vision: crate::vision::VisionConfig,
 }
 
 /// IMU stochastic model (defaults: LN-200 specification values) and mounting.
@@ -342,6 +344,7 @@ impl Config {
 
     /// Checks every value and converts to SI.
     pub fn params(&self) -> Result<FilterParams, ConfigError> {
+        self.vision.validate()?;
         let i = &self.imu;
         positive("imu.rate_hz", i.rate_hz)?;
         for (name, v) in [

@@ -5,10 +5,12 @@
 pub mod blobs;
 pub mod calibration;
 pub mod camera_model;
+pub mod config;
 pub mod corners;
 pub mod motion;
 pub mod track;
 
 pub use camera_model::{CameraModel, LensModel};
+pub use config::{MaskConfig, VisionConfig};
 pub use corners::{Corner, GoodFeatures, ShiTomasi, bayer_rggb_to_gray, bayer_rggb_to_gray_u8};
 pub use track::{MaskRegion, TrackId, Tracker, TrackerConfig};

@@ -21,13 +21,10 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// Tracks used for motion are seen in at least this many frames (the seed's rule).
-pub const MIN_TRACK_LEN: usize = 5;
+pub use crate::vision::config::{MIN_TRACK_LEN, ROTATION_FLOOR_PX};
 /// Frames processed after b before the pair (a, b) is estimated.
 pub const LOOKAHEAD: usize = MIN_TRACK_LEN - 1;
-/// 1σ of the tracking error common to all tracks of a pair [px], added to the
-/// rotation covariance (`MotionOptions::rotation_sigma_floor` = this / fx).
-pub const ROTATION_FLOOR_PX: f64 = 0.15;
+
 
 #[derive(clap::Args, Debug)]
 pub struct VoArgs {
@@ -53,18 +50,24 @@ pub struct VoArgs {
     /// Reference poses (KITTI `poses.txt` layout) to evaluate against.
     #[arg(long)]
     pub poses: Option<PathBuf>,
-    /// Tracks used for motion are seen in at least this many frames.
-    #[arg(long, default_value_t = MIN_TRACK_LEN)]
-    pub min_track_len: usize,
+    /// Configuration file: its `[vision]` section (tracker, mask, track rule, floor)
+    /// is used; the other sections are ignored here.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Tracks used for motion are seen in at least this many frames [default: the
+    /// configuration's `vision.min_track_len`, 5].
+    #[arg(long)]
+    pub min_track_len: Option<usize>,
     /// Do not use the data set's gyro as a rotation prior.
     #[arg(long)]
     pub no_gyro_prior: bool,
     /// Per-pair errors against the reference, as CSV.
     #[arg(long)]
     pub errors: Option<PathBuf>,
-    /// Rotation covariance floor: 1σ of an image shift common to all tracks [px].
-    #[arg(long, default_value_t = ROTATION_FLOOR_PX)]
-    pub rotation_floor_px: f64,
+    /// Rotation covariance floor: 1σ of an image shift common to all tracks [px]
+    /// [default: the configuration's `vision.rotation_floor_px`, 0.15].
+    #[arg(long)]
+    pub rotation_floor_px: Option<f64>,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -164,9 +167,20 @@ pub fn run(a: VoArgs) -> Result<()> {
     if a.stride == 0 {
         bail!("--stride must be at least 1");
     }
-    if a.min_track_len < 2 {
-        bail!("--min-track-len must be at least 2");
+    let mut vision = match &a.config {
+        Some(p) => crate::config::Config::load(p)?.vision,
+        None => crate::vision::VisionConfig::default(),
+    };
+    if let Some(n) = a.min_track_len {
+        vision.min_track_len = n;
     }
+    if let Some(f) = a.rotation_floor_px {
+        vision.rotation_floor_px = f;
+    }
+    vision
+        .validate()
+        .map_err(|e| anyhow::anyhow!("{e} (from --config or the command line)"))?;
+    crate::config::log_values(&VisionSection { vision: &vision });
     let ds = open_dataset(&a)?;
     let camera = match &a.calib {
         Some(p) => CameraModel::from_toml(p).with_context(|| format!("{}", p.display()))?,
@@ -195,9 +209,10 @@ pub fn run(a: VoArgs) -> Result<()> {
         .step_by(a.stride)
         .take(a.count.unwrap_or(usize::MAX));
     let settings = VoSettings {
-        min_track_len: a.min_track_len,
+        min_track_len: vision.min_track_len,
+        tracker: vision.tracker(),
         gyro: if a.no_gyro_prior { None } else { ds.gyro },
-        rotation_floor_px: a.rotation_floor_px,
+        rotation_floor_px: vision.rotation_floor_px,
         ..VoSettings::default()
     };
     let rows = estimate(frames, &camera, &settings)?;
@@ -296,6 +311,12 @@ fn open_dataset(a: &VoArgs) -> Result<Dataset> {
         VoFormat::Euroc => dataset::euroc(&a.dataset),
         VoFormat::Capture => capture::open(&a.dataset),
     }
+}
+
+/// `[vision]` as a section, for logging the values in force.
+#[derive(serde::Serialize)]
+struct VisionSection<'a> {
+    vision: &'a crate::vision::VisionConfig,
 }
 
 /// How `estimate` works through the frames.
