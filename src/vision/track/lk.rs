@@ -162,11 +162,14 @@ fn sample_window(img: &Level, x0: f32, y0: f32, n: usize, out: &mut [f32], clamp
         fx >= 0.0 && fy >= 0.0 && (fx as usize) + n < img.width && (fy as usize) + n < img.height;
     if inside {
         let (ix, iy) = (fx as usize, fy as usize);
+        // Four shifted slices of equal length: no bounds checks in the loop, so it
+        // vectorises (same operations in the same order as the clamped path).
         for (j, o) in out.chunks_exact_mut(n).take(n).enumerate() {
             let r0 = &img.row(iy + j)[ix..ix + n + 1];
             let r1 = &img.row(iy + j + 1)[ix..ix + n + 1];
-            for (i, v) in o.iter_mut().enumerate() {
-                *v = w00 * r0[i] + w01 * r0[i + 1] + w10 * r1[i] + w11 * r1[i + 1];
+            let (a0, a1, b0, b1) = (&r0[..n], &r0[1..], &r1[..n], &r1[1..]);
+            for ((((v, &p00), &p01), &p10), &p11) in o.iter_mut().zip(a0).zip(a1).zip(b0).zip(b1) {
+                *v = w00 * p00 + w01 * p01 + w10 * p10 + w11 * p11;
             }
         }
         return true;
@@ -260,6 +263,8 @@ pub fn track_point(
             return Err(LkFailure::OutOfImage);
         }
         // Template and Scharr gradients (÷32: DN per level pixel).
+        // Per row: the gradients over shifted slices (vectorises), then the sums
+        // of the gradient matrix in the original order (bit-identical results).
         let (mut gxx, mut gxy, mut gyy) = (0.0f32, 0.0f32, 0.0f32);
         for j in 0..n {
             let (a, b, c) = (
@@ -267,18 +272,20 @@ pub fn track_point(
                 &s.patch[(j + 1) * np..(j + 2) * np],
                 &s.patch[(j + 2) * np..(j + 3) * np],
             );
+            let row = j * n..(j + 1) * n;
+            s.tmpl[row.clone()].copy_from_slice(&b[1..n + 1]);
+            let (gx, gy) = (&mut s.gx[row.clone()], &mut s.gy[row]);
+            let (gx, gy) = (&mut gx[..n], &mut gy[..n]);
+            let (a0, a1, a2) = (&a[..n], &a[1..n + 1], &a[2..n + 2]);
+            let (b0, b2) = (&b[..n], &b[2..n + 2]);
+            let (c0, c1, c2) = (&c[..n], &c[1..n + 1], &c[2..n + 2]);
             for i in 0..n {
-                let dx =
-                    (3.0 * (a[i + 2] - a[i]) + 10.0 * (b[i + 2] - b[i]) + 3.0 * (c[i + 2] - c[i]))
-                        * (1.0 / 32.0);
-                let dy = (3.0 * (c[i] - a[i])
-                    + 10.0 * (c[i + 1] - a[i + 1])
-                    + 3.0 * (c[i + 2] - a[i + 2]))
+                gx[i] = (3.0 * (a2[i] - a0[i]) + 10.0 * (b2[i] - b0[i]) + 3.0 * (c2[i] - c0[i]))
                     * (1.0 / 32.0);
-                let k = j * n + i;
-                s.tmpl[k] = b[i + 1];
-                s.gx[k] = dx;
-                s.gy[k] = dy;
+                gy[i] = (3.0 * (c0[i] - a0[i]) + 10.0 * (c1[i] - a1[i]) + 3.0 * (c2[i] - a2[i]))
+                    * (1.0 / 32.0);
+            }
+            for (&dx, &dy) in gx.iter().zip(gy.iter()) {
                 gxx += dx * dx;
                 gxy += dx * dy;
                 gyy += dy * dy;
