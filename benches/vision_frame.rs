@@ -146,12 +146,7 @@ fn add(a: &mut (f64, f64), b: (f64, f64)) {
 }
 
 /// The sub-stages of `estimate_motion`, called as it calls them, timed separately.
-fn motion_substages(
-    x0: &[Vector2<f64>],
-    x1: &[Vector2<f64>],
-    opts: &MotionOptions,
-    t: &mut Times,
-) {
+fn motion_substages(x0: &[Vector2<f64>], x1: &[Vector2<f64>], opts: &MotionOptions, t: &mut Times) {
     let valid: Vec<usize> = (0..x0.len()).collect();
     let th = opts.threshold;
     let params = RansacParams {
@@ -268,8 +263,16 @@ fn breakdown(seq: &Sequence, warm: &Tracker, opts: &MotionOptions) {
     row("demosaic (bayer_rggb_to_gray_u8)", sum.demosaic);
     row("tracker.process", sum.tracker);
     println!("    {:42} {:8.2}", "pyramid (wall)", ms(sum.pyramid));
-    println!("    {:42} {:8.2}", "LK + forward-backward (wall)", ms(sum.lk));
-    println!("    {:42} {:8.2}", "replacement detection (wall)", ms(sum.detect));
+    println!(
+        "    {:42} {:8.2}",
+        "LK + forward-backward (wall)",
+        ms(sum.lk)
+    );
+    println!(
+        "    {:42} {:8.2}",
+        "replacement detection (wall)",
+        ms(sum.detect)
+    );
     row("correspondences + undistortion", sum.corr);
     row("estimate_motion", sum.motion);
     println!("    separately timed sub-stages:");
@@ -306,7 +309,15 @@ fn bench(c: &mut Criterion) {
     g.bench_function("frame_1300x1030", |b| {
         b.iter_batched(
             || warm.clone(),
-            |mut tr| black_box(frame(&mut tr, &seq.camera, &seq.mosaics[WARM], &mut gray, &opts)),
+            |mut tr| {
+                black_box(frame(
+                    &mut tr,
+                    &seq.camera,
+                    &seq.mosaics[WARM],
+                    &mut gray,
+                    &opts,
+                ))
+            },
             BatchSize::LargeInput,
         )
     });
