@@ -58,13 +58,17 @@ pub fn cell_corners(
             &mut s.ixy[o..o + gw],
             &mut s.iyy[o..o + gw],
         );
-        for i in 0..gw {
-            let gx = (ra[i + 2] - ra[i] + 2.0 * (rb[i + 2] - rb[i]) + rc[i + 2] - rc[i]) * 0.125;
-            let gy =
-                (rc[i] - ra[i] + 2.0 * (rc[i + 1] - ra[i + 1]) + rc[i + 2] - ra[i + 2]) * 0.125;
-            oxx[i] = gx * gx;
-            oxy[i] = gx * gy;
-            oyy[i] = gy * gy;
+        // Shifted slices of length gw: no bounds checks, the loop vectorises.
+        let (a0, a1, a2) = (&ra[..gw], &ra[1..gw + 1], &ra[2..gw + 2]);
+        let (b0, b2) = (&rb[..gw], &rb[2..gw + 2]);
+        let (c0, c1, c2) = (&rc[..gw], &rc[1..gw + 1], &rc[2..gw + 2]);
+        let out = oxx.iter_mut().zip(oxy.iter_mut()).zip(oyy.iter_mut());
+        for (i, ((xx, xy), yy)) in out.enumerate() {
+            let gx = (a2[i] - a0[i] + 2.0 * (b2[i] - b0[i]) + c2[i] - c0[i]) * 0.125;
+            let gy = (c0[i] - a0[i] + 2.0 * (c1[i] - a1[i]) + c2[i] - a2[i]) * 0.125;
+            *xx = gx * gx;
+            *xy = gx * gy;
+            *yy = gy * gy;
         }
     }
     let (rw, rh) = (gw - 2, gh - 2);
@@ -131,8 +135,9 @@ fn box3(buf: &mut Vec<f32>, w: usize, h: usize, tmp: &mut Vec<f32>) {
     tmp.resize(rw * h, 0.0);
     for j in 0..h {
         let src = &buf[j * w..(j + 1) * w];
-        for (i, t) in tmp[j * rw..(j + 1) * rw].iter_mut().enumerate() {
-            *t = src[i] + src[i + 1] + src[i + 2];
+        let (s0, s1, s2) = (&src[..rw], &src[1..rw + 1], &src[2..rw + 2]);
+        for (((t, &p0), &p1), &p2) in tmp[j * rw..(j + 1) * rw].iter_mut().zip(s0).zip(s1).zip(s2) {
+            *t = p0 + p1 + p2;
         }
     }
     buf.clear();
@@ -143,8 +148,8 @@ fn box3(buf: &mut Vec<f32>, w: usize, h: usize, tmp: &mut Vec<f32>) {
             &tmp[(j + 1) * rw..(j + 2) * rw],
             &tmp[(j + 2) * rw..(j + 3) * rw],
         );
-        for (i, o) in buf[j * rw..(j + 1) * rw].iter_mut().enumerate() {
-            *o = a[i] + b[i] + c[i];
+        for (((o, &p), &q), &r) in buf[j * rw..(j + 1) * rw].iter_mut().zip(a).zip(b).zip(c) {
+            *o = p + q + r;
         }
     }
 }

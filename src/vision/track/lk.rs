@@ -203,12 +203,12 @@ fn mismatch(t: &[f32], c: &[f32], gx: &[f32], gy: &[f32]) -> (f32, f32) {
     let (mut ax, mut ay) = ([0.0f32; L], [0.0f32; L]);
     let m = t.len().min(c.len()).min(gx.len()).min(gy.len());
     let full = m / L * L;
-    for (((tc, cc), xc), yc) in t[..full]
-        .chunks_exact(L)
-        .zip(c[..full].chunks_exact(L))
-        .zip(gx[..full].chunks_exact(L))
-        .zip(gy[..full].chunks_exact(L))
-    {
+    // Fixed-size chunks: the lane loop compiles to packed arithmetic.
+    let (t8, _) = t[..full].as_chunks::<L>();
+    let (c8, _) = c[..full].as_chunks::<L>();
+    let (x8, _) = gx[..full].as_chunks::<L>();
+    let (y8, _) = gy[..full].as_chunks::<L>();
+    for (((tc, cc), xc), yc) in t8.iter().zip(c8).zip(x8).zip(y8) {
         for l in 0..L {
             let e = tc[l] - cc[l];
             ax[l] += e * xc[l];
@@ -279,10 +279,10 @@ pub fn track_point(
             let (a0, a1, a2) = (&a[..n], &a[1..n + 1], &a[2..n + 2]);
             let (b0, b2) = (&b[..n], &b[2..n + 2]);
             let (c0, c1, c2) = (&c[..n], &c[1..n + 1], &c[2..n + 2]);
-            for i in 0..n {
-                gx[i] = (3.0 * (a2[i] - a0[i]) + 10.0 * (b2[i] - b0[i]) + 3.0 * (c2[i] - c0[i]))
+            for (i, (x, y)) in gx.iter_mut().zip(gy.iter_mut()).enumerate() {
+                *x = (3.0 * (a2[i] - a0[i]) + 10.0 * (b2[i] - b0[i]) + 3.0 * (c2[i] - c0[i]))
                     * (1.0 / 32.0);
-                gy[i] = (3.0 * (c0[i] - a0[i]) + 10.0 * (c1[i] - a1[i]) + 3.0 * (c2[i] - a2[i]))
+                *y = (3.0 * (c0[i] - a0[i]) + 10.0 * (c1[i] - a1[i]) + 3.0 * (c2[i] - a2[i]))
                     * (1.0 / 32.0);
             }
             for (&dx, &dy) in gx.iter().zip(gy.iter()) {
