@@ -74,7 +74,7 @@ fn render_sequence() -> Sequence {
     let scene = Scene::from_trajectory(&traj, &params, 1).unwrap_or_else(|e| panic!("scene: {e}"));
     let mount = CameraMount::survey_van(params.imu_height_m);
     let camera = CameraModel::dvc1310c();
-    let mut renderer = Renderer::new(camera.clone());
+    let mut renderer = Renderer::new(camera);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let mosaics = (0..WARM + TIMED)
         .map(|i| {
