@@ -31,6 +31,9 @@ pub struct VisionConfig {
     /// 1σ of a tracking error common to all tracks of a pair, added to the rotation
     /// covariance [px].
     pub rotation_floor_px: f64,
+    /// Track on the full image (1) or on 2×2 bins (2: a Bayer quad per pixel, about
+    /// a third of the tracking time for 1300×1030 frames).
+    pub bin: usize,
     /// Regions where no feature is detected or kept, in pixels of the full frame:
     /// `{ rect = [x0, y0, x1, y1] }` (x0 ≤ x < x1, y0 ≤ y < y1) or
     /// `{ polygon = [[x, y], …] }` (three or more vertices, even-odd rule).
@@ -56,6 +59,7 @@ impl Default for VisionConfig {
             min_distance_px: f64::from(t.min_distance_px),
             min_track_len: MIN_TRACK_LEN,
             rotation_floor_px: ROTATION_FLOOR_PX,
+            bin: 1,
             mask: Vec::new(),
         }
     }
@@ -84,6 +88,9 @@ impl VisionConfig {
         }
         if !(self.rotation_floor_px.is_finite() && self.rotation_floor_px >= 0.0) {
             return bad(format!("rotation_floor_px must be ≥ 0, got {}", self.rotation_floor_px));
+        }
+        if !(1..=2).contains(&self.bin) {
+            return bad(format!("bin must be 1 or 2, got {}", self.bin));
         }
         if self.min_track_len < 2 {
             return bad(format!("min_track_len must be at least 2, got {}", self.min_track_len));

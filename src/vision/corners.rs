@@ -60,6 +60,34 @@ pub fn bayer_rggb_to_gray_u8(mosaic: &[u8], width: usize, height: usize, gray: &
     }
 }
 
+/// Half-resolution grey from an RGGB mosaic: each 2×2 quad (R, G, G, B) becomes one
+/// pixel, (R + 2G + B)/4 rounded, centred at sensor (2u + ½, 2v + ½). The same
+/// luminance as [`bayer_rggb_to_gray_u8`] at even positions, a quarter of the pixels
+/// and no interpolation. `gray` is resized to `(width/2)·(height/2)`.
+pub fn bayer_rggb_to_gray_half(mosaic: &[u8], width: usize, height: usize, gray: &mut Vec<u8>) {
+    gray_half(mosaic, width, height, gray);
+}
+
+/// Half-resolution grey by 2×2 box averaging (rounded): output pixel (u, v) is the
+/// mean of input pixels 2u…2u+1 × 2v…2v+1, centred at input (2u + ½, 2v + ½). For
+/// an RGGB mosaic this is [`bayer_rggb_to_gray_half`].
+pub fn gray_half(input: &[u8], width: usize, height: usize, out: &mut Vec<u8>) {
+    let (w2, h2) = (width / 2, height / 2);
+    out.clear();
+    out.resize(w2 * h2, 0);
+    if input.len() < width * height {
+        return;
+    }
+    for v in 0..h2 {
+        let r0 = &input[2 * v * width..(2 * v + 1) * width];
+        let r1 = &input[(2 * v + 1) * width..(2 * v + 2) * width];
+        for (u, o) in out[v * w2..(v + 1) * w2].iter_mut().enumerate() {
+            let s = r0[2 * u] as u16 + r0[2 * u + 1] as u16 + r1[2 * u] as u16 + r1[2 * u + 1] as u16;
+            *o = ((s + 2) >> 2) as u8;
+        }
+    }
+}
+
 /// Selection parameters (OpenCV names).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GoodFeatures {

@@ -12,5 +12,8 @@ pub mod track;
 
 pub use camera_model::{CameraModel, LensModel};
 pub use config::{MaskConfig, VisionConfig};
-pub use corners::{Corner, GoodFeatures, ShiTomasi, bayer_rggb_to_gray, bayer_rggb_to_gray_u8};
+pub use corners::{
+    Corner, GoodFeatures, ShiTomasi, bayer_rggb_to_gray, bayer_rggb_to_gray_half,
+    bayer_rggb_to_gray_u8, gray_half,
+};
 pub use track::{MaskRegion, TrackId, Tracker, TrackerConfig};

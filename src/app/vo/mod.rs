@@ -64,6 +64,9 @@ pub struct VoArgs {
     /// Per-pair errors against the reference, as CSV.
     #[arg(long)]
     pub errors: Option<PathBuf>,
+    /// Track on 2×2 bins (2) or the full image (1) [default: `vision.bin`, 1].
+    #[arg(long)]
+    pub bin: Option<usize>,
     /// Rotation covariance floor: 1σ of an image shift common to all tracks [px]
     /// [default: the configuration's `vision.rotation_floor_px`, 0.15].
     #[arg(long)]
@@ -111,6 +114,50 @@ impl RawImage {
                 Ok((*width, *height, gray))
             }
             Self::Gray { width, height, data } => Ok((*width, *height, data.clone())),
+        }
+    }
+}
+
+/// The tracker's grey image of a frame and how its pixels map to the sensor's:
+/// sensor pixel = `scale · p + offset` (what the camera model takes).
+#[derive(Debug, Clone)]
+pub struct TrackerImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<u8>,
+    pub scale: f64,
+    pub offset: f64,
+}
+
+impl TrackerImage {
+    /// Tracker pixel → sensor pixel.
+    pub fn to_sensor(&self, p: &Vector2<f64>) -> Vector2<f64> {
+        p * self.scale + Vector2::repeat(self.offset)
+    }
+}
+
+impl RawImage {
+    /// The grey image the tracker sees, at full resolution (`bin` 1) or binned 2×2
+    /// (`bin` 2: a Bayer quad per pixel, a quarter of the tracking cost).
+    pub fn to_tracker_image(&self, bin: usize) -> Result<TrackerImage> {
+        let bayer = matches!(self, Self::BayerRggb { .. });
+        let (w, h, full) = match (self, bin) {
+            (Self::BayerRggb { width, height, data }, 2) => {
+                let mut g = Vec::new();
+                crate::vision::bayer_rggb_to_gray_half(data, *width, *height, &mut g);
+                return Ok(TrackerImage { width: width / 2, height: height / 2, data: g, scale: 2.0, offset: 0.5 });
+            }
+            _ => self.to_gray()?,
+        };
+        match bin {
+            // The Bayer window mean at u is centred at sensor u + ½.
+            1 => Ok(TrackerImage { width: w, height: h, data: full, scale: 1.0, offset: if bayer { 0.5 } else { 0.0 } }),
+            2 => {
+                let mut g = Vec::new();
+                crate::vision::gray_half(&full, w, h, &mut g);
+                Ok(TrackerImage { width: w / 2, height: h / 2, data: g, scale: 2.0, offset: 0.5 })
+            }
+            _ => bail!("bin {bin}: only 1 and 2 are supported"),
         }
     }
 }
@@ -177,6 +224,9 @@ pub fn run(a: VoArgs) -> Result<()> {
     if let Some(f) = a.rotation_floor_px {
         vision.rotation_floor_px = f;
     }
+    if let Some(b) = a.bin {
+        vision.bin = b;
+    }
     vision
         .validate()
         .map_err(|e| anyhow::anyhow!("{e} (from --config or the command line)"))?;
@@ -213,6 +263,7 @@ pub fn run(a: VoArgs) -> Result<()> {
         tracker: vision.tracker(),
         gyro: if a.no_gyro_prior { None } else { ds.gyro },
         rotation_floor_px: vision.rotation_floor_px,
+        bin: vision.bin,
         ..VoSettings::default()
     };
     let rows = estimate(frames, &camera, &settings)?;
@@ -331,6 +382,8 @@ pub struct VoSettings {
     pub gyro: Option<gyro::GyroPrior>,
     /// See [`ROTATION_FLOOR_PX`].
     pub rotation_floor_px: f64,
+    /// Track on the full image (1) or on 2×2 bins (2).
+    pub bin: usize,
 }
 
 impl Default for VoSettings {
@@ -341,6 +394,7 @@ impl Default for VoSettings {
             motion: MotionOptions::default(),
             gyro: None,
             rotation_floor_px: ROTATION_FLOOR_PX,
+            bin: 1,
         }
     }
 }
@@ -352,13 +406,17 @@ pub fn estimate(
     s: &VoSettings,
 ) -> Result<Vec<RelRow>> {
     let lookahead = s.min_track_len.saturating_sub(1);
-    let mut tracker = Tracker::new(s.tracker.clone());
+    let mut tracker: Option<Tracker> = None;
+    // Tracker pixel → sensor pixel: scale, offset (see `TrackerImage`).
+    let mut to_sensor = (1.0, 0.0);
     let mut seen: Vec<(usize, f64)> = Vec::new();
     let mut rows = Vec::new();
-    let pair = |tracker: &Tracker, seen: &[(usize, f64)], k: usize| -> RelRow {
+    let pair = |tracker: &Tracker, to_sensor: (f64, f64), seen: &[(usize, f64)], k: usize| -> RelRow {
         let ((i0, t0), (i1, t1)) = (seen[k], seen[k + 1]);
         let (pa, pb, _) = tracker.correspondences(k as u64, k as u64 + 1, s.min_track_len);
-        let norm = |p: &Vector2<f64>| camera.pixel_to_normalized(*p);
+        let norm = |p: &Vector2<f64>| {
+            camera.pixel_to_normalized(p * to_sensor.0 + Vector2::repeat(to_sensor.1))
+        };
         let x0: Vec<Vector2<f64>> = pa.iter().map(norm).collect();
         let x1: Vec<Vector2<f64>> = pb.iter().map(norm).collect();
         let mut opts = s.motion.clone();
@@ -381,26 +439,40 @@ pub fn estimate(
     };
     for (k, f) in frames.enumerate() {
         let f = f?;
-        let (w, h, gray) = f.image.to_gray()?;
-        if (w, h) != (camera.width, camera.height) {
+        let img = f.image.to_tracker_image(s.bin)?;
+        let sensor = (img.width * s.bin, img.height * s.bin);
+        if sensor.0.abs_diff(camera.width) >= s.bin || sensor.1.abs_diff(camera.height) >= s.bin {
             bail!(
-                "frame {}: {w}×{h} pixels, the camera model is {}×{}",
+                "frame {}: {}×{} pixels (bin {}), the camera model is {}×{}",
                 f.index,
+                img.width,
+                img.height,
+                s.bin,
                 camera.width,
                 camera.height
             );
         }
-        tracker.process(&gray, w, h);
+        let t = tracker.get_or_insert_with(|| {
+            // The mask is given in sensor pixels: map it into the tracker's image.
+            let mut c = s.tracker.clone();
+            let m = |x: f64| (x - img.offset) / img.scale;
+            c.mask = c.mask.iter().map(|r| r.mapped(m)).collect();
+            Tracker::new(c)
+        });
+        to_sensor = (img.scale, img.offset);
+        t.process(&img.data, img.width, img.height);
         seen.push((f.index, f.t));
         // Pair (j, j+1) once `lookahead` frames after j+1 are in.
         if k > lookahead {
-            rows.push(pair(&tracker, &seen, k - lookahead - 1));
+            rows.push(pair(t, to_sensor, &seen, k - lookahead - 1));
         }
     }
     // The last pairs, with the lookahead there is.
-    let first_left = seen.len().saturating_sub(lookahead + 1);
-    for j in first_left..seen.len().saturating_sub(1) {
-        rows.push(pair(&tracker, &seen, j));
+    if let Some(t) = &tracker {
+        let first_left = seen.len().saturating_sub(lookahead + 1);
+        for j in first_left..seen.len().saturating_sub(1) {
+            rows.push(pair(t, to_sensor, &seen, j));
+        }
     }
     Ok(rows)
 }

@@ -496,7 +496,9 @@ pub fn estimate_motion_with_diagnostics(
     }
     diag.gric = [g_e, g_r, g_h];
     if n_in < opts.min_inliers && status != MotionStatus::NoTranslation {
-        status = MotionStatus::TooFewInliers;
+        // Too few to trust: the prior (or identity) with an uninformative
+        // covariance, never a pose fitted to a handful of points.
+        return (fallback(mask), diag);
     }
 
     let mut out = RelativeMotion {

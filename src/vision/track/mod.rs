@@ -60,6 +60,15 @@ pub enum MaskRegion {
 }
 
 impl MaskRegion {
+    /// The region with `f` applied to every coordinate (e.g. sensor pixels into a
+    /// binned image's pixels).
+    pub fn mapped(&self, f: impl Fn(f64) -> f64) -> Self {
+        match self {
+            MaskRegion::Rect { x0, y0, x1, y1 } => MaskRegion::Rect { x0: f(*x0), y0: f(*y0), x1: f(*x1), y1: f(*y1) },
+            MaskRegion::Polygon(v) => MaskRegion::Polygon(v.iter().map(|p| [f(p[0]), f(p[1])]).collect()),
+        }
+    }
+
     /// Does the region contain point (x, y)?
     pub fn contains(&self, x: f64, y: f64) -> bool {
         match self {
