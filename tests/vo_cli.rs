@@ -87,3 +87,96 @@ fn euroc_static_camera_reports_no_translation_for_every_pair() {
         "{report}"
     );
 }
+
+/// A short drive (2 s stop, pull away to 5 m/s, a grade and a banked 40 m bend): the
+/// camera triggers every 5 ft, about 3.3 frames/s, so 8 s give about 15 frames.
+const SHORT_DRIVE: &str = r#"
+name = "vo-cli-short"
+seed = 5
+[route]
+name = "vo-cli-short"
+start_lat_deg = 29.6531
+start_lon_deg = -82.4712
+start_h_m = 52.0
+start_heading_deg = 88.0
+[[route.segments]]
+kind = "stop"
+duration_s = 2.0
+[[route.segments]]
+kind = "speed"
+to_mps = 5.0
+accel_mps2 = 2.0
+[[route.segments]]
+kind = "grade"
+length_m = 6.0
+to_grade = 0.03
+[[route.segments]]
+kind = "curve"
+radius_m = 40.0
+direction = "left"
+arc_length_m = 30.0
+spiral_in_m = 5.0
+spiral_out_m = 5.0
+superelevation = 0.05
+"#;
+
+fn georef(args: &[&str]) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_georef"))
+        .args(args)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "georef {args:?}: {stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    stdout
+}
+
+#[test]
+fn capture_of_a_simulated_drive_matches_the_renderers_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
+    std::fs::write(p("short.toml"), SHORT_DRIVE).unwrap();
+    georef(&[
+        "simulate",
+        "--scenario",
+        &p("short.toml"),
+        "--duration",
+        "8",
+        "--out",
+        &p("short.mcap"),
+    ]);
+    let run = |extra: &[&str], out: &str| {
+        let mut args = vec!["vo", "--format", "capture", "--dataset"];
+        let (cap, out) = (p("short.mcap"), p(out));
+        args.extend([cap.as_str(), "--out", out.as_str()]);
+        args.extend(extra);
+        let report = georef(&args);
+        eprintln!("{report}");
+        (report, std::fs::read_to_string(&out).unwrap())
+    };
+    for (extra, out, median_max, p90_max) in [
+        (&[][..], "rel-gyro.csv", 0.03, 0.06),
+        (&["--no-gyro-prior"][..], "rel.csv", 0.05, 0.12),
+    ] {
+        let (report, csv) = run(extra, out);
+        let rows: Vec<&str> = csv.lines().skip(1).collect();
+        assert!(rows.len() >= 10, "{csv}");
+        // Frames 0, 1, 2 … in capture order, consecutive pairs.
+        for (k, r) in rows.iter().enumerate() {
+            assert!(r.starts_with(&format!("{k},{},", k + 1)), "{r}");
+        }
+        let ok = rows.iter().filter(|r| r.ends_with(",ok")).count();
+        assert!(ok + 1 >= rows.len(), "{extra:?}: {csv}");
+        assert!(report.contains("against truth"), "{report}");
+        let median = figure(&report, "rotation error median");
+        assert!(median <= median_max, "{extra:?}: {report}");
+        assert!(figure(&report, "p90") <= p90_max, "{extra:?}: {report}");
+        assert!(
+            figure(&report, "translation direction median") <= 2.0,
+            "{extra:?}: {report}"
+        );
+    }
+}

@@ -273,7 +273,7 @@ fn open_dataset(a: &VoArgs) -> Result<Dataset> {
     match a.format {
         VoFormat::Kitti => dataset::kitti(&a.dataset),
         VoFormat::Euroc => dataset::euroc(&a.dataset),
-        VoFormat::Capture => capture::open(&a.dataset),
+        VoFormat::Capture => capture::open(&a.dataset, a.calib.is_some()),
     }
 }
 
@@ -313,7 +313,9 @@ pub fn estimate(
     let pair = |tracker: &Tracker, seen: &[(usize, f64)], k: usize| -> RelRow {
         let ((i0, t0), (i1, t1)) = (seen[k], seen[k + 1]);
         let (pa, pb, _) = tracker.correspondences(k as u64, k as u64 + 1, s.min_track_len);
-        let norm = |p: &Vector2<f64>| camera.pixel_to_normalized(*p);
+        // Ideal (undistorted) normalized coordinates: the epipolar geometry holds
+        // for those, not for the distorted ones the pixels give directly.
+        let norm = |p: &Vector2<f64>| camera.undistort(camera.pixel_to_normalized(*p));
         let x0: Vec<Vector2<f64>> = pa.iter().map(norm).collect();
         let x1: Vec<Vector2<f64>> = pb.iter().map(norm).collect();
         let mut opts = s.motion.clone();
