@@ -157,9 +157,13 @@ fn capture_of_a_simulated_drive_matches_the_renderers_truth() {
         eprintln!("{report}");
         (report, std::fs::read_to_string(&out).unwrap())
     };
+    // Measured here: rotation median/p90 0.0032°/0.0058° with the prior,
+    // 0.0046°/0.0083° without, direction median 0.05°/0.03°. Reading the distorted
+    // pixels as ideal ones (the bug found with this data) gave, on seed-sr26,
+    // 0.14° without the prior and 0.7° median in direction with or without it.
     for (extra, out, median_max, p90_max) in [
-        (&[][..], "rel-gyro.csv", 0.03, 0.06),
-        (&["--no-gyro-prior"][..], "rel.csv", 0.05, 0.12),
+        (&[][..], "rel-gyro.csv", 0.01, 0.02),
+        (&["--no-gyro-prior"][..], "rel.csv", 0.015, 0.03),
     ] {
         let (report, csv) = run(extra, out);
         let rows: Vec<&str> = csv.lines().skip(1).collect();
@@ -175,7 +179,7 @@ fn capture_of_a_simulated_drive_matches_the_renderers_truth() {
         assert!(median <= median_max, "{extra:?}: {report}");
         assert!(figure(&report, "p90") <= p90_max, "{extra:?}: {report}");
         assert!(
-            figure(&report, "translation direction median") <= 2.0,
+            figure(&report, "translation direction median") <= 0.5,
             "{extra:?}: {report}"
         );
     }

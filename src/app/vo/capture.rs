@@ -119,7 +119,10 @@ fn check_end(path: &Path, end: &ReadEnd) -> Result<()> {
             path.display()
         ),
         ReadEnd::Damaged { offset, reason } => {
-            bail!("{}: damaged record at byte {offset}: {reason}", path.display())
+            bail!(
+                "{}: damaged record at byte {offset}: {reason}",
+                path.display()
+            )
         }
     }
 }
@@ -138,7 +141,11 @@ fn gyro_prior(d: &Decoded, mount: &CameraMount) -> Option<GyroPrior> {
     if d.imu.len() < 2 {
         return None;
     }
-    let increments = d.imu.iter().map(|s| (s.t - s.dt, s.t, s.dtheta_b)).collect();
+    let increments = d
+        .imu
+        .iter()
+        .map(|s| (s.t - s.dt, s.t, s.dtheta_b))
+        .collect();
     let mut g = GyroPrior::new(increments, mount.c_bc);
     g.sigma_floor_rad = PRIOR_SIGMA_FLOOR_RAD;
     g.sigma_per_rad = PRIOR_SIGMA_PER_RAD;
@@ -299,7 +306,11 @@ impl Iterator for CaptureFrames {
 /// The pixels of a `foxglove.RawImage`, rows packed (`step` may pad them).
 fn raw_image(img: &capture::foxglove::RawImage) -> Result<RawImage> {
     let (width, height) = (img.width as usize, img.height as usize);
-    let step = if img.step == 0 { width } else { img.step as usize };
+    let step = if img.step == 0 {
+        width
+    } else {
+        img.step as usize
+    };
     if width == 0 || height == 0 || step < width {
         bail!("image {width}×{height} with a row step of {step} bytes");
     }
@@ -437,7 +448,12 @@ superelevation = 0.05
         let (r_c0_c1, p_c0) = r.relative_at(0.0, 1.0).unwrap();
         // Exactly: C_c0_c1 = C_bcᵀ C_nb0ᵀ C_nb1 C_bc, and the centre moves by
         // C_nb1·lever − C_nb0·lever (the IMU stays put), seen from camera 0.
-        let c_nb = |t: f64| *state(t, o, Vector3::zeros(), 0.1 * t).q_nb.to_rotation_matrix().matrix();
+        let c_nb = |t: f64| {
+            *state(t, o, Vector3::zeros(), 0.1 * t)
+                .q_nb
+                .to_rotation_matrix()
+                .matrix()
+        };
         let c_bc = mount.c_bc;
         let expect = c_bc.transpose() * c_nb(0.0).transpose() * c_nb(1.0) * c_bc;
         assert!((r_c0_c1 - expect).amax() < 1e-9, "{r_c0_c1} vs {expect}");
@@ -475,7 +491,14 @@ superelevation = 0.05
         let frames: Vec<RawFrame> = ds.frames.map(Result::unwrap).collect();
         assert_eq!(frames.len() as u64, rep.camera_frames);
         assert!(frames.iter().enumerate().all(|(k, f)| f.index == k));
-        assert!(matches!(frames[0].image, RawImage::BayerRggb { width: 1300, height: 1030, .. }));
+        assert!(matches!(
+            frames[0].image,
+            RawImage::BayerRggb {
+                width: 1300,
+                height: 1030,
+                ..
+            }
+        ));
         let times: Vec<f64> = frames.iter().map(|f| f.t).collect();
         let dt_max = times.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
         let errors = prior_errors_deg(&g, &truth, &times);
@@ -493,7 +516,10 @@ superelevation = 0.05
             + (3.0 + 15.0) / 3600.0 * dt_max
             + 2.0 * 2f64.powi(-19).to_degrees();
         let worst = errors.iter().copied().fold(0.0, f64::max);
-        assert!(worst < bound, "gyro prior off the truth by {worst}° (bound {bound}°)");
+        assert!(
+            worst < bound,
+            "gyro prior off the truth by {worst}° (bound {bound}°)"
+        );
         // A wrong mount (camera rolled 1°) is visibly wrong on the bend.
         let m = device_mount(&decoded);
         let wrong = CameraMount {
@@ -542,6 +568,11 @@ superelevation = 0.05
         assert!(raw_image(&img).unwrap_err().to_string().contains("rgb8"));
         img.encoding = "mono8".into();
         img.data.truncate(8);
-        assert!(raw_image(&img).unwrap_err().to_string().contains("needs 9 bytes"));
+        assert!(
+            raw_image(&img)
+                .unwrap_err()
+                .to_string()
+                .contains("needs 9 bytes")
+        );
     }
 }
