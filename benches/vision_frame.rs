@@ -103,8 +103,12 @@ fn normalized_pair(
 ) -> (Vec<Vector2<f64>>, Vec<Vector2<f64>>) {
     let (a, b) = pair_of(k);
     let (pa, pb, _) = tr.correspondences(a, b, MIN_TRACK_LEN);
-    let x0 = pa.iter().map(|p| camera.pixel_to_normalized(*p)).collect();
-    let x1 = pb.iter().map(|p| camera.pixel_to_normalized(*p)).collect();
+    // As `georef vo`: the Bayer window mean at u is centred at sensor u + ½, and the
+    // epipolar geometry holds for undistorted coordinates.
+    let norm =
+        |p: &Vector2<f64>| camera.undistort(camera.pixel_to_normalized(p + Vector2::repeat(0.5)));
+    let x0 = pa.iter().map(norm).collect();
+    let x1 = pb.iter().map(norm).collect();
     (x0, x1)
 }
 

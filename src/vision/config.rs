@@ -76,7 +76,10 @@ impl VisionConfig {
             return bad(format!("grid must be at least [1, 1], got {:?}", self.grid));
         }
         if !(1..=8).contains(&self.pyramid_levels) {
-            return bad(format!("pyramid_levels must be 1–8, got {}", self.pyramid_levels));
+            return bad(format!(
+                "pyramid_levels must be 1–8, got {}",
+                self.pyramid_levels
+            ));
         }
         for (name, v) in [
             ("fb_threshold_px", self.fb_threshold_px),
@@ -87,24 +90,34 @@ impl VisionConfig {
             }
         }
         if !(self.rotation_floor_px.is_finite() && self.rotation_floor_px >= 0.0) {
-            return bad(format!("rotation_floor_px must be ≥ 0, got {}", self.rotation_floor_px));
+            return bad(format!(
+                "rotation_floor_px must be ≥ 0, got {}",
+                self.rotation_floor_px
+            ));
         }
         if !(1..=2).contains(&self.bin) {
             return bad(format!("bin must be 1 or 2, got {}", self.bin));
         }
         if self.min_track_len < 2 {
-            return bad(format!("min_track_len must be at least 2, got {}", self.min_track_len));
+            return bad(format!(
+                "min_track_len must be at least 2, got {}",
+                self.min_track_len
+            ));
         }
         for (k, m) in self.mask.iter().enumerate() {
             match m {
                 MaskConfig::Rect(r) => {
                     if !r.iter().all(|v| v.is_finite()) || r[2] <= r[0] || r[3] <= r[1] {
-                        return bad(format!("mask[{k}]: rect [x0, y0, x1, y1] needs x1 > x0 and y1 > y0, got {r:?}"));
+                        return bad(format!(
+                            "mask[{k}]: rect [x0, y0, x1, y1] needs x1 > x0 and y1 > y0, got {r:?}"
+                        ));
                     }
                 }
                 MaskConfig::Polygon(p) => {
                     if p.len() < 3 || !p.iter().flatten().all(|v| v.is_finite()) {
-                        return bad(format!("mask[{k}]: a polygon needs three or more finite vertices, got {p:?}"));
+                        return bad(format!(
+                            "mask[{k}]: a polygon needs three or more finite vertices, got {p:?}"
+                        ));
                     }
                 }
             }

@@ -82,7 +82,8 @@ pub fn gray_half(input: &[u8], width: usize, height: usize, out: &mut Vec<u8>) {
         let r0 = &input[2 * v * width..(2 * v + 1) * width];
         let r1 = &input[(2 * v + 1) * width..(2 * v + 2) * width];
         for (u, o) in out[v * w2..(v + 1) * w2].iter_mut().enumerate() {
-            let s = r0[2 * u] as u16 + r0[2 * u + 1] as u16 + r1[2 * u] as u16 + r1[2 * u + 1] as u16;
+            let s =
+                r0[2 * u] as u16 + r0[2 * u + 1] as u16 + r1[2 * u] as u16 + r1[2 * u + 1] as u16;
             *o = ((s + 2) >> 2) as u8;
         }
     }

@@ -21,7 +21,11 @@ pub fn kitti(d: &Path) -> Result<Dataset> {
     }
     let size = image_size(&files[0])?;
     let times: Vec<f64> = std::fs::read_to_string(d.join("times.txt"))
-        .map(|s| s.split_whitespace().filter_map(|x| x.parse().ok()).collect())
+        .map(|s| {
+            s.split_whitespace()
+                .filter_map(|x| x.parse().ok())
+                .collect()
+        })
         .unwrap_or_default();
     let frames: Vec<RawFrame> = files
         .into_iter()
@@ -52,7 +56,11 @@ pub fn kitti(d: &Path) -> Result<Dataset> {
 /// present, is the rotation reference (its bias is unknown, so it is not a prior:
 /// the mean rate over the frames is removed, which suits a camera at rest).
 pub fn euroc(d: &Path) -> Result<Dataset> {
-    let mav = if d.join("mav0").is_dir() { d.join("mav0") } else { d.to_path_buf() };
+    let mav = if d.join("mav0").is_dir() {
+        d.join("mav0")
+    } else {
+        d.to_path_buf()
+    };
     let cam = mav.join("cam0");
     let list = std::fs::read_to_string(cam.join("data.csv"))
         .with_context(|| format!("{}/data.csv", cam.display()))?;
@@ -75,7 +83,8 @@ pub fn euroc(d: &Path) -> Result<Dataset> {
         bail!("{}/data.csv lists no frames", cam.display());
     }
     let yaml = cam.join("sensor.yaml");
-    let camera = CameraModel::from_euroc_yaml(&yaml).with_context(|| format!("{}", yaml.display()))?;
+    let camera =
+        CameraModel::from_euroc_yaml(&yaml).with_context(|| format!("{}", yaml.display()))?;
     let imu = mav.join("imu0/data.csv");
     let reference: Option<Box<dyn Reference>> = if imu.exists() {
         let r_body_cam = euroc_t_bs_rotation(&yaml)?;
@@ -115,7 +124,9 @@ fn euroc_t_bs_rotation(yaml: &Path) -> Result<Matrix3<f64>> {
     if v.len() != 16 {
         bail!("{}: T_BS has {} numbers, not 16", yaml.display(), v.len());
     }
-    Ok(Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]))
+    Ok(Matrix3::new(
+        v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10],
+    ))
 }
 
 /// Width and height of a PNG from its header.
@@ -123,7 +134,9 @@ fn image_size(p: &Path) -> Result<(usize, usize)> {
     let dec = png::Decoder::new(std::io::BufReader::new(
         std::fs::File::open(p).with_context(|| format!("{}", p.display()))?,
     ));
-    let r = dec.read_info().with_context(|| format!("{}", p.display()))?;
+    let r = dec
+        .read_info()
+        .with_context(|| format!("{}", p.display()))?;
     let i = r.info();
     Ok((i.width as usize, i.height as usize))
 }

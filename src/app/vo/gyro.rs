@@ -42,8 +42,16 @@ impl GyroPrior {
     pub fn from_rates(rates: &[(f64, Vector3<f64>)], r_body_cam: Matrix3<f64>) -> Self {
         let mut inc = Vec::with_capacity(rates.len());
         for (k, (t, w)) in rates.iter().enumerate() {
-            let a = if k > 0 { 0.5 * (rates[k - 1].0 + t) } else { *t };
-            let b = if k + 1 < rates.len() { 0.5 * (t + rates[k + 1].0) } else { *t };
+            let a = if k > 0 {
+                0.5 * (rates[k - 1].0 + t)
+            } else {
+                *t
+            };
+            let b = if k + 1 < rates.len() {
+                0.5 * (t + rates[k + 1].0)
+            } else {
+                *t
+            };
             inc.push((a, b, w * (b - a)));
         }
         Self::new(inc, r_body_cam)
@@ -134,7 +142,12 @@ pub fn read_euroc_rates(path: &Path) -> Result<Vec<(f64, Vector3<f64>)>> {
             .collect::<Result<_, _>>()
             .with_context(|| format!("{} line {}", path.display(), n + 1))?;
         if v.len() < 4 {
-            bail!("{} line {}: {} columns, need ≥ 4", path.display(), n + 1, v.len());
+            bail!(
+                "{} line {}: {} columns, need ≥ 4",
+                path.display(),
+                n + 1,
+                v.len()
+            );
         }
         out.push((v[0] * 1e-9, Vector3::new(v[1], v[2], v[3])));
     }

@@ -25,7 +25,6 @@ pub use crate::vision::config::{MIN_TRACK_LEN, ROTATION_FLOOR_PX};
 /// Frames processed after b before the pair (a, b) is estimated.
 pub const LOOKAHEAD: usize = MIN_TRACK_LEN - 1;
 
-
 #[derive(clap::Args, Debug)]
 pub struct VoArgs {
     /// Data set folder (KITTI odometry sequence, EuRoC `mav0`'s parent or `mav0`).
@@ -98,9 +97,17 @@ pub enum RawImage {
     /// An 8-bit PNG file (grey or colour, reduced to grey).
     Png(PathBuf),
     /// 8-bit Bayer RGGB mosaic, row-major.
-    BayerRggb { width: usize, height: usize, data: Vec<u8> },
+    BayerRggb {
+        width: usize,
+        height: usize,
+        data: Vec<u8>,
+    },
     /// 8-bit grey, row-major.
-    Gray { width: usize, height: usize, data: Vec<u8> },
+    Gray {
+        width: usize,
+        height: usize,
+        data: Vec<u8>,
+    },
 }
 
 impl RawImage {
@@ -108,12 +115,20 @@ impl RawImage {
     pub fn to_gray(&self) -> Result<(usize, usize, Vec<u8>)> {
         match self {
             Self::Png(p) => read_gray_png(p).with_context(|| format!("{}", p.display())),
-            Self::BayerRggb { width, height, data } => {
+            Self::BayerRggb {
+                width,
+                height,
+                data,
+            } => {
                 let mut gray = Vec::new();
                 bayer_rggb_to_gray_u8(data, *width, *height, &mut gray);
                 Ok((*width, *height, gray))
             }
-            Self::Gray { width, height, data } => Ok((*width, *height, data.clone())),
+            Self::Gray {
+                width,
+                height,
+                data,
+            } => Ok((*width, *height, data.clone())),
         }
     }
 }
@@ -142,20 +157,45 @@ impl RawImage {
     pub fn to_tracker_image(&self, bin: usize) -> Result<TrackerImage> {
         let bayer = matches!(self, Self::BayerRggb { .. });
         let (w, h, full) = match (self, bin) {
-            (Self::BayerRggb { width, height, data }, 2) => {
+            (
+                Self::BayerRggb {
+                    width,
+                    height,
+                    data,
+                },
+                2,
+            ) => {
                 let mut g = Vec::new();
                 crate::vision::bayer_rggb_to_gray_half(data, *width, *height, &mut g);
-                return Ok(TrackerImage { width: width / 2, height: height / 2, data: g, scale: 2.0, offset: 0.5 });
+                return Ok(TrackerImage {
+                    width: width / 2,
+                    height: height / 2,
+                    data: g,
+                    scale: 2.0,
+                    offset: 0.5,
+                });
             }
             _ => self.to_gray()?,
         };
         match bin {
             // The Bayer window mean at u is centred at sensor u + ½.
-            1 => Ok(TrackerImage { width: w, height: h, data: full, scale: 1.0, offset: if bayer { 0.5 } else { 0.0 } }),
+            1 => Ok(TrackerImage {
+                width: w,
+                height: h,
+                data: full,
+                scale: 1.0,
+                offset: if bayer { 0.5 } else { 0.0 },
+            }),
             2 => {
                 let mut g = Vec::new();
                 crate::vision::gray_half(&full, w, h, &mut g);
-                Ok(TrackerImage { width: w / 2, height: h / 2, data: g, scale: 2.0, offset: 0.5 })
+                Ok(TrackerImage {
+                    width: w / 2,
+                    height: h / 2,
+                    data: g,
+                    scale: 2.0,
+                    offset: 0.5,
+                })
             }
             _ => bail!("bin {bin}: only 1 and 2 are supported"),
         }
@@ -251,7 +291,11 @@ pub fn run(a: VoArgs) -> Result<()> {
         camera.fy,
         camera.cx,
         camera.cy,
-        if ds.gyro.is_some() && !a.no_gyro_prior { "on" } else { "off" }
+        if ds.gyro.is_some() && !a.no_gyro_prior {
+            "on"
+        } else {
+            "off"
+        }
     );
     let frames = ds
         .frames
@@ -278,7 +322,10 @@ pub fn run(a: VoArgs) -> Result<()> {
     }
     let counts: Vec<String> = counts.iter().map(|(s, n)| format!("{n} {s}")).collect();
     println!("status: {}", counts.join(", "));
-    let mags: Vec<f64> = rows.iter().map(|r| r.q_c0_c1.angle().to_degrees()).collect();
+    let mags: Vec<f64> = rows
+        .iter()
+        .map(|r| r.q_c0_c1.angle().to_degrees())
+        .collect();
     println!(
         "rotation per pair: median {:.4}° max {:.4}°",
         quantile(&mags, 0.5),
@@ -332,13 +379,19 @@ fn report(rows: &[RelRow], reference: &dyn Reference, errors_csv: Option<&Path>)
             "reference not measured (constant increments: interpolated) from frame to frame+1 for frames {}",
             frames.join(" ")
         );
-        line("measured reference only", &evaluate(rows, reference, &unmeasured));
+        line(
+            "measured reference only",
+            &evaluate(rows, reference, &unmeasured),
+        );
     }
     if let Some(p) = errors_csv {
         let mut f = std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("{}", p.display()))?,
         );
-        writeln!(f, "frame0,frame1,rotation_error_deg,direction_error_deg,reference_measured")?;
+        writeln!(
+            f,
+            "frame0,frame1,rotation_error_deg,direction_error_deg,reference_measured"
+        )?;
         for (k, r) in e.rows.iter().enumerate() {
             let d = e.row_dir[k].map_or(String::new(), |d| format!("{d:.6}"));
             writeln!(
@@ -360,7 +413,7 @@ fn open_dataset(a: &VoArgs) -> Result<Dataset> {
     match a.format {
         VoFormat::Kitti => dataset::kitti(&a.dataset),
         VoFormat::Euroc => dataset::euroc(&a.dataset),
-        VoFormat::Capture => capture::open(&a.dataset),
+        VoFormat::Capture => capture::open(&a.dataset, a.calib.is_some()),
     }
 }
 
@@ -411,32 +464,36 @@ pub fn estimate(
     let mut to_sensor = (1.0, 0.0);
     let mut seen: Vec<(usize, f64)> = Vec::new();
     let mut rows = Vec::new();
-    let pair = |tracker: &Tracker, to_sensor: (f64, f64), seen: &[(usize, f64)], k: usize| -> RelRow {
-        let ((i0, t0), (i1, t1)) = (seen[k], seen[k + 1]);
-        let (pa, pb, _) = tracker.correspondences(k as u64, k as u64 + 1, s.min_track_len);
-        let norm = |p: &Vector2<f64>| {
-            camera.pixel_to_normalized(p * to_sensor.0 + Vector2::repeat(to_sensor.1))
+    let pair =
+        |tracker: &Tracker, to_sensor: (f64, f64), seen: &[(usize, f64)], k: usize| -> RelRow {
+            let ((i0, t0), (i1, t1)) = (seen[k], seen[k + 1]);
+            let (pa, pb, _) = tracker.correspondences(k as u64, k as u64 + 1, s.min_track_len);
+            // Ideal (undistorted) normalized coordinates: the epipolar geometry holds
+            // for those, not for the distorted ones the pixels give directly.
+            let norm = |p: &Vector2<f64>| {
+                let sensor = p * to_sensor.0 + Vector2::repeat(to_sensor.1);
+                camera.undistort(camera.pixel_to_normalized(sensor))
+            };
+            let x0: Vec<Vector2<f64>> = pa.iter().map(norm).collect();
+            let x1: Vec<Vector2<f64>> = pb.iter().map(norm).collect();
+            let mut opts = s.motion.clone();
+            opts.rotation_sigma_floor = s.rotation_floor_px / camera.fx;
+            if let Some(g) = &s.gyro {
+                opts.rotation_prior = g.prior(t0, t1);
+            }
+            let m = estimate_motion(&x0, &x1, &opts);
+            RelRow {
+                frame0: i0,
+                frame1: i1,
+                t0,
+                t1,
+                q_c0_c1: m.q_c0_c1,
+                t_c0: m.t_c0.into_inner(),
+                inliers: m.n_inliers,
+                status: m.status.to_string(),
+                rot_cov: m.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
+            }
         };
-        let x0: Vec<Vector2<f64>> = pa.iter().map(norm).collect();
-        let x1: Vec<Vector2<f64>> = pb.iter().map(norm).collect();
-        let mut opts = s.motion.clone();
-        opts.rotation_sigma_floor = s.rotation_floor_px / camera.fx;
-        if let Some(g) = &s.gyro {
-            opts.rotation_prior = g.prior(t0, t1);
-        }
-        let m = estimate_motion(&x0, &x1, &opts);
-        RelRow {
-            frame0: i0,
-            frame1: i1,
-            t0,
-            t1,
-            q_c0_c1: m.q_c0_c1,
-            t_c0: m.t_c0.into_inner(),
-            inliers: m.n_inliers,
-            status: m.status.to_string(),
-            rot_cov: m.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
-        }
-    };
     for (k, f) in frames.enumerate() {
         let f = f?;
         let img = f.image.to_tracker_image(s.bin)?;
@@ -572,7 +629,6 @@ pub fn evaluate(rows: &[RelRow], reference: &dyn Reference, skip: &[usize]) -> V
             if nees.is_finite() {
                 e.rot_nees.push(nees);
             }
-
         }
         let dir = t_ab
             .filter(|t| t.norm() > 1e-6 && r.t_c0.norm() > 0.5 && r.status == "ok")
@@ -638,7 +694,11 @@ pub fn constant_increments(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Vec<usize>
             // The vee of the antisymmetric part (sin θ · axis): linear in the file's
             // rounding, where the trace-based angle would amplify it to √ε.
             let m = w[0].0.transpose() * w[1].0;
-            Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]) * 0.5
+            Vector3::new(
+                m[(2, 1)] - m[(1, 2)],
+                m[(0, 2)] - m[(2, 0)],
+                m[(1, 0)] - m[(0, 1)],
+            ) * 0.5
         })
         .collect();
     let same = |i: usize, j: usize| (inc[i] - inc[j]).amax() < CONSTANT_INCREMENT_RAD;
@@ -658,7 +718,9 @@ pub fn constant_increments(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Vec<usize>
 
 /// Whether the row's frames span one of the increments `i → i + 1` in `increments`.
 fn spans(r: &RelRow, increments: &[usize]) -> bool {
-    increments.iter().any(|&i| i >= r.frame0.min(r.frame1) && i < r.frame0.max(r.frame1))
+    increments
+        .iter()
+        .any(|&i| i >= r.frame0.min(r.frame1) && i < r.frame0.max(r.frame1))
 }
 
 /// The `q` quantile (nearest rank) of `v`; NaN when empty.

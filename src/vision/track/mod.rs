@@ -64,8 +64,15 @@ impl MaskRegion {
     /// binned image's pixels).
     pub fn mapped(&self, f: impl Fn(f64) -> f64) -> Self {
         match self {
-            MaskRegion::Rect { x0, y0, x1, y1 } => MaskRegion::Rect { x0: f(*x0), y0: f(*y0), x1: f(*x1), y1: f(*y1) },
-            MaskRegion::Polygon(v) => MaskRegion::Polygon(v.iter().map(|p| [f(p[0]), f(p[1])]).collect()),
+            MaskRegion::Rect { x0, y0, x1, y1 } => MaskRegion::Rect {
+                x0: f(*x0),
+                y0: f(*y0),
+                x1: f(*x1),
+                y1: f(*y1),
+            },
+            MaskRegion::Polygon(v) => {
+                MaskRegion::Polygon(v.iter().map(|p| [f(p[0]), f(p[1])]).collect())
+            }
         }
     }
 
