@@ -65,6 +65,41 @@ fn kitti_stride_1_meets_the_rotation_and_direction_targets() {
         figure(&report, "translation direction median") <= 2.0,
         "{report}"
     );
+    // The interpolated stretch of the reference is found, and on the measured
+    // reference the covariance is honest.
+    assert!(
+        report.contains("for frames 0 1 2 3 4 5 6 7 8 9 10\n"),
+        "{report}"
+    );
+    let measured = &report[report.find("(measured reference only)").unwrap()..];
+    assert!(
+        figure(measured, "rotation error median") <= 0.03,
+        "{report}"
+    );
+    assert!(figure(measured, "p90") <= 0.05, "{report}");
+    assert!((1.0..=5.0).contains(&figure(measured, "mean")), "{report}");
+}
+
+#[test]
+fn kitti_stride_3_meets_the_targets_on_the_measured_reference() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-odom-a");
+    if !data.is_dir() {
+        eprintln!("skipped: {} is absent", data.display());
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let report = vo(&data, "kitti", 3, &dir.path().join("rel.csv"));
+    eprintln!("{report}");
+    let measured = &report[report.find("(measured reference only)").unwrap()..];
+    assert!(
+        figure(measured, "12 pairs, rotation error median") <= 0.05,
+        "{report}"
+    );
+    assert!(figure(measured, "p90") <= 0.15, "{report}");
+    assert!(
+        figure(measured, "translation direction median") <= 2.0,
+        "{report}"
+    );
 }
 
 #[test]
@@ -86,6 +121,13 @@ fn euroc_static_camera_reports_no_translation_for_every_pair() {
         figure(&report, "rotation per pair: median") <= 0.05,
         "{report}"
     );
+    // Against the gyro (the camera jitters by up to 0.11°): every pair within 0.05°.
+    let gyro = &report[report.find("imu0").unwrap()..];
+    assert!(
+        figure(gyro, "94 pairs, rotation error median") <= 0.01,
+        "{report}"
+    );
+    assert!(figure(gyro, "max") <= 0.05, "{report}");
 }
 
 /// A short drive (2 s stop, pull away to 5 m/s, a grade and a banked 40 m bend): the
