@@ -32,6 +32,26 @@ use std::time::Instant;
 
 const W: usize = 1300;
 const H: usize = 1030;
+
+/// `VISION_FRAME_BIN=2` times the binned path (`vision.bin = 2`): the tracker on
+/// 2×2 Bayer quads, 650×515.
+fn bin() -> usize {
+    match std::env::var("VISION_FRAME_BIN").as_deref() {
+        Ok("2") => 2,
+        _ => 1,
+    }
+}
+
+/// The tracker's grey image of a mosaic, and its size.
+fn to_gray(mosaic: &[u8], gray: &mut Vec<u8>) -> (usize, usize) {
+    if bin() == 2 {
+        georef::vision::bayer_rggb_to_gray_half(mosaic, W, H, gray);
+        (W / 2, H / 2)
+    } else {
+        bayer_rggb_to_gray_u8(mosaic, W, H, gray);
+        (W, H)
+    }
+}
 /// The camera's frame rate [frames/s].
 const FPS: f64 = 3.0;
 /// Frames processed before the first timed one (≥ 5 so that ≥ 5-frame tracks exist).
@@ -120,8 +140,8 @@ fn frame(
     gray: &mut Vec<u8>,
     opts: &MotionOptions,
 ) -> (usize, usize, usize) {
-    bayer_rggb_to_gray_u8(mosaic, W, H, gray);
-    let st = tr.process(gray, W, H);
+    let (w, h) = to_gray(mosaic, gray);
+    let st = tr.process(gray, w, h);
     let k = tr.frame().unwrap_or(0);
     let (x0, x1) = normalized_pair(tr, camera, k);
     let m = estimate_motion(&x0, &x1, opts);
@@ -204,9 +224,9 @@ fn breakdown(seq: &Sequence, warm: &Tracker, opts: &MotionOptions) {
             let mut t = Times::default();
             let c0 = cpu();
             let t0 = Instant::now();
-            let ((), w, c) = timed(|| bayer_rggb_to_gray_u8(mosaic, W, H, &mut gray));
+            let ((gw, gh), w, c) = timed(|| to_gray(mosaic, &mut gray));
             t.demosaic = (w, c);
-            let (st, w, c) = timed(|| tr.process(&gray, W, H));
+            let (st, w, c) = timed(|| tr.process(&gray, gw, gh));
             t.tracker = (w, c);
             let k = tr.frame().unwrap_or(0);
             let ((x0, x1), w, c) = timed(|| normalized_pair(&tr, &seq.camera, k));
@@ -303,8 +323,8 @@ fn bench(c: &mut Criterion) {
     let mut warm = Tracker::new(TrackerConfig::default());
     let mut gray = Vec::new();
     for m in &seq.mosaics[..WARM] {
-        bayer_rggb_to_gray_u8(m, W, H, &mut gray);
-        warm.process(&gray, W, H);
+        let (gw, gh) = to_gray(m, &mut gray);
+        warm.process(&gray, gw, gh);
     }
     breakdown(&seq, &warm, &opts);
 
