@@ -132,35 +132,7 @@ fn euroc_static_camera_reports_no_translation_for_every_pair() {
 
 /// A short drive (2 s stop, pull away to 5 m/s, a grade and a banked 40 m bend): the
 /// camera triggers every 5 ft, about 3.3 frames/s, so 8 s give about 15 frames.
-const SHORT_DRIVE: &str = r#"
-name = "vo-cli-short"
-seed = 5
-[route]
-name = "vo-cli-short"
-start_lat_deg = 29.6531
-start_lon_deg = -82.4712
-start_h_m = 52.0
-start_heading_deg = 88.0
-[[route.segments]]
-kind = "stop"
-duration_s = 2.0
-[[route.segments]]
-kind = "speed"
-to_mps = 5.0
-accel_mps2 = 2.0
-[[route.segments]]
-kind = "grade"
-length_m = 6.0
-to_grade = 0.03
-[[route.segments]]
-kind = "curve"
-radius_m = 40.0
-direction = "left"
-arc_length_m = 30.0
-spiral_in_m = 5.0
-spiral_out_m = 5.0
-superelevation = 0.05
-"#;
+const SHORT_DRIVE: &str = include_str!("fixtures/vo-short-drive.toml");
 
 fn georef(args: &[&str]) -> String {
     let o = Command::new(env!("CARGO_BIN_EXE_georef"))

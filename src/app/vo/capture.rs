@@ -354,36 +354,8 @@ mod tests {
     use crate::sim::scenario::Scenario;
     use nalgebra::UnitQuaternion;
 
-    /// A short drive with a banked bend on a grade: 3 s stop, pull away, bend.
-    const SHORT_DRIVE: &str = r#"
-name = "vo-short"
-seed = 3
-[route]
-name = "vo-short"
-start_lat_deg = 29.6531
-start_lon_deg = -82.4712
-start_h_m = 52.0
-start_heading_deg = 88.0
-[[route.segments]]
-kind = "stop"
-duration_s = 2.0
-[[route.segments]]
-kind = "speed"
-to_mps = 5.0
-accel_mps2 = 2.0
-[[route.segments]]
-kind = "grade"
-length_m = 6.0
-to_grade = 0.03
-[[route.segments]]
-kind = "curve"
-radius_m = 40.0
-direction = "left"
-arc_length_m = 20.0
-spiral_in_m = 5.0
-spiral_out_m = 5.0
-superelevation = 0.05
-"#;
+    /// The vision tests' short drive (shared with `tests/vo_cli.rs`).
+    const SHORT_DRIVE: &str = include_str!("../../../tests/fixtures/vo-short-drive.toml");
 
     fn state(t: f64, pos: Geodetic, v_n: Vector3<f64>, yaw: f64) -> NavState {
         NavState {
