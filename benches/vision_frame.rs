@@ -33,13 +33,15 @@ use std::time::Instant;
 const W: usize = 1300;
 const H: usize = 1030;
 
-/// `VISION_FRAME_BIN=2` times the binned path (`vision.bin = 2`): the tracker on
-/// 2×2 Bayer quads, 650×515.
+/// The default (`vision.bin = 0`) bins these frames 2×2 (the tracker on 650×515
+/// Bayer quads); `VISION_FRAME_BIN=1` times the full image, `=2` forces the bins.
 fn bin() -> usize {
-    match std::env::var("VISION_FRAME_BIN").as_deref() {
+    let b = match std::env::var("VISION_FRAME_BIN").as_deref() {
+        Ok("1") => 1,
         Ok("2") => 2,
-        _ => 1,
-    }
+        _ => 0,
+    };
+    georef::vision::config::resolve_bin(b, W, H)
 }
 
 /// The tracker's grey image of a mosaic, and its size.

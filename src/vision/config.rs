@@ -12,6 +12,23 @@ pub const MIN_TRACK_LEN: usize = 5;
 /// smallest value with the rotation NEES mean ≤ 3 on `kitti-odom-a` (README).
 pub const ROTATION_FLOOR_PX: f64 = 0.15;
 
+/// Frames whose smaller side has at least this many pixels are binned 2×2 when
+/// `bin = 0`.
+pub const AUTO_BIN_MIN_SIDE_PX: usize = 800;
+
+/// The bin factor in force: `bin` itself when 1 or 2; for 0, 2 when both sides of
+/// the frame have at least [`AUTO_BIN_MIN_SIDE_PX`] pixels, else 1. Tracking cost is
+/// per track, but the pyramid and detection are per pixel, and a binned DVC-1310C
+/// frame (650×515 at fx 1446 px) keeps its rendered accuracy (README), while binning
+/// KITTI's 370-row frames loses it (stride 3 rotation median 0.024° → 0.08°).
+pub fn resolve_bin(bin: usize, width: usize, height: usize) -> usize {
+    match bin {
+        0 if width.min(height) >= AUTO_BIN_MIN_SIDE_PX => 2,
+        0 => 1,
+        b => b,
+    }
+}
+
 /// `[vision]`: what `georef vo` (and, later, the fusion loop) uses for the camera.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
@@ -31,8 +48,9 @@ pub struct VisionConfig {
     /// 1σ of a tracking error common to all tracks of a pair, added to the rotation
     /// covariance [px].
     pub rotation_floor_px: f64,
-    /// Track on the full image (1) or on 2×2 bins (2: a Bayer quad per pixel, about
-    /// a third of the tracking time for 1300×1030 frames).
+    /// Track on the full image (1), on 2×2 bins (2: a Bayer quad per pixel, 0.7 of
+    /// the frame time for 1300×1030 frames), or choose by the frame size (0, the
+    /// default: see [`resolve_bin`]).
     pub bin: usize,
     /// Regions where no feature is detected or kept, in pixels of the full frame:
     /// `{ rect = [x0, y0, x1, y1] }` (x0 ≤ x < x1, y0 ≤ y < y1) or
@@ -59,7 +77,7 @@ impl Default for VisionConfig {
             min_distance_px: f64::from(t.min_distance_px),
             min_track_len: MIN_TRACK_LEN,
             rotation_floor_px: ROTATION_FLOOR_PX,
-            bin: 1,
+            bin: 0,
             mask: Vec::new(),
         }
     }
@@ -95,8 +113,11 @@ impl VisionConfig {
                 self.rotation_floor_px
             ));
         }
-        if !(1..=2).contains(&self.bin) {
-            return bad(format!("bin must be 1 or 2, got {}", self.bin));
+        if self.bin > 2 {
+            return bad(format!(
+                "bin must be 0 (by frame size), 1 or 2, got {}",
+                self.bin
+            ));
         }
         if self.min_track_len < 2 {
             return bad(format!(
@@ -174,6 +195,15 @@ mask = [ { rect = [0, 900, 1300, 1030] }, { polygon = [[0, 700], [200, 1030], [0
         // What is logged parses back to the same values.
         let back: VisionConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn bin_by_frame_size_bins_the_dvc_frames_only() {
+        assert_eq!(resolve_bin(0, 1300, 1030), 2);
+        assert_eq!(resolve_bin(0, 1226, 370), 1);
+        assert_eq!(resolve_bin(0, 752, 480), 1);
+        assert_eq!(resolve_bin(1, 1300, 1030), 1);
+        assert_eq!(resolve_bin(2, 752, 480), 2);
     }
 
     #[test]

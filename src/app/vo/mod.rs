@@ -63,7 +63,8 @@ pub struct VoArgs {
     /// Per-pair errors against the reference, as CSV.
     #[arg(long)]
     pub errors: Option<PathBuf>,
-    /// Track on 2×2 bins (2) or the full image (1) [default: `vision.bin`, 1].
+    /// Track on 2×2 bins (2), the full image (1), or by frame size (0) [default:
+    /// `vision.bin`, 0].
     #[arg(long)]
     pub bin: Option<usize>,
     /// Rotation covariance floor: 1σ of an image shift common to all tracks [px]
@@ -435,7 +436,8 @@ pub struct VoSettings {
     pub gyro: Option<gyro::GyroPrior>,
     /// See [`ROTATION_FLOOR_PX`].
     pub rotation_floor_px: f64,
-    /// Track on the full image (1) or on 2×2 bins (2).
+    /// Track on the full image (1), on 2×2 bins (2), or choose by size (0, see
+    /// [`crate::vision::config::resolve_bin`]).
     pub bin: usize,
 }
 
@@ -447,7 +449,7 @@ impl Default for VoSettings {
             motion: MotionOptions::default(),
             gyro: None,
             rotation_floor_px: ROTATION_FLOOR_PX,
-            bin: 1,
+            bin: 0,
         }
     }
 }
@@ -459,6 +461,7 @@ pub fn estimate(
     s: &VoSettings,
 ) -> Result<Vec<RelRow>> {
     let lookahead = s.min_track_len.saturating_sub(1);
+    let bin = crate::vision::config::resolve_bin(s.bin, camera.width, camera.height);
     let mut tracker: Option<Tracker> = None;
     // Tracker pixel → sensor pixel: scale, offset (see `TrackerImage`).
     let mut to_sensor = (1.0, 0.0);
@@ -496,15 +499,15 @@ pub fn estimate(
         };
     for (k, f) in frames.enumerate() {
         let f = f?;
-        let img = f.image.to_tracker_image(s.bin)?;
-        let sensor = (img.width * s.bin, img.height * s.bin);
-        if sensor.0.abs_diff(camera.width) >= s.bin || sensor.1.abs_diff(camera.height) >= s.bin {
+        let img = f.image.to_tracker_image(bin)?;
+        let sensor = (img.width * bin, img.height * bin);
+        if sensor.0.abs_diff(camera.width) >= bin || sensor.1.abs_diff(camera.height) >= bin {
             bail!(
                 "frame {}: {}×{} pixels (bin {}), the camera model is {}×{}",
                 f.index,
                 img.width,
                 img.height,
-                s.bin,
+                bin,
                 camera.width,
                 camera.height
             );
