@@ -282,6 +282,45 @@ fn refine_rotation(
     Some((r, (cov + cov.transpose()) * 0.5))
 }
 
+/// Rounds of [`polish`].
+const POLISH_ROUNDS: usize = 3;
+/// Levenberg–Marquardt iterations per [`polish`] round.
+const POLISH_LM_ITERATIONS: usize = 5;
+
+/// Sampson refinement of hypothesis `e` on its inliers, re-scored, repeated
+/// while the MSAC cost falls. Returns `(e, cost, mask, n_inliers)`, or `None`
+/// when `e` does not decompose or has too few inliers to refine.
+fn polish(
+    e: &Matrix3<f64>,
+    x0: &[Vector2<f64>],
+    x1: &[Vector2<f64>],
+    valid: &[usize],
+    th: f64,
+) -> Option<(Matrix3<f64>, f64, Vec<bool>, usize)> {
+    let (mut cost, mut mask, mut n) = score(e, x0, x1, valid, th);
+    let mut e = *e;
+    for _ in 0..POLISH_ROUNDS {
+        let idx: Vec<usize> = valid.iter().copied().filter(|&i| mask[i]).collect();
+        if idx.len() < 16 {
+            break;
+        }
+        let Some((r10, t1, _)) = best_decomposition(&e, x0, x1, &idx) else {
+            break;
+        };
+        let (r, c) = to_c0_c1(&r10, &t1);
+        let Some(rf) = refine(&r, &c, x0, x1, &idx, None, POLISH_LM_ITERATIONS) else {
+            break;
+        };
+        let e2 = essential_from_c0_c1(&rf.r, &rf.c);
+        let (c2, m2, n2) = score(&e2, x0, x1, valid, th);
+        if c2 >= cost {
+            break;
+        }
+        (e, cost, mask, n) = (e2, c2, m2, n2);
+    }
+    Some((e, cost, mask, n))
+}
+
 /// [`estimate_motion`] with the intermediate figures.
 pub fn estimate_motion_with_diagnostics(
     x0: &[Vector2<f64>],
@@ -359,15 +398,27 @@ pub fn estimate_motion_with_diagnostics(
     };
     diag.ransac_iterations = rs.iterations;
 
+    // The best few distinct hypotheses are each polished (Sampson refinement on
+    // their inliers, re-scored) and the lowest polished cost wins: a minimal
+    // sample fits its own noise, and under forward motion the best raw
+    // hypothesis can lie in the wrong basin of the rotation–translation valley
+    // (0.26° off, found by proptest in CI). Local optimisation as in Chum, Matas
+    // & Kittler's LO-RANSAC, applied after sampling so the loop stays cheap.
+    let (mut e, mut mask, mut n_in, mut best_cost) = (rs.e, rs.inliers, rs.n_inliers, rs.cost);
+    for (_, cand) in &rs.candidates {
+        if let Some((pe, pc, pm, pn)) = polish(cand, x0, x1, &valid, th)
+            && pc < best_cost
+        {
+            (e, best_cost, mask, n_in) = (pe, pc, pm, pn);
+        }
+    }
+
     // Least-squares eight-point re-fit on the inliers.
-    let mut e = rs.e;
-    let mut mask = rs.inliers;
-    let mut n_in = rs.n_inliers;
     if n_in >= 8 {
         let (a, b): (Vec<_>, Vec<_>) = (0..n).filter(|&i| mask[i]).map(|i| (x0[i], x1[i])).unzip();
         if let Some(e8) = eight_point(&a, &b) {
             let (c8, m8, k8) = score(&e8, x0, x1, &valid, th);
-            if c8 < rs.cost {
+            if c8 < best_cost {
                 e = e8;
                 mask = m8;
                 n_in = k8;

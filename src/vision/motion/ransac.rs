@@ -59,6 +59,40 @@ pub struct RansacResult {
     pub cost: f64,
     /// Samples drawn.
     pub iterations: usize,
+    /// The lowest-cost mutually distinct hypotheses drawn, best first (includes
+    /// `e`): forward motion has a long, flat rotation–translation valley in
+    /// which the best minimal-sample hypothesis can sit in the wrong basin, and
+    /// the caller refines each of these before choosing (see
+    /// [`super::estimate_motion`]).
+    pub candidates: Vec<(f64, Matrix3<f64>)>,
+}
+
+/// Hypotheses kept in [`RansacResult::candidates`].
+pub const CANDIDATES: usize = 4;
+
+/// Two unit-norm essential matrices closer than this (Frobenius, either sign)
+/// count as the same candidate.
+const CANDIDATE_SEPARATION: f64 = 0.02;
+
+/// Inserts `(cost, e)` into the sorted, distinct candidate list.
+fn keep_candidate(list: &mut Vec<(f64, Matrix3<f64>)>, cost: f64, e: &Matrix3<f64>) {
+    if list.len() == CANDIDATES && cost >= list[CANDIDATES - 1].0 {
+        return;
+    }
+    let en = e / e.norm().max(1e-300);
+    let same = |m: &Matrix3<f64>| {
+        let mn = m / m.norm().max(1e-300);
+        (en - mn).norm().min((en + mn).norm()) < CANDIDATE_SEPARATION
+    };
+    if let Some(k) = list.iter().position(|(_, m)| same(m)) {
+        if cost >= list[k].0 {
+            return;
+        }
+        list.remove(k);
+    }
+    let at = list.partition_point(|(c, _)| *c <= cost);
+    list.insert(at, (cost, *e));
+    list.truncate(CANDIDATES);
 }
 
 /// MSAC cost and inlier mask of `e` over the points in `valid`.
@@ -160,6 +194,7 @@ pub fn ransac_essential(
     let mut it = 0;
     let mut idx = Vec::with_capacity(8);
     let mut hyps: Vec<Matrix3<f64>> = Vec::with_capacity(12);
+    let mut candidates: Vec<(f64, Matrix3<f64>)> = Vec::with_capacity(CANDIDATES + 1);
     while it < needed.min(p.max_iterations) {
         it += 1;
         hyps.clear();
@@ -197,6 +232,7 @@ pub fn ransac_essential(
         }
         for e in &hyps {
             let (cost, mask, n) = score(e, x0, x1, valid, p.threshold);
+            keep_candidate(&mut candidates, cost, e);
             if best.as_ref().is_none_or(|b| cost < b.cost) {
                 needed = needed_iterations(
                     p.confidence,
@@ -210,12 +246,14 @@ pub fn ransac_essential(
                     n_inliers: n,
                     cost,
                     iterations: 0,
+                    candidates: Vec::new(),
                 });
             }
         }
     }
     best.map(|mut b| {
         b.iterations = it;
+        b.candidates = candidates;
         b
     })
 }
@@ -230,5 +268,21 @@ mod tests {
         assert_eq!(needed_iterations(0.999, 0.7, 5, 10_000), 38);
         assert_eq!(needed_iterations(0.999, 1.0, 5, 10_000), 1);
         assert_eq!(needed_iterations(0.999, 0.0, 5, 500), 500);
+    }
+
+    #[test]
+    fn candidates_stay_sorted_distinct_and_bounded() {
+        let mut list = Vec::new();
+        let e = |a: f64| Matrix3::new(0.0, -1.0, a, 1.0, 0.0, 0.0, -a, 0.0, 0.0);
+        for (k, a) in [0.0, 0.5, 1.0, 1.5, 2.0, 2.5].iter().enumerate() {
+            keep_candidate(&mut list, 10.0 - k as f64, &e(*a));
+        }
+        // A near-duplicate of the best with a lower cost replaces it, and the same
+        // matrix with the opposite sign counts as the same candidate.
+        keep_candidate(&mut list, 1.0, &(-e(2.5 + 1e-4)));
+        assert_eq!(list.len(), CANDIDATES);
+        assert!(list.windows(2).all(|w| w[0].0 <= w[1].0));
+        assert_eq!(list[0].0, 1.0);
+        assert_eq!(list[1].0, 6.0);
     }
 }

@@ -421,7 +421,7 @@ fn covariance_is_consistent_nees() {
 }
 
 #[test]
-#[ignore = "fails today: median NEES 8.4 with 30 % outliers (accepted outliers bias the pose); see the report"]
+#[ignore = "fails today: median NEES 10.2 with 30 % outliers (accepted outliers bias the pose); see the report"]
 fn covariance_with_outliers_nees() {
     // With 30 % outliers an occasional accepted outlier (about one trial in ten)
     // biases the estimate beyond its covariance, which inflates the mean; the
@@ -456,4 +456,40 @@ proptest! {
         let (recall, fp) = inlier_recovery(&m, &s);
         prop_assert!(recall > 0.9 && fp < 0.1, "recall {} fp {}", recall, fp);
     }
+}
+
+/// The case proptest found in CI before RANSAC had local optimisation: an early
+/// hypothesis with 315 of 342 inliers ended the adaptive loop 0.26° off.
+#[test]
+fn early_wrong_basin_is_escaped_by_local_optimisation() {
+    let c = Vector3::new(
+        -0.11682937723981945,
+        -0.3432751088744366,
+        -0.5569363024919989,
+    );
+    let axis = Vector3::new(
+        0.08980370867959742,
+        -0.004662154504361682,
+        -0.07784754933226318,
+    );
+    let (seed, z_near) = (202_947u64, 4.454858458748121);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let r = *Rotation3::from_scaled_axis(axis).matrix();
+    let pts = frustum_points(&mut rng, 500, z_near, z_near * 5.0, wide_fov());
+    let s = project_scene(&mut rng, &pts, &r, &c, SIGMA, 0.3, wide_fov() * 1.5);
+    let m = estimate_motion(
+        &s.x0,
+        &s.x1,
+        &MotionOptions {
+            seed,
+            ..Default::default()
+        },
+    );
+    let (recall, fp) = inlier_recovery(&m, &s);
+    assert!(
+        rot_err_deg(&m, &s) < 0.1,
+        "rotation error {}",
+        rot_err_deg(&m, &s)
+    );
+    assert!(recall > 0.95 && fp < 0.05, "recall {recall} fp {fp}");
 }
