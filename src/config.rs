@@ -39,6 +39,86 @@ pub struct Config {
     pub initial_sigma: InitialSigmaConfig,
     /// The camera front end (`georef vo`): tracker, track rule, mask.
     pub vision: crate::vision::VisionConfig,
+    /// DMI (wheel odometer) aiding.
+    pub dmi: DmiConfig,
+    /// Relative-pose (visual odometry) aiding.
+    pub vision_aiding: VisionAidingConfig,
+}
+
+/// DMI aiding: distance increments between updates against the INS along-track
+/// distance, with a scale-factor state.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct DmiConfig {
+    pub enabled: bool,
+    /// Nominal distance per tick [m] (`--dmi-scale`; a capture's `devices.dmi` gives
+    /// `1 / ticks_per_m`). 0: from the capture, else refused.
+    pub m_per_tick: f64,
+    /// Shortest span of one distance increment [s]: long enough that the tick
+    /// quantization is small against the distance, short enough that the error states
+    /// are constant across it.
+    pub interval_s: f64,
+    /// 1σ of the scale factor before any GNSS [ppm].
+    pub scale_sigma_ppm: f64,
+    /// Distance noise 1σ per metre travelled [m/m] (tyre slip, road texture), added to
+    /// the tick quantization.
+    pub noise_per_m: f64,
+    /// Wheel contact point (where the DMI measures) in the body frame [m].
+    pub lever_arm_m: [f64; 3],
+    /// Innovation gate probability (χ², 1 dof): a slipping wheel is refused, not
+    /// believed.
+    pub gate_probability: f64,
+}
+
+impl Default for DmiConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            m_per_tick: 0.0,
+            interval_s: 0.2,
+            scale_sigma_ppm: 5000.0,
+            noise_per_m: 5e-4,
+            lever_arm_m: [0.0, 0.0, 0.0],
+            gate_probability: 0.9999,
+        }
+    }
+}
+
+/// Relative-pose aiding from visual odometry (`rel.csv` rows or the front end): the
+/// rotation between two frames on SO(3) and the translation direction on S², against
+/// the states cloned at the two frame epochs.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct VisionAidingConfig {
+    pub enabled: bool,
+    /// 1σ per axis of the relative rotation [deg] (rel.csv carries no covariance).
+    pub rotation_sigma_deg: f64,
+    /// 1σ per axis of the translation direction [deg].
+    pub direction_sigma_deg: f64,
+    /// Shortest camera travel for a direction update [m]: below it the direction is
+    /// dominated by noise, and only the rotation is used.
+    pub min_baseline_m: f64,
+    /// Innovation gate probability (χ², 5 or 3 dof).
+    pub gate_probability: f64,
+    /// Camera → body rotation as roll, pitch, yaw [deg] (`None`: from the capture's
+    /// camera mount or `--camera-imu`).
+    pub mount_rpy_deg: Option<[f64; 3]>,
+    /// Camera optical centre in the body frame [m] (with `mount_rpy_deg`).
+    pub lever_arm_m: [f64; 3],
+}
+
+impl Default for VisionAidingConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            rotation_sigma_deg: 0.01,
+            direction_sigma_deg: 0.5,
+            min_baseline_m: 0.5,
+            gate_probability: 0.9999,
+            mount_rpy_deg: None,
+            lever_arm_m: [0.0, 0.0, 0.0],
+        }
+    }
 }
 
 /// IMU stochastic model (defaults: LN-200 specification values) and mounting.
@@ -272,6 +352,8 @@ pub struct FilterParams {
     pub gnss_update_interval: f64,
     pub nhc: Option<NhcParams>,
     pub zupt: Option<ZuptParams>,
+    pub dmi: Option<DmiParams>,
+    pub vision: Option<VisionAidingParams>,
     pub zupt_detector: DetectorParams,
     pub alignment: AlignmentConfig,
     pub init_sigma_pos: nalgebra::Vector3<f64>,
@@ -284,6 +366,30 @@ pub struct NhcParams {
     pub interval_s: f64,
     pub sigma: nalgebra::Vector2<f64>,
     pub min_speed: f64,
+    pub lever_b: nalgebra::Vector3<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct DmiParams {
+    /// Distance per tick [m]; 0 until known (from a capture or `--dmi-scale`).
+    pub m_per_tick: f64,
+    pub interval_s: f64,
+    pub scale_sigma: f64,
+    pub noise_per_m: f64,
+    pub lever_b: nalgebra::Vector3<f64>,
+    pub gate_probability: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct VisionAidingParams {
+    pub rotation_sigma: f64,
+    pub direction_sigma: f64,
+    pub min_baseline: f64,
+    pub gate_probability: f64,
+    /// Camera → body rotation (maps camera x right, y down, z forward into body
+    /// x forward, y right, z down); `None` until known.
+    pub c_bc: Option<nalgebra::Matrix3<f64>>,
+    /// Camera optical centre in the body frame [m].
     pub lever_b: nalgebra::Vector3<f64>,
 }
 
@@ -408,6 +514,33 @@ impl Config {
         {
             positive("initial_sigma", *v)?;
         }
+        let d = &self.dmi;
+        non_negative("dmi.m_per_tick", d.m_per_tick)?;
+        positive("dmi.interval_s", d.interval_s)?;
+        positive("dmi.scale_sigma_ppm", d.scale_sigma_ppm)?;
+        non_negative("dmi.noise_per_m", d.noise_per_m)?;
+        let va = &self.vision_aiding;
+        positive("vision_aiding.rotation_sigma_deg", va.rotation_sigma_deg)?;
+        positive("vision_aiding.direction_sigma_deg", va.direction_sigma_deg)?;
+        non_negative("vision_aiding.min_baseline_m", va.min_baseline_m)?;
+        for (name, p) in [
+            ("dmi.gate_probability", d.gate_probability),
+            ("vision_aiding.gate_probability", va.gate_probability),
+        ] {
+            if !(p > 0.5 && p < 1.0) {
+                return Err(ConfigError::Invalid(format!(
+                    "{name} must be in (0.5, 1), got {p}"
+                )));
+            }
+        }
+        for v in d
+            .lever_arm_m
+            .iter()
+            .chain(&va.lever_arm_m)
+            .chain(va.mount_rpy_deg.iter().flatten())
+        {
+            finite("dmi / vision_aiding lever arms and mount", *v)?;
+        }
         let v3 = |a: [f64; 3]| nalgebra::Vector3::new(a[0], a[1], a[2]);
         let rpy = i.sensor_to_body_rpy_deg;
         Ok(FilterParams {
@@ -448,6 +581,30 @@ impl Config {
             zupt: z.enabled.then(|| ZuptParams {
                 interval_s: 1.0 / z.rate_hz,
                 sigma: z.sigma_mps,
+            }),
+            dmi: d.enabled.then(|| DmiParams {
+                m_per_tick: d.m_per_tick,
+                interval_s: d.interval_s,
+                scale_sigma: d.scale_sigma_ppm * 1e-6,
+                noise_per_m: d.noise_per_m,
+                lever_b: v3(d.lever_arm_m),
+                gate_probability: d.gate_probability,
+            }),
+            vision: va.enabled.then(|| VisionAidingParams {
+                rotation_sigma: va.rotation_sigma_deg.to_radians(),
+                direction_sigma: va.direction_sigma_deg.to_radians(),
+                min_baseline: va.min_baseline_m,
+                gate_probability: va.gate_probability,
+                c_bc: va.mount_rpy_deg.map(|r| {
+                    crate::sim::camera::CameraMount::from_table8(
+                        r[0].to_radians(),
+                        r[1].to_radians(),
+                        r[2].to_radians(),
+                        v3(va.lever_arm_m),
+                    )
+                    .c_bc
+                }),
+                lever_b: v3(va.lever_arm_m),
             }),
             zupt_detector: DetectorParams {
                 window_s: z.window_s,

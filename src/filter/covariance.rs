@@ -2,7 +2,7 @@
 //! propagation with a block-sparse transition, Joseph-form updates, the reset after
 //! feedback, and the health check. Nothing here allocates.
 
-use super::layout::{ATT, N, StateMatrix, StateVector};
+use super::layout::{ATT, CLONE_POS, N, StateMatrix, StateVector};
 use crate::attitude::skew;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -168,12 +168,39 @@ impl Covariance {
     /// is φ' ≈ (I + ½[φ̂×]) φ − φ̂, so P ← G P Gᵀ with G the identity but for that block
     /// (Sola 2017 §7.2, for a navigation-frame error).
     pub fn reset_attitude(&mut self, dphi: &Vector3<f64>) {
+        self.reset_attitude_at(ATT, dphi);
+    }
+
+    /// [`Covariance::reset_attitude`] for the attitude block at `offset` (the current
+    /// attitude or its clone).
+    pub fn reset_attitude_at(&mut self, offset: usize, dphi: &Vector3<f64>) {
         let g = Matrix3::identity() + 0.5 * skew(dphi);
-        let rows = g * self.p.fixed_rows::<3>(ATT);
-        self.p.fixed_rows_mut::<3>(ATT).copy_from(&rows);
-        let cols = self.p.fixed_columns::<3>(ATT) * g.transpose();
-        self.p.fixed_columns_mut::<3>(ATT).copy_from(&cols);
+        let rows = g * self.p.fixed_rows::<3>(offset);
+        self.p.fixed_rows_mut::<3>(offset).copy_from(&rows);
+        let cols = self.p.fixed_columns::<3>(offset) * g.transpose();
+        self.p.fixed_columns_mut::<3>(offset).copy_from(&cols);
         self.symmetrize();
+    }
+
+    /// Stochastic cloning: the 3-state block at `to` becomes a copy of the block at
+    /// `from` (its variance, and its correlations with every state including `from`).
+    /// Done when the nominal value of `from` is stored as the clone's.
+    pub fn clone_block(&mut self, from: usize, to: usize) {
+        for j in 0..N {
+            for k in 0..3 {
+                self.p[(to + k, j)] = self.p[(from + k, j)];
+            }
+        }
+        for i in 0..N {
+            for k in 0..3 {
+                self.p[(i, to + k)] = self.p[(i, from + k)];
+            }
+        }
+        for a in 0..3 {
+            for b in 0..3 {
+                self.p[(to + a, to + b)] = self.p[(from + a, from + b)];
+            }
+        }
     }
 
     /// Scales the covariance of states `range` by `factor` (rows and columns by its
@@ -202,7 +229,7 @@ impl Covariance {
     /// `1e-18`, dropping the correlations: the state is then honestly more uncertain.
     pub fn repair(&mut self) {
         self.symmetrize();
-        if self.p.iter().all(|v| v.is_finite()) && self.p.cholesky().is_some() {
+        if self.p.iter().all(|v| v.is_finite()) && self.check().is_ok() {
             return;
         }
         let d = StateVector::from_fn(|i, _| {
@@ -233,9 +260,16 @@ impl Covariance {
                 return Err(CovarianceFault::NonPositiveVariance(i, self.p[(i, i)]));
             }
         }
-        self.p
-            .cholesky()
-            .map(|_| ())
+        // The clone is an exact copy of the current position and attitude errors right
+        // after cloning, so P is singular there by construction; definiteness is
+        // checked on the states before it, the clone's block on its own.
+        let core = self.p.fixed_view::<CLONE_POS, CLONE_POS>(0, 0).into_owned();
+        let clone = self
+            .p
+            .fixed_view::<{ N - CLONE_POS }, { N - CLONE_POS }>(CLONE_POS, CLONE_POS)
+            .into_owned();
+        (core.cholesky().is_some() && clone.cholesky().is_some())
+            .then_some(())
             .ok_or(CovarianceFault::NotPositiveDefinite)
     }
 

@@ -6,10 +6,26 @@
 //! * `ATT` φ — attitude error in the navigation frame [rad], defined by
 //!   `C_nb(est) = (I − [φ×]) · C_nb(true)`, so the correction is `q_nb ← Exp(φ) · q_nb`;
 //! * `BG`, `BA` — gyro [rad/s] and accelerometer [m/s²] bias estimate errors;
-//! * `SG`, `SA` — gyro and accelerometer scale-factor estimate errors [–].
+//! * `SG`, `SA` — gyro and accelerometer scale-factor estimate errors [–];
+//! * `DMI_SCALE` — DMI scale-factor estimate error [–]: the distance is
+//!   `ticks · m_per_tick · (1 + k)`, and this is `k̂ − k`;
+//! * `CLONE_POS`, `CLONE_ATT` — a stochastic clone (Roumeliotis & Burdick 2002) of the
+//!   position and attitude errors at the last camera frame epoch, in the same
+//!   conventions as `POS` and `ATT`: relative-pose measurements between two frames are
+//!   applied against the states at both epochs, not at arrival. The clone has no
+//!   dynamics; re-cloning copies the current rows and columns of `POS`/`ATT`.
+//!
+//! States `0..NAV_IMU` are the strapdown error model; the rest have no dynamics (their
+//! rows of F are zero) and no process noise, so the covariance propagation's structured
+//! path covers them.
 
 /// Number of error states.
-pub const N: usize = 21;
+pub const N: usize = 28;
+/// End of the strapdown error model (navigation and IMU-error states).
+pub const NAV_IMU: usize = 21;
+pub const DMI_SCALE: usize = 21;
+pub const CLONE_POS: usize = 22;
+pub const CLONE_ATT: usize = 25;
 pub const POS: usize = 0;
 pub const VEL: usize = 3;
 pub const ATT: usize = 6;
@@ -18,8 +34,8 @@ pub const BA: usize = 12;
 pub const SG: usize = 15;
 pub const SA: usize = 18;
 
-/// Names of the 3-vector blocks, in order, for logs and diagnostics.
-pub const BLOCK_NAMES: [&str; N / 3] = [
+/// Names of the strapdown model's 3-vector blocks, in order, for logs and diagnostics.
+pub const BLOCK_NAMES: [&str; NAV_IMU / 3] = [
     "position",
     "velocity",
     "attitude",

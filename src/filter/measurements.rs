@@ -2,8 +2,9 @@
 //! linearised [`Measurement`] (δz = predicted − measured = H δx + v). They read the
 //! state; only [`super::NavFilter::apply`] changes it.
 
+use super::PoseClone;
 use super::covariance::Measurement;
-use super::layout::{ATT, BG, N, POS, VEL};
+use super::layout::{ATT, BG, CLONE_ATT, CLONE_POS, DMI_SCALE, N, POS, VEL};
 use crate::attitude::skew;
 use crate::earth;
 use crate::ins::NavState;
@@ -91,6 +92,190 @@ pub fn non_holonomic(
         dz: Vector2::new(v_b.y, v_b.z),
         h,
         r: Matrix2::from_diagonal(&sigma.component_mul(sigma)),
+    }
+}
+
+/// Rows of the body-frame velocity of the point `lever_b` against the error state:
+/// `δv_b = C_bn δv − C_bn [v_n×] φ + [l×] δb_g` (see [`non_holonomic`]), and `v_b`.
+fn body_velocity_rows(
+    nav: &NavState,
+    w_ib_b: &Vector3<f64>,
+    lever_b: &Vector3<f64>,
+) -> (Vector3<f64>, [Matrix3<f64>; 3]) {
+    let c_bn = nav.q_nb.inverse().to_rotation_matrix().into_inner();
+    let w_in = earth::omega_ie_n(nav.pos.lat) + earth::omega_en_n(&nav.pos, &nav.v_n);
+    let w_nb_b = w_ib_b - c_bn * w_in;
+    let v_b = c_bn * nav.v_n + w_nb_b.cross(lever_b);
+    (v_b, [c_bn, -c_bn * skew(&nav.v_n), skew(lever_b)])
+}
+
+/// Forward (body x) velocity of the wheel point `lever_b` [m/s]: what the DMI sees.
+pub fn dmi_forward_speed(nav: &NavState, w_ib_b: &Vector3<f64>, lever_b: &Vector3<f64>) -> f64 {
+    body_velocity_rows(nav, w_ib_b, lever_b).0.x
+}
+
+/// DMI distance increment over a span `dt` that ends now.
+///
+/// `ins_distance` is the INS's along-track distance of the wheel point over the span
+/// (the forward body velocity integrated by the caller); `raw_distance` is
+/// `ticks · m_per_tick`, and the DMI's estimate is `raw · (1 + k̂)`. Errors
+/// (estimated − true): the INS side's error is the forward velocity error, which the
+/// span (≤ 1 s) is short enough to treat as constant, times `dt`; the DMI side's is
+/// `raw · δk`. So δz = ŝ_ins − raw(1 + k̂) = dt · δv_x − raw · δk + v.
+pub fn dmi_distance(
+    nav: &NavState,
+    w_ib_b: &Vector3<f64>,
+    lever_b: &Vector3<f64>,
+    ins_distance: f64,
+    raw_distance: f64,
+    k_hat: f64,
+    dt: f64,
+    sigma: f64,
+) -> Measurement<1> {
+    let (_, [h_v, h_att, h_bg]) = body_velocity_rows(nav, w_ib_b, lever_b);
+    let mut h = SMatrix::<f64, 1, N>::zeros();
+    for k in 0..3 {
+        h[(0, VEL + k)] = dt * h_v[(0, k)];
+        h[(0, ATT + k)] = dt * h_att[(0, k)];
+        h[(0, BG + k)] = dt * h_bg[(0, k)];
+    }
+    h[(0, DMI_SCALE)] = -raw_distance;
+    Measurement {
+        dz: nalgebra::Vector1::new(ins_distance - raw_distance * (1.0 + k_hat)),
+        h,
+        r: nalgebra::Matrix1::new(sigma * sigma),
+    }
+}
+
+/// A relative pose between two camera frames, as `georef vo` writes it: `q_c0_c1`
+/// rotates camera-1 coordinates into camera-0 coordinates, `t_c0` is the unit
+/// direction of camera 1's centre in camera-0 coordinates (`None`: not measured).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelativePose {
+    pub t0: f64,
+    pub t1: f64,
+    pub q_c0_c1: nalgebra::UnitQuaternion<f64>,
+    pub t_c0: Option<Vector3<f64>>,
+}
+
+/// The camera's mounting: `c_bc` maps camera coordinates (x right, y down, z forward)
+/// into body coordinates; `lever_b` is the optical centre in the body frame [m].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraExtrinsics {
+    pub c_bc: Matrix3<f64>,
+    pub lever_b: Vector3<f64>,
+}
+
+/// The predicted relative pose between the clone (frame 0) and the current state
+/// (frame 1): `(R_c0_c1, d_c0)` with `d_c0` the camera-centre displacement in camera-0
+/// coordinates [m].
+pub fn predicted_relative_pose(
+    clone: &PoseClone,
+    nav: &NavState,
+    cam: &CameraExtrinsics,
+) -> (Matrix3<f64>, Vector3<f64>) {
+    let c0 = clone.q_nb.to_rotation_matrix().into_inner();
+    let c1 = nav.q_nb.to_rotation_matrix().into_inner();
+    let r = cam.c_bc.transpose() * c0.transpose() * c1 * cam.c_bc;
+    let d_n = nav.pos.ned_from(&clone.pos) + c1 * cam.lever_b - c0 * cam.lever_b;
+    (r, cam.c_bc.transpose() * c0.transpose() * d_n)
+}
+
+/// Relative-pose update on SO(3) × S² against the clone and the current state.
+///
+/// Rotation (δz₁..₃): with `C(est) = Exp(−φ) C(true)` for both epochs,
+/// `R̂_c0c1 = Exp(C_c0n (φ₀ − φ₁)) R_c0c1`, so `Log(R̂ R̃ᵀ) = C_c0n (φ₀ − φ₁) + v`
+/// (camera-0 axes; `C_c0n = C_cbᵀ… = C_bcᵀ C_nb0ᵀ`).
+///
+/// Direction (δz₄..₅, only with `t_c0` and a baseline ≥ `min_baseline`): the camera
+/// displacement `d_n = r₁ + C₁l − r₀ − C₀l` has the error
+/// `δd = δr₁ + [(C₁l)×]φ₁ − δr₀ − [(C₀l)×]φ₀`, and `d_c0 = C_c0n d_n` picks up
+/// `−C_c0n [d_n×] φ₀`; the unit vector `u = d_c0/|d_c0|` changes by
+/// `(I − uuᵀ) δd_c0 / |d_c0|`. The residual is `Bᵀ u` with `B` an orthonormal basis of
+/// the plane perpendicular to the measured direction: two angles [rad], zero when the
+/// directions agree, and no scale is needed.
+///
+/// Returns the 5-row measurement (or `None` when only the rotation applies; then use
+/// [`vision_rotation`]).
+pub fn vision_relative_pose(
+    clone: &PoseClone,
+    nav: &NavState,
+    cam: &CameraExtrinsics,
+    rel: &RelativePose,
+    rot_sigma: f64,
+    dir_sigma: f64,
+    min_baseline: f64,
+) -> Option<Measurement<5>> {
+    let t_meas = rel.t_c0.filter(|t| t.norm() > 0.5)?.normalize();
+    let (_, d_c0) = predicted_relative_pose(clone, nav, cam);
+    let dist = d_c0.norm();
+    if !(dist >= min_baseline.max(1e-6)) {
+        return None;
+    }
+    let rot = vision_rotation(clone, nav, cam, rel, rot_sigma);
+    let u = d_c0 / dist;
+    // Basis of the tangent plane at the measured direction.
+    let seed = if t_meas.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let b1 = t_meas.cross(&seed).normalize();
+    let b2 = t_meas.cross(&b1);
+    let c0 = clone.q_nb.to_rotation_matrix().into_inner();
+    let c1 = nav.q_nb.to_rotation_matrix().into_inner();
+    let c_c0n = cam.c_bc.transpose() * c0.transpose();
+    let d_n = c0 * cam.c_bc * d_c0;
+    let j = (Matrix3::identity() - u * u.transpose()) / dist * c_c0n;
+    let l0 = c0 * cam.lever_b;
+    let l1 = c1 * cam.lever_b;
+    let blocks: [(usize, Matrix3<f64>); 4] = [
+        (POS, j),
+        (ATT, j * skew(&l1)),
+        (CLONE_POS, -j),
+        (CLONE_ATT, -j * (skew(&l0) + skew(&d_n))),
+    ];
+    let mut h = SMatrix::<f64, 5, N>::zeros();
+    h.fixed_rows_mut::<3>(0).copy_from(&rot.h);
+    for (off, blk) in blocks {
+        for c in 0..3 {
+            let col = blk.column(c);
+            h[(3, off + c)] = b1.dot(&col);
+            h[(4, off + c)] = b2.dot(&col);
+        }
+    }
+    let mut dz = nalgebra::SVector::<f64, 5>::zeros();
+    dz.fixed_rows_mut::<3>(0).copy_from(&rot.dz);
+    dz[3] = b1.dot(&u);
+    dz[4] = b2.dot(&u);
+    let mut r = nalgebra::SMatrix::<f64, 5, 5>::zeros();
+    r.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot.r);
+    r[(3, 3)] = dir_sigma * dir_sigma;
+    r[(4, 4)] = dir_sigma * dir_sigma;
+    Some(Measurement { dz, h, r })
+}
+
+/// The rotation part of [`vision_relative_pose`] alone (no translation measured, or
+/// too short a baseline).
+pub fn vision_rotation(
+    clone: &PoseClone,
+    nav: &NavState,
+    cam: &CameraExtrinsics,
+    rel: &RelativePose,
+    rot_sigma: f64,
+) -> Measurement<3> {
+    let (r_pred, _) = predicted_relative_pose(clone, nav, cam);
+    let r_meas = rel.q_c0_c1.to_rotation_matrix().into_inner();
+    let dz = nalgebra::Rotation3::from_matrix_unchecked(r_pred * r_meas.transpose()).scaled_axis();
+    let c0 = clone.q_nb.to_rotation_matrix().into_inner();
+    let c_c0n = cam.c_bc.transpose() * c0.transpose();
+    let mut h = SMatrix::<f64, 3, N>::zeros();
+    h.fixed_view_mut::<3, 3>(0, ATT).copy_from(&(-c_c0n));
+    h.fixed_view_mut::<3, 3>(0, CLONE_ATT).copy_from(&c_c0n);
+    Measurement {
+        dz,
+        h,
+        r: Matrix3::identity() * (rot_sigma * rot_sigma),
     }
 }
 

@@ -16,7 +16,7 @@ pub use covariance::{Covariance, CovarianceFault, Measurement, UpdateResult};
 use crate::attitude::quat_from_rotvec;
 use crate::config::FilterParams;
 use crate::ins::{ImuSample, NavState, Strapdown};
-use layout::{ATT, BA, BG, POS, SA, SG, StateVector, VEL};
+use layout::{ATT, BA, BG, CLONE_ATT, CLONE_POS, DMI_SCALE, POS, SA, SG, StateVector, VEL};
 use nalgebra::Vector3;
 
 /// Estimates of the IMU's systematic errors, in the sensor model
@@ -57,6 +57,16 @@ pub struct NavSigma {
     pub att_ned: Vector3<f64>,
 }
 
+/// The nominal pose stored with the stochastic clone (the IMU's position and
+/// `q_nb`, body to navigation, at a camera frame epoch).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseClone {
+    /// Time of the clone [s].
+    pub t: f64,
+    pub pos: crate::earth::Geodetic,
+    pub q_nb: nalgebra::UnitQuaternion<f64>,
+}
+
 /// The filter: nominal state + covariance.
 #[derive(Debug, Clone)]
 pub struct NavFilter {
@@ -64,6 +74,10 @@ pub struct NavFilter {
     imu_errors: ImuErrors,
     cov: Covariance,
     params: FilterParams,
+    /// DMI scale-factor estimate k̂ (distance = ticks · m_per_tick · (1 + k̂)).
+    dmi_scale: f64,
+    /// Nominal pose of the clone states (`None` until the first clone).
+    clone: Option<PoseClone>,
     /// Corrected mean rates of the last interval (for measurement models).
     last_w_ib_b: Vector3<f64>,
     last_f_b: Vector3<f64>,
@@ -83,6 +97,8 @@ impl NavFilter {
             imu_errors,
             cov,
             params,
+            dmi_scale: 0.0,
+            clone: None,
             last_w_ib_b: Vector3::zeros(),
             last_f_b: Vector3::zeros(),
             bias_decay: (f64::NAN, 1.0, 1.0),
@@ -119,6 +135,11 @@ impl NavFilter {
         ] {
             s.fixed_rows_mut::<3>(off).copy_from(v);
         }
+        s[DMI_SCALE] = params.dmi.as_ref().map_or(1e-9, |d| d.scale_sigma);
+        // The clone starts as a copy of the initial position and attitude (re-cloned
+        // at the first camera frame).
+        s.fixed_rows_mut::<3>(CLONE_POS).copy_from(pos);
+        s.fixed_rows_mut::<3>(CLONE_ATT).copy_from(att);
         Covariance::from_sigmas(&s)
     }
 
@@ -132,6 +153,29 @@ impl NavFilter {
 
     pub fn covariance(&self) -> &Covariance {
         &self.cov
+    }
+
+    /// DMI scale-factor estimate k̂ [–].
+    pub fn dmi_scale(&self) -> f64 {
+        self.dmi_scale
+    }
+
+    /// The cloned pose (the last camera frame epoch), if any.
+    pub fn pose_clone(&self) -> Option<&PoseClone> {
+        self.clone.as_ref()
+    }
+
+    /// Clones the current position and attitude (nominal and covariance) for a
+    /// relative-pose measurement that will refer to this epoch.
+    pub fn clone_pose(&mut self) {
+        let nav = self.ins.nav();
+        self.clone = Some(PoseClone {
+            t: nav.t,
+            pos: nav.pos,
+            q_nb: nav.q_nb,
+        });
+        self.cov.clone_block(POS, CLONE_POS);
+        self.cov.clone_block(ATT, CLONE_ATT);
     }
 
     pub fn params(&self) -> &FilterParams {
@@ -223,7 +267,14 @@ impl NavFilter {
         self.imu_errors.b_a -= dx.fixed_rows::<3>(BA);
         self.imu_errors.s_g -= dx.fixed_rows::<3>(SG);
         self.imu_errors.s_a -= dx.fixed_rows::<3>(SA);
+        self.dmi_scale -= dx[DMI_SCALE];
         self.cov.reset_attitude(&dphi);
+        if let Some(c) = self.clone.as_mut() {
+            c.pos = c.pos.offset_ned(&(-dx.fixed_rows::<3>(CLONE_POS)));
+            let dphi_c: Vector3<f64> = dx.fixed_rows::<3>(CLONE_ATT).into_owned();
+            c.q_nb = quat_from_rotvec(&dphi_c) * c.q_nb;
+            self.cov.reset_attitude_at(CLONE_ATT, &dphi_c);
+        }
     }
 
     /// Scales the position, velocity and attitude covariance by `factor` (recovery when

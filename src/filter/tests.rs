@@ -88,7 +88,7 @@ fn transition_matrix_matches_perturbed_mechanization() {
 
     // Large enough that position round-off (1e-8 m) stays below 0.1 % of each effect.
     let scales = [1.0, 0.05, 1e-4, 5e-5, 1e-3, 1e-3, 1e-3];
-    for i in 0..N {
+    for i in 0..NAV_IMU {
         let eps = scales[i / 3];
         let mut dx = StateVector::zeros();
         dx[i] = eps;
@@ -139,7 +139,7 @@ fn check_jacobian<const M: usize>(
     h: &SMatrix<f64, M, N>,
 ) {
     let scales = [0.5, 0.05, 1e-4, 1e-5, 1e-3, 1e-4, 1e-4];
-    for i in 0..N {
+    for i in 0..NAV_IMU {
         let eps = scales[i / 3];
         let mut dx = StateVector::zeros();
         dx[i] = eps;
@@ -215,7 +215,7 @@ fn feedback_removes_the_estimated_error() {
     let p = params();
     let truth = moving_state();
     let mut dx = StateVector::zeros();
-    for i in 0..N {
+    for i in 0..NAV_IMU {
         dx[i] = [0.3, 0.02, 2e-4, 1e-6, 1e-4, 2e-5, 3e-5][i / 3] * (1.0 + i as f64 * 0.1);
     }
     let (est, errs) = perturb(&truth, &dx);
@@ -239,4 +239,146 @@ fn chi2_gates_are_the_textbook_quantiles() {
     assert!((measurements::chi2_gate(1, 0.99) - 6.635).abs() < 1e-3);
     assert!((measurements::chi2_gate(2, 0.95) - 5.991).abs() < 1e-3);
     assert!((measurements::chi2_gate(3, 0.9999) - 21.108).abs() < 1e-3);
+}
+
+/// The clone and current states of a vehicle that drove `d_n` with a turn between two
+/// camera frames, both perturbed by `dx` (all 28 states).
+fn perturbed_pair(
+    clone_truth: &PoseClone,
+    truth: &NavState,
+    dx: &StateVector,
+) -> (PoseClone, NavState, ImuErrors, f64) {
+    let (nav, e) = perturb(truth, dx);
+    let clone = PoseClone {
+        t: clone_truth.t,
+        pos: clone_truth
+            .pos
+            .offset_ned(&dx.fixed_rows::<3>(CLONE_POS).into_owned()),
+        q_nb: crate::attitude::quat_from_rotvec(&(-dx.fixed_rows::<3>(CLONE_ATT).into_owned()))
+            * clone_truth.q_nb,
+    };
+    (clone, nav, e, dx[DMI_SCALE])
+}
+
+/// Every column of `h` (all states, clones and the DMI scale included) against
+/// central differences of `eval`.
+fn check_full_jacobian<const M: usize>(
+    name: &str,
+    eval: impl Fn(&StateVector) -> SMatrix<f64, M, 1>,
+    h: &SMatrix<f64, M, N>,
+) {
+    let scales = [0.05, 0.01, 1e-5, 1e-6, 1e-4, 1e-5, 1e-5];
+    for i in 0..N {
+        let eps = match i {
+            DMI_SCALE => 1e-5,
+            CLONE_POS..CLONE_ATT => 0.05,
+            CLONE_ATT.. => 1e-5,
+            _ => scales[i / 3],
+        };
+        let mut dx = StateVector::zeros();
+        dx[i] = eps;
+        let fp = eval(&dx);
+        dx[i] = -eps;
+        let fm = eval(&dx);
+        let num = (fp - fm) / (2.0 * eps);
+        let col = h.column(i);
+        assert!(
+            (num - col).norm() <= 2e-4 * col.norm().max(num.norm()) + 1e-7,
+            "{name}: column {i} numeric {} vs H {}",
+            num.transpose(),
+            col.transpose()
+        );
+    }
+}
+
+fn camera() -> measurements::CameraExtrinsics {
+    let mount = crate::sim::camera::CameraMount::from_table8(
+        1.9f64.to_radians(),
+        -0.6f64.to_radians(),
+        4.7f64.to_radians(),
+        Vector3::new(1.6, 0.3, -1.2),
+    );
+    measurements::CameraExtrinsics {
+        c_bc: mount.c_bc,
+        lever_b: mount.lever_b,
+    }
+}
+
+#[test]
+fn vision_relative_pose_jacobian_matches_finite_differences() {
+    let truth = moving_state();
+    // Frame 0: 0.33 s earlier, 7 m back along the track, heading 1.5° less.
+    let clone_truth = PoseClone {
+        t: -0.33,
+        pos: truth.pos.offset_ned(&Vector3::new(-4.0, 5.7, -0.1)),
+        q_nb: Euler::from_degrees(2.2, -3.1, 299.5).to_quaternion(),
+    };
+    let cam = camera();
+    // A measurement 0.01° and 0.3° off the truth, so the residual is not zero.
+    let (r_true, d_true) = measurements::predicted_relative_pose(&clone_truth, &truth, &cam);
+    let q_meas = nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(1e-4, -2e-4, 1e-4))
+        * nalgebra::UnitQuaternion::from_matrix(&r_true);
+    let t_meas = (d_true.normalize() + Vector3::new(0.004, -0.003, 0.0)).normalize();
+    let rel = measurements::RelativePose {
+        t0: clone_truth.t,
+        t1: truth.t,
+        q_c0_c1: q_meas,
+        t_c0: Some(t_meas),
+    };
+    let m = measurements::vision_relative_pose(&clone_truth, &truth, &cam, &rel, 1e-4, 1e-2, 0.5)
+        .expect("baseline is long enough");
+    check_full_jacobian(
+        "vision relative pose",
+        |dx| {
+            let (c, n, _, _) = perturbed_pair(&clone_truth, &truth, dx);
+            measurements::vision_relative_pose(&c, &n, &cam, &rel, 1e-4, 1e-2, 0.5)
+                .expect("baseline")
+                .dz
+        },
+        &m.h,
+    );
+    // Perfect measurement: zero residual.
+    let exact = measurements::RelativePose {
+        q_c0_c1: nalgebra::UnitQuaternion::from_matrix(&r_true),
+        t_c0: Some(d_true.normalize()),
+        ..rel
+    };
+    let m = measurements::vision_relative_pose(&clone_truth, &truth, &cam, &exact, 1e-4, 1e-2, 0.5)
+        .expect("baseline");
+    assert!(m.dz.norm() < 1e-12, "{}", m.dz);
+    // Too short a baseline: no direction update.
+    assert!(
+        measurements::vision_relative_pose(&clone_truth, &truth, &cam, &rel, 1e-4, 1e-2, 100.0)
+            .is_none()
+    );
+}
+
+#[test]
+fn dmi_distance_jacobian_matches_finite_differences() {
+    let truth = moving_state();
+    let w_b = Vector3::new(0.01, -0.02, 0.2);
+    let lever = Vector3::new(-1.2, -0.8, 1.0);
+    let dt = 0.2;
+    let raw = 4.7;
+    let m = measurements::dmi_distance(&truth, &w_b, &lever, 4.71, raw, 0.001, dt, 0.01);
+    assert!((m.dz[0] - (4.71 - raw * 1.001)).abs() < 1e-12);
+    check_full_jacobian(
+        "dmi distance",
+        |dx| {
+            let (_, n, e, k_err) = perturbed_pair(
+                &PoseClone {
+                    t: 0.0,
+                    pos: truth.pos,
+                    q_nb: truth.q_nb,
+                },
+                &truth,
+                dx,
+            );
+            // The INS distance over the span from the (perturbed) forward speed; the
+            // DMI's own estimate of k is the truth (0.001) plus its error.
+            let ins = dt * measurements::dmi_forward_speed(&n, &(w_b - e.b_g), &lever);
+            measurements::dmi_distance(&n, &w_b, &lever, ins, raw, 0.001 + k_err, dt, 0.01).dz
+        },
+        &m.h,
+    );
 }
