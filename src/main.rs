@@ -205,6 +205,59 @@ struct ReplayArgs {
     /// Output rate [Hz] (default: every IMU epoch).
     #[arg(long)]
     out_rate: Option<f64>,
+    /// Relative poses between camera frames in the `georef vo` format (t0, t1 in GPS
+    /// seconds of week): applied against the states cloned at both frame epochs.
+    #[arg(long)]
+    vo: Option<PathBuf>,
+    /// DMI ticks, CSV `sow,ticks` (cumulative, signed). A capture's own DMI is used
+    /// without it.
+    #[arg(long, conflicts_with = "no_dmi")]
+    dmi: Option<PathBuf>,
+    /// DMI distance per tick [m] (default: the capture's `devices.dmi`, else
+    /// `dmi.m_per_tick`).
+    #[arg(long)]
+    dmi_scale: Option<f64>,
+    /// Ignore the DMI (a capture's included).
+    #[arg(long)]
+    no_dmi: bool,
+    /// Camera–IMU calibration (`georef calibrate camera-imu` output): `R_body_cam`,
+    /// `lever_body_m` (default: the capture's camera mount, else
+    /// `vision_aiding.mount_rpy_deg`).
+    #[arg(long)]
+    camera_imu: Option<PathBuf>,
+    /// Turn the non-holonomic constraint off.
+    #[arg(long)]
+    no_nhc: bool,
+}
+
+/// The aiding inputs of `georef replay` (relative poses, DMI, camera mounting).
+fn replay_aiding(a: &ReplayArgs, opts: &mut ReplayOptions) -> Result<()> {
+    if let Some(p) = &a.vo {
+        let (rows, skipped) = datasets::read_rel_poses(p)?;
+        tracing::info!(
+            rows = rows.len(),
+            skipped,
+            "{}: relative poses ({} without a usable motion skipped)",
+            p.display(),
+            skipped
+        );
+        opts.vo = rows;
+    }
+    if let Some(p) = &a.dmi {
+        opts.dmi = datasets::read_dmi_csv(p)?;
+        tracing::info!(readings = opts.dmi.len(), "{}: DMI ticks", p.display());
+    }
+    if let Some(m) = a.dmi_scale {
+        if !(m.is_finite() && m > 0.0) {
+            bail!("--dmi-scale {m}: the distance per tick must be a positive number of metres");
+        }
+        opts.dmi_m_per_tick = Some(m);
+    }
+    if let Some(p) = &a.camera_imu {
+        opts.camera = Some(datasets::read_camera_imu(p)?.extrinsics());
+    }
+    opts.no_nhc = a.no_nhc;
+    Ok(())
 }
 
 #[derive(Args, Debug)]
@@ -462,14 +515,16 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
         }
         None => None,
     };
-    let opts = ReplayOptions {
+    let mut opts = ReplayOptions {
         outages: a.outage.clone(),
         init,
         start: a.start.or(init.map(|s| s.t)),
         end: a.end,
         out_rate: a.out_rate,
         progress: true,
+        ..Default::default()
     };
+    replay_aiding(&a, &mut opts)?;
     let mut writer = georef::output::create_writer(out_path, a.out_format)
         .with_context(|| format!("cannot create {}", out_path.display()))?;
     let wall = std::time::Instant::now();
@@ -626,12 +681,20 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
         Some(p) => Some(Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?),
         None => None,
     };
-    let direct_only =
-        !a.outage.is_empty() || a.start.is_some() || a.end.is_some() || a.out_rate.is_some();
+    let direct_only = !a.outage.is_empty()
+        || a.start.is_some()
+        || a.end.is_some()
+        || a.out_rate.is_some()
+        || a.vo.is_some()
+        || a.dmi.is_some()
+        || a.dmi_scale.is_some()
+        || a.no_dmi
+        || a.camera_imu.is_some()
+        || a.no_nhc;
     if !a.direct {
         if direct_only {
             bail!(
-                "--outage, --start, --end and --out-rate need --direct (the daemon path replays the whole capture)"
+                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc) need --direct (the daemon path replays the whole capture as recorded)"
             );
         }
         return cmd_replay_capture_bus(file, a, cfg);
@@ -639,7 +702,7 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
     let out = a.out.clone().unwrap_or_else(|| file.with_extension("nav"));
     let mut writer = georef::output::create_writer(&out, a.out_format)
         .with_context(|| format!("cannot create {}", out.display()))?;
-    let opts = ReplayOptions {
+    let mut opts = ReplayOptions {
         outages: a.outage.clone(),
         start: a.start,
         end: a.end,
@@ -647,8 +710,10 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
         progress: true,
         ..Default::default()
     };
+    replay_aiding(a, &mut opts)?;
     let wall = std::time::Instant::now();
     let decoded = georef::app::capture_replay::decode(file)?;
+    georef::app::capture_replay::capture_aiding(&decoded, &mut opts, !a.no_dmi);
     let week = decoded.week.unwrap_or(0);
     let run = georef::app::capture_replay::replay_capture(decoded, cfg, &opts, |s| {
         writer.write(&record(week, s))

@@ -95,6 +95,42 @@ pub fn replay_capture(
     })
 }
 
+/// Fills what the caller left unset from the capture: its DMI readings (when
+/// `use_dmi`), the distance per tick (`devices.dmi`) and the camera mounting
+/// (`devices.camera`), when the capture carries its device record.
+pub fn capture_aiding(d: &Decoded, opts: &mut ReplayOptions, use_dmi: bool) {
+    if use_dmi && opts.dmi.is_empty() {
+        let leap = d.devices.gps.leap_seconds;
+        opts.dmi = d
+            .dmi
+            .iter()
+            .map(|s| crate::fusion::DmiReading {
+                t: crate::gpstime::GpsTime::from_unix_ns(s.t_unix_ns, leap).sow,
+                ticks: s.ticks,
+                fault: s.fault,
+            })
+            .collect();
+    }
+    if !use_dmi {
+        opts.dmi.clear();
+    }
+    if d.devices_from_capture {
+        opts.dmi_m_per_tick.get_or_insert(1.0 / d.devices.dmi.ticks_per_m);
+        let c = &d.devices.camera;
+        let [roll, pitch, yaw] = c.mount_rpy_rad;
+        let mount = crate::sim::camera::CameraMount::from_table8(
+            roll,
+            pitch,
+            yaw,
+            nalgebra::Vector3::from(c.lever_b_m),
+        );
+        opts.camera.get_or_insert(crate::filter::measurements::CameraExtrinsics {
+            c_bc: mount.c_bc,
+            lever_b: mount.lever_b,
+        });
+    }
+}
+
 /// Errors of `solutions` against a capture's truth, and the acceptance figures (both
 /// empty without truth). `simulator`: the capture's `georef.simulator` metadata (its
 /// outage windows).

@@ -3,10 +3,44 @@
 //! the same output, bit for bit.
 
 use crate::config::FilterParams;
-use crate::fusion::{NavStats, Navigator, Solution};
+use crate::filter::measurements::RelativePose;
+use crate::fusion::{DmiReading, NavStats, Navigator, Solution};
 use crate::ins::{ImuSample, NavState};
 use crate::measurement::GnssFix;
-use crate::timeline::{Event, Timeline};
+use crate::timeline::{Event, Timed, Timeline};
+
+/// One aiding measurement in the replay's time order.
+#[derive(Debug, Clone, Copy)]
+enum Aiding {
+    Gnss(GnssFix),
+    Dmi(DmiReading),
+    /// A relative pose ending now (applied before the clone of the same epoch).
+    Vision(RelativePose),
+    /// A frame epoch: clone the pose for the relative pose that starts here.
+    CameraEpoch(f64),
+}
+
+impl Aiding {
+    fn rank(&self) -> u8 {
+        match self {
+            Aiding::Gnss(_) => 0,
+            Aiding::Dmi(_) => 1,
+            Aiding::Vision(_) => 2,
+            Aiding::CameraEpoch(_) => 3,
+        }
+    }
+}
+
+impl Timed for Aiding {
+    fn time(&self) -> f64 {
+        match self {
+            Aiding::Gnss(f) => f.t,
+            Aiding::Dmi(d) => d.t,
+            Aiding::Vision(v) => v.t1,
+            Aiding::CameraEpoch(t) => *t,
+        }
+    }
+}
 
 /// What to replay and how.
 #[derive(Debug, Clone, Default)]
@@ -23,6 +57,16 @@ pub struct ReplayOptions {
     pub out_rate: Option<f64>,
     /// Show a progress bar (only on a terminal).
     pub progress: bool,
+    /// DMI readings (sorted by time).
+    pub dmi: Vec<DmiReading>,
+    /// Relative poses between camera frames (rows of `rel.csv`).
+    pub vo: Vec<RelativePose>,
+    /// DMI distance per tick [m] (overrides the configuration).
+    pub dmi_m_per_tick: Option<f64>,
+    /// Camera mounting (overrides the configuration).
+    pub camera: Option<crate::filter::measurements::CameraExtrinsics>,
+    /// Turn the non-holonomic constraint off.
+    pub no_nhc: bool,
 }
 
 /// Counters of one replay.
@@ -43,6 +87,16 @@ pub enum ReplayError {
     Output(#[from] std::io::Error),
     #[error("no IMU samples in the selected time span")]
     NoImu,
+    #[error(
+        "DMI readings given but no distance per tick: give --dmi-scale (or dmi.m_per_tick)"
+    )]
+    NoDmiScale,
+    #[error(
+        "relative poses given but no camera mounting: give --camera-imu (or vision_aiding.mount_rpy_deg)"
+    )]
+    NoCameraMount,
+    #[error("DMI readings or relative poses given but [dmi] / [vision_aiding] is disabled")]
+    AidingDisabled,
 }
 
 /// Replays `imu` (sensor frame) and `gnss`, calling `sink` for each solution epoch.
@@ -62,14 +116,54 @@ pub fn replay(
     if imu.is_empty() {
         return Err(ReplayError::NoImu);
     }
+    let mut params = params.clone();
+    if opts.no_nhc {
+        params.nhc = None;
+    }
+    if let (Some(d), Some(m)) = (params.dmi.as_mut(), opts.dmi_m_per_tick) {
+        d.m_per_tick = m;
+    }
+    if let (Some(v), Some(c)) = (params.vision.as_mut(), opts.camera) {
+        v.c_bc = Some(c.c_bc);
+        v.lever_b = c.lever_b;
+    }
+    if !opts.dmi.is_empty() {
+        match &params.dmi {
+            None => return Err(ReplayError::AidingDisabled),
+            Some(d) if d.m_per_tick <= 0.0 => return Err(ReplayError::NoDmiScale),
+            _ => {}
+        }
+    }
+    if !opts.vo.is_empty() {
+        match &params.vision {
+            None => return Err(ReplayError::AidingDisabled),
+            Some(v) if v.c_bc.is_none() => return Err(ReplayError::NoCameraMount),
+            _ => {}
+        }
+    }
+    let params = &params;
     let mut report = ReplayReport::default();
     let in_outage = |t: f64| opts.outages.iter().any(|(a, b)| t >= *a && t <= *b);
     // Fixes before the first IMU interval are not "late", just outside the span.
     let t_first = imu[0].t - imu[0].dt;
-    let gnss_iter = gnss
+    let mut aiding: Vec<Aiding> = gnss
         .iter()
         .copied()
-        .filter(|f| f.t >= t_first - 1e-6 && !in_outage(f.t));
+        .filter(|f| f.t >= t_first - 1e-6 && !in_outage(f.t))
+        .map(Aiding::Gnss)
+        .chain(opts.dmi.iter().copied().map(Aiding::Dmi))
+        .collect();
+    for rel in &opts.vo {
+        aiding.push(Aiding::CameraEpoch(rel.t0));
+        aiding.push(Aiding::Vision(*rel));
+    }
+    aiding.retain(|a| a.time() >= t_first - 1e-6);
+    // Stable: equal times keep GNSS, DMI, the relative pose that ends there, then the
+    // clone for the one that starts there.
+    aiding.sort_by(|a, b| a.time().total_cmp(&b.time()).then(a.rank().cmp(&b.rank())));
+    aiding.dedup_by(|a, b| {
+        matches!((a, b), (Aiding::CameraEpoch(x), Aiding::CameraEpoch(y)) if x == y)
+    });
     report.gnss_in_outages = gnss
         .iter()
         .filter(|f| in_outage(f.t) && f.t >= start && f.t <= end)
@@ -80,12 +174,15 @@ pub fn replay(
         None => Navigator::new(params.clone()),
     };
     let bar = progress_bar(opts.progress, imu.len() as u64);
-    let mut timeline = Timeline::new(imu.iter().copied(), gnss_iter, 1e-6);
+    let mut timeline = Timeline::new(imu.iter().copied(), aiding.into_iter(), 1e-6);
     let mut last_slot = i64::MIN;
     let mut count = 0u64;
     while let Some(event) = timeline.next_event() {
         match event? {
-            Event::Measurement(fix) => nav.push_gnss(&fix),
+            Event::Measurement(Aiding::Gnss(fix)) => nav.push_gnss(&fix),
+            Event::Measurement(Aiding::Dmi(d)) => nav.push_dmi(&d),
+            Event::Measurement(Aiding::Vision(v)) => nav.push_relative_pose(&v),
+            Event::Measurement(Aiding::CameraEpoch(_)) => nav.push_camera_epoch(),
             Event::Imu { sample, epoch } => {
                 nav.push_imu(&sample);
                 if !epoch {

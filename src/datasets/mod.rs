@@ -15,6 +15,7 @@
 //! | EuRoC ASL | [`read_imu`] `euroc` (sensor frame S!) | – | [`read_tum`] |
 //! | KITTI-00 (GTSAM export) | [`read_imu`] `kitti00` | [`read_gnss`] `kitti00`, [`read_kitti00_gps`] | [`read_kitti00_truth`] |
 
+mod aiding;
 mod euroc;
 mod kfgins;
 mod kitti;
@@ -25,6 +26,7 @@ pub use kitti::{
     KITTI00_GPS_SIGMA_NED_M, KITTI00_GT_TIME_OFFSET_S, KITTI00_IMU_RATE_HZ, KITTI00_ORIGIN,
     read_kitti00_gps, read_kitti00_truth,
 };
+pub use aiding::{CameraImuCalibration, read_camera_imu, read_dmi_csv, read_rel_poses};
 pub use tum::read_tum;
 
 use crate::ins::{ImuSample, NavState};

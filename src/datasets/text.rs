@@ -259,6 +259,22 @@ impl<const MAX: usize> Fields<'_, MAX> {
         Ok(v)
     }
 
+    /// Field `i` as text.
+    pub(crate) fn text(&self, i: usize) -> &str {
+        self.toks.get(i).copied().unwrap_or("")
+    }
+
+    /// Field `i` as a signed integer (e.g. cumulative encoder ticks).
+    pub(crate) fn i64(&self, i: usize) -> Result<i64, DatasetError> {
+        let tok = self.text(i);
+        tok.parse::<i64>().map_err(|_| {
+            self.line.err(Problem::BadNumber {
+                column: i + 1,
+                text: excerpt(tok),
+            })
+        })
+    }
+
     /// Field `i` as an unsigned integer (e.g. nanosecond timestamps).
     pub(crate) fn u64(&self, i: usize) -> Result<u64, DatasetError> {
         let tok = self.toks.get(i).copied().unwrap_or("");

@@ -79,6 +79,44 @@ pub struct NavStats {
     pub covariance_faults: u64,
     /// Sum of GNSS position NIS over accepted fixes (for the mean).
     pub gnss_nis_sum: f64,
+    /// DMI distance increments applied / refused by the gate / skipped (fault flag,
+    /// no scale, not aligned).
+    pub dmi_used: u64,
+    pub dmi_rejected: u64,
+    pub dmi_skipped: u64,
+    /// Sum of the DMI NIS over applied increments.
+    pub dmi_nis_sum: f64,
+    /// Relative poses applied with the direction / rotation only / refused by the gate
+    /// / skipped (no clone at t0, no camera mount, degenerate status).
+    pub vision_used: u64,
+    pub vision_rotation_only: u64,
+    pub vision_rejected: u64,
+    pub vision_skipped: u64,
+    /// Sum of the vision NIS over applied 5-dof updates.
+    pub vision_nis_sum: f64,
+}
+
+/// One DMI reading: cumulative signed ticks latched at `t` [s of week].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DmiReading {
+    pub t: f64,
+    pub ticks: i64,
+    /// The encoder flagged a fault: the count is not trusted (the increment across it
+    /// is skipped).
+    pub fault: bool,
+}
+
+/// Aiding bookkeeping of the navigator (all `Copy`, so snapshots are free).
+#[derive(Debug, Clone, Copy)]
+struct AidingState {
+    /// The reading that starts the current DMI span.
+    dmi_start: Option<DmiReading>,
+    /// INS along-track distance of the wheel point since `dmi_start` [m].
+    dmi_ins_distance: f64,
+    dmi_gate: f64,
+    vision_gate5: f64,
+    vision_gate3: f64,
+    camera: Option<measurements::CameraExtrinsics>,
 }
 
 /// IMU samples between covariance health checks.
@@ -118,6 +156,7 @@ pub struct Navigator {
     /// Time of the last fix offered to the filter (used or gated).
     last_gnss_used: f64,
     mode: NavMode,
+    aiding: AidingState,
     /// Events are not logged (re-integration after a rollback).
     quiet: bool,
     pub stats: NavStats,
@@ -150,6 +189,7 @@ impl Clone for Navigator {
             last_untrusted_t: self.last_untrusted_t.clone(),
             last_gnss_used: self.last_gnss_used.clone(),
             mode: self.mode.clone(),
+            aiding: self.aiding.clone(),
             quiet: self.quiet.clone(),
             stats: self.stats.clone(),
         }
@@ -174,6 +214,7 @@ impl Clone for Navigator {
         self.last_untrusted_t = src.last_untrusted_t.clone();
         self.last_gnss_used = src.last_gnss_used.clone();
         self.mode = src.mode.clone();
+        self.aiding = src.aiding.clone();
         self.quiet = src.quiet.clone();
         self.stats = src.stats.clone();
     }
@@ -185,6 +226,23 @@ impl Navigator {
         let detector = StationarityDetector::new(params.zupt_detector.clone(), params.imu_dt);
         let gnss_gate = measurements::chi2_gate(3, params.gnss_gate_probability);
         let nhc_gate = measurements::chi2_gate(2, params.gnss_gate_probability);
+        let vp = params.vision.as_ref().map_or(0.9999, |v| v.gate_probability);
+        let aiding = AidingState {
+            dmi_start: None,
+            dmi_ins_distance: 0.0,
+            dmi_gate: measurements::chi2_gate(
+                1,
+                params.dmi.as_ref().map_or(0.9999, |d| d.gate_probability),
+            ),
+            vision_gate5: measurements::chi2_gate(5, vp),
+            vision_gate3: measurements::chi2_gate(3, vp),
+            camera: params.vision.as_ref().and_then(|v| {
+                v.c_bc.map(|c_bc| measurements::CameraExtrinsics {
+                    c_bc,
+                    lever_b: v.lever_b,
+                })
+            }),
+        };
         Self {
             params,
             filter: None,
@@ -208,6 +266,7 @@ impl Navigator {
             last_untrusted_t: f64::NEG_INFINITY,
             last_gnss_used: f64::NEG_INFINITY,
             mode: NavMode::Aligning,
+            aiding,
             quiet: false,
             stats: NavStats::default(),
         }
@@ -275,6 +334,13 @@ impl Navigator {
             return;
         };
         filter.propagate(&raw);
+        if let Some(d) = &self.params.dmi
+            && self.aiding.dmi_start.is_some()
+        {
+            self.aiding.dmi_ins_distance +=
+                measurements::dmi_forward_speed(filter.nav(), filter.last_rate_b(), &d.lever_b)
+                    * raw.dt;
+        }
         let t = raw.t;
         // Health check of P once per second of samples (a 21×21 Cholesky, ~2 µs).
         if self
@@ -468,6 +534,113 @@ impl Navigator {
             .is_err()
         {
             self.stats.covariance_faults += 1;
+        }
+    }
+
+    /// A DMI reading at the current state time: closes the current span when it is at
+    /// least `dmi.interval_s` long and applies its distance increment.
+    pub fn push_dmi(&mut self, r: &DmiReading) {
+        let (Some(d), Some(filter)) = (&self.params.dmi, self.filter.as_mut()) else {
+            self.stats.dmi_skipped += 1;
+            return;
+        };
+        if r.fault || d.m_per_tick <= 0.0 {
+            // The span across a faulty count is lost; the next good reading restarts.
+            self.stats.dmi_skipped += 1;
+            self.aiding.dmi_start = None;
+            return;
+        }
+        let Some(start) = self.aiding.dmi_start else {
+            self.aiding.dmi_start = Some(*r);
+            self.aiding.dmi_ins_distance = 0.0;
+            return;
+        };
+        let dt = r.t - start.t;
+        if dt < d.interval_s - 1e-9 {
+            return;
+        }
+        let raw = (r.ticks - start.ticks) as f64 * d.m_per_tick;
+        // Tick quantization at both ends (uniform, ±½ tick each) and a per-metre noise.
+        let sigma = (d.m_per_tick.powi(2) / 6.0 + (d.noise_per_m * raw).powi(2)).sqrt();
+        let m = measurements::dmi_distance(
+            filter.nav(),
+            filter.last_rate_b(),
+            &d.lever_b,
+            self.aiding.dmi_ins_distance,
+            raw,
+            filter.dmi_scale(),
+            dt,
+            sigma,
+        );
+        match filter.apply(&m, Some(self.aiding.dmi_gate)) {
+            Ok(u) if u.dx.is_some() => {
+                self.stats.dmi_used += 1;
+                self.stats.dmi_nis_sum += u.nis;
+            }
+            Ok(u) => {
+                self.stats.dmi_rejected += 1;
+                log_event!(self, debug, t = r.t, nis = u.nis, "DMI increment refused by the gate");
+            }
+            Err(_) => self.stats.covariance_faults += 1,
+        }
+        self.aiding.dmi_start = Some(*r);
+        self.aiding.dmi_ins_distance = 0.0;
+    }
+
+    /// A camera frame epoch at the current state time: clones the pose for the
+    /// relative-pose measurement that will start here.
+    pub fn push_camera_epoch(&mut self) {
+        if let Some(f) = self.filter.as_mut()
+            && self.params.vision.is_some()
+        {
+            f.clone_pose();
+        }
+    }
+
+    /// A relative pose between the cloned frame epoch `rel.t0` and now (`rel.t1`).
+    pub fn push_relative_pose(&mut self, rel: &measurements::RelativePose) {
+        let (Some(v), Some(cam), Some(filter)) =
+            (&self.params.vision, self.aiding.camera, self.filter.as_mut())
+        else {
+            self.stats.vision_skipped += 1;
+            return;
+        };
+        let Some(clone) = filter.pose_clone().copied().filter(|c| (c.t - rel.t0).abs() < 1e-3)
+        else {
+            self.stats.vision_skipped += 1;
+            return;
+        };
+        let nav = *filter.nav();
+        let full = measurements::vision_relative_pose(
+            &clone,
+            &nav,
+            &cam,
+            rel,
+            v.rotation_sigma,
+            v.direction_sigma,
+            v.min_baseline,
+        );
+        let res = match &full {
+            Some(m) => filter.apply(m, Some(self.aiding.vision_gate5)),
+            None => {
+                let m = measurements::vision_rotation(&clone, &nav, &cam, rel, v.rotation_sigma);
+                filter.apply(&m, Some(self.aiding.vision_gate3))
+            }
+        };
+        match res {
+            Ok(u) if u.dx.is_some() => {
+                if full.is_some() {
+                    self.stats.vision_used += 1;
+                    self.stats.vision_nis_sum += u.nis;
+                } else {
+                    self.stats.vision_rotation_only += 1;
+                }
+            }
+            Ok(u) => {
+                self.stats.vision_rejected += 1;
+                log_event!(self, debug, t = rel.t1, nis = u.nis, "relative pose refused by the gate");
+            }
+            Err(_) => self.stats.covariance_faults += 1,
         }
     }
 
