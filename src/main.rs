@@ -544,6 +544,10 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
         "replay finished: {}",
         out_path.display()
     );
+    eprint!(
+        "{}",
+        georef::app::capture_tools::describe_aiding(&report.stats)
+    );
     if report.solutions == 0 {
         bail!(
             "no solution was produced (alignment never completed: check that GNSS covers the start)"

@@ -115,7 +115,8 @@ pub fn capture_aiding(d: &Decoded, opts: &mut ReplayOptions, use_dmi: bool) {
         opts.dmi.clear();
     }
     if d.devices_from_capture {
-        opts.dmi_m_per_tick.get_or_insert(1.0 / d.devices.dmi.ticks_per_m);
+        opts.dmi_m_per_tick
+            .get_or_insert(1.0 / d.devices.dmi.ticks_per_m);
         let c = &d.devices.camera;
         let [roll, pitch, yaw] = c.mount_rpy_rad;
         let mount = crate::sim::camera::CameraMount::from_table8(
@@ -124,10 +125,11 @@ pub fn capture_aiding(d: &Decoded, opts: &mut ReplayOptions, use_dmi: bool) {
             yaw,
             nalgebra::Vector3::from(c.lever_b_m),
         );
-        opts.camera.get_or_insert(crate::filter::measurements::CameraExtrinsics {
-            c_bc: mount.c_bc,
-            lever_b: mount.lever_b,
-        });
+        opts.camera
+            .get_or_insert(crate::filter::measurements::CameraExtrinsics {
+                c_bc: mount.c_bc,
+                lever_b: mount.lever_b,
+            });
     }
 }
 

@@ -79,8 +79,37 @@ pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -
         s.imu_gaps,
         s.covariance_faults
     );
+    t.push_str(&describe_aiding(s));
     if let Some(a) = &run.accuracy {
         t.push_str(&describe_accuracy(a));
+    }
+    t
+}
+
+/// The DMI and vision lines of a replay's counters (empty when neither was offered).
+pub fn describe_aiding(s: &crate::fusion::NavStats) -> String {
+    let mut t = String::new();
+    let mean = |sum: f64, n: u64| if n > 0 { sum / n as f64 } else { f64::NAN };
+    if s.dmi_used + s.dmi_rejected + s.dmi_skipped > 0 {
+        let _ = writeln!(
+            t,
+            "  DMI increments used {} rejected {} skipped {} · mean NIS {:.2} (χ²₁: 1)",
+            s.dmi_used,
+            s.dmi_rejected,
+            s.dmi_skipped,
+            mean(s.dmi_nis_sum, s.dmi_used)
+        );
+    }
+    if s.vision_used + s.vision_rotation_only + s.vision_rejected + s.vision_skipped > 0 {
+        let _ = writeln!(
+            t,
+            "  relative poses used {} (rotation only {}) rejected {} skipped {} · mean NIS {:.2} (χ²₅: 5)",
+            s.vision_used,
+            s.vision_rotation_only,
+            s.vision_rejected,
+            s.vision_skipped,
+            mean(s.vision_nis_sum, s.vision_used)
+        );
     }
     t
 }

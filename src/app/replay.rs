@@ -87,9 +87,7 @@ pub enum ReplayError {
     Output(#[from] std::io::Error),
     #[error("no IMU samples in the selected time span")]
     NoImu,
-    #[error(
-        "DMI readings given but no distance per tick: give --dmi-scale (or dmi.m_per_tick)"
-    )]
+    #[error("DMI readings given but no distance per tick: give --dmi-scale (or dmi.m_per_tick)")]
     NoDmiScale,
     #[error(
         "relative poses given but no camera mounting: give --camera-imu (or vision_aiding.mount_rpy_deg)"
@@ -161,9 +159,9 @@ pub fn replay(
     // Stable: equal times keep GNSS, DMI, the relative pose that ends there, then the
     // clone for the one that starts there.
     aiding.sort_by(|a, b| a.time().total_cmp(&b.time()).then(a.rank().cmp(&b.rank())));
-    aiding.dedup_by(|a, b| {
-        matches!((a, b), (Aiding::CameraEpoch(x), Aiding::CameraEpoch(y)) if x == y)
-    });
+    aiding.dedup_by(
+        |a, b| matches!((a, b), (Aiding::CameraEpoch(x), Aiding::CameraEpoch(y)) if x == y),
+    );
     report.gnss_in_outages = gnss
         .iter()
         .filter(|f| in_outage(f.t) && f.t >= start && f.t <= end)

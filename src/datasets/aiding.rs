@@ -21,12 +21,15 @@ pub fn read_rel_poses(path: impl AsRef<Path>) -> Result<(Vec<RelativePose>, usiz
     let mut skipped = 0;
     let mut prev_t1 = f64::NEG_INFINITY;
     while let Some(line) = rd.next_data()? {
-        if line.is_header(Sep::Comma, &crate::app::vo::REL_HEADER.split(',').collect::<Vec<_>>()) {
+        if line.is_header(
+            Sep::Comma,
+            &crate::app::vo::REL_HEADER.split(',').collect::<Vec<_>>(),
+        ) {
             continue;
         }
         let f = line.fields::<13>(Sep::Comma, &[13])?;
         let [t0, t1, qw, qx, qy, qz, tx, ty, tz] = f.f64s::<9>(2)?;
-        if !(t1 > t0) {
+        if t1 <= t0 {
             return Err(line.err(Problem::Invalid(format!("t1 {t1} is not after t0 {t0}"))));
         }
         if prev_t1.is_finite() {
@@ -116,8 +119,8 @@ impl CameraImuCalibration {
 /// determinant +1 to 1e-6).
 pub fn read_camera_imu(path: impl AsRef<Path>) -> Result<CameraImuCalibration, DatasetError> {
     let path = path.as_ref();
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| DatasetError::new(path, None, Problem::Io(e)))?;
+    let text =
+        std::fs::read_to_string(path).map_err(|e| DatasetError::new(path, None, Problem::Io(e)))?;
     let c: CameraImuCalibration = toml::from_str(&text)
         .map_err(|e| DatasetError::new(path, None, Problem::Invalid(e.to_string())))?;
     let m = c.extrinsics();
@@ -158,7 +161,12 @@ mod tests {
         let bad = temp_file(b"0,1,100.3,100.0,1,0,0,0,0,0,1,200,ok\n");
         assert_eq!(read_rel_poses(bad.path()).unwrap_err().line, Some(1));
         let bad = temp_file(b"0,1,100,100.3,2,0,0,0,0,0,1,200,ok\n");
-        assert!(read_rel_poses(bad.path()).unwrap_err().to_string().contains("quaternion"));
+        assert!(
+            read_rel_poses(bad.path())
+                .unwrap_err()
+                .to_string()
+                .contains("quaternion")
+        );
     }
 
     #[test]

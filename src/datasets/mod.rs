@@ -22,11 +22,11 @@ mod kitti;
 mod text;
 mod tum;
 
+pub use aiding::{CameraImuCalibration, read_camera_imu, read_dmi_csv, read_rel_poses};
 pub use kitti::{
     KITTI00_GPS_SIGMA_NED_M, KITTI00_GT_TIME_OFFSET_S, KITTI00_IMU_RATE_HZ, KITTI00_ORIGIN,
     read_kitti00_gps, read_kitti00_truth,
 };
-pub use aiding::{CameraImuCalibration, read_camera_imu, read_dmi_csv, read_rel_poses};
 pub use tum::read_tum;
 
 use crate::ins::{ImuSample, NavState};

@@ -114,6 +114,21 @@ pub fn dmi_forward_speed(nav: &NavState, w_ib_b: &Vector3<f64>, lever_b: &Vector
     body_velocity_rows(nav, w_ib_b, lever_b).0.x
 }
 
+/// One DMI span for [`dmi_distance`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DmiIncrement {
+    /// INS along-track distance of the wheel point over the span [m].
+    pub ins_distance: f64,
+    /// `ticks · m_per_tick` over the span [m].
+    pub raw_distance: f64,
+    /// Scale-factor estimate k̂.
+    pub k_hat: f64,
+    /// Span [s].
+    pub dt: f64,
+    /// 1σ of the distance [m].
+    pub sigma: f64,
+}
+
 /// DMI distance increment over a span `dt` that ends now.
 ///
 /// `ins_distance` is the INS's along-track distance of the wheel point over the span
@@ -126,12 +141,15 @@ pub fn dmi_distance(
     nav: &NavState,
     w_ib_b: &Vector3<f64>,
     lever_b: &Vector3<f64>,
-    ins_distance: f64,
-    raw_distance: f64,
-    k_hat: f64,
-    dt: f64,
-    sigma: f64,
+    inc: &DmiIncrement,
 ) -> Measurement<1> {
+    let DmiIncrement {
+        ins_distance,
+        raw_distance,
+        k_hat,
+        dt,
+        sigma,
+    } = *inc;
     let (_, [h_v, h_att, h_bg]) = body_velocity_rows(nav, w_ib_b, lever_b);
     let mut h = SMatrix::<f64, 1, N>::zeros();
     for k in 0..3 {
@@ -209,7 +227,7 @@ pub fn vision_relative_pose(
     let t_meas = rel.t_c0.filter(|t| t.norm() > 0.5)?.normalize();
     let (_, d_c0) = predicted_relative_pose(clone, nav, cam);
     let dist = d_c0.norm();
-    if !(dist >= min_baseline.max(1e-6)) {
+    if !dist.is_finite() || dist < min_baseline.max(1e-6) {
         return None;
     }
     let rot = vision_rotation(clone, nav, cam, rel, rot_sigma);

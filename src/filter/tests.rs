@@ -360,7 +360,14 @@ fn dmi_distance_jacobian_matches_finite_differences() {
     let lever = Vector3::new(-1.2, -0.8, 1.0);
     let dt = 0.2;
     let raw = 4.7;
-    let m = measurements::dmi_distance(&truth, &w_b, &lever, 4.71, raw, 0.001, dt, 0.01);
+    let inc = |ins: f64, k_hat: f64| measurements::DmiIncrement {
+        ins_distance: ins,
+        raw_distance: raw,
+        k_hat,
+        dt,
+        sigma: 0.01,
+    };
+    let m = measurements::dmi_distance(&truth, &w_b, &lever, &inc(4.71, 0.001));
     assert!((m.dz[0] - (4.71 - raw * 1.001)).abs() < 1e-12);
     check_full_jacobian(
         "dmi distance",
@@ -377,7 +384,7 @@ fn dmi_distance_jacobian_matches_finite_differences() {
             // The INS distance over the span from the (perturbed) forward speed; the
             // DMI's own estimate of k is the truth (0.001) plus its error.
             let ins = dt * measurements::dmi_forward_speed(&n, &(w_b - e.b_g), &lever);
-            measurements::dmi_distance(&n, &w_b, &lever, ins, raw, 0.001 + k_err, dt, 0.01).dz
+            measurements::dmi_distance(&n, &w_b, &lever, &inc(ins, 0.001 + k_err)).dz
         },
         &m.h,
     );

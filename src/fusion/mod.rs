@@ -226,7 +226,10 @@ impl Navigator {
         let detector = StationarityDetector::new(params.zupt_detector.clone(), params.imu_dt);
         let gnss_gate = measurements::chi2_gate(3, params.gnss_gate_probability);
         let nhc_gate = measurements::chi2_gate(2, params.gnss_gate_probability);
-        let vp = params.vision.as_ref().map_or(0.9999, |v| v.gate_probability);
+        let vp = params
+            .vision
+            .as_ref()
+            .map_or(0.9999, |v| v.gate_probability);
         let aiding = AidingState {
             dmi_start: None,
             dmi_ins_distance: 0.0,
@@ -566,11 +569,13 @@ impl Navigator {
             filter.nav(),
             filter.last_rate_b(),
             &d.lever_b,
-            self.aiding.dmi_ins_distance,
-            raw,
-            filter.dmi_scale(),
-            dt,
-            sigma,
+            &measurements::DmiIncrement {
+                ins_distance: self.aiding.dmi_ins_distance,
+                raw_distance: raw,
+                k_hat: filter.dmi_scale(),
+                dt,
+                sigma,
+            },
         );
         match filter.apply(&m, Some(self.aiding.dmi_gate)) {
             Ok(u) if u.dx.is_some() => {
@@ -579,7 +584,13 @@ impl Navigator {
             }
             Ok(u) => {
                 self.stats.dmi_rejected += 1;
-                log_event!(self, debug, t = r.t, nis = u.nis, "DMI increment refused by the gate");
+                log_event!(
+                    self,
+                    debug,
+                    t = r.t,
+                    nis = u.nis,
+                    "DMI increment refused by the gate"
+                );
             }
             Err(_) => self.stats.covariance_faults += 1,
         }
@@ -599,13 +610,18 @@ impl Navigator {
 
     /// A relative pose between the cloned frame epoch `rel.t0` and now (`rel.t1`).
     pub fn push_relative_pose(&mut self, rel: &measurements::RelativePose) {
-        let (Some(v), Some(cam), Some(filter)) =
-            (&self.params.vision, self.aiding.camera, self.filter.as_mut())
-        else {
+        let (Some(v), Some(cam), Some(filter)) = (
+            &self.params.vision,
+            self.aiding.camera,
+            self.filter.as_mut(),
+        ) else {
             self.stats.vision_skipped += 1;
             return;
         };
-        let Some(clone) = filter.pose_clone().copied().filter(|c| (c.t - rel.t0).abs() < 1e-3)
+        let Some(clone) = filter
+            .pose_clone()
+            .copied()
+            .filter(|c| (c.t - rel.t0).abs() < 1e-3)
         else {
             self.stats.vision_skipped += 1;
             return;
@@ -638,7 +654,13 @@ impl Navigator {
             }
             Ok(u) => {
                 self.stats.vision_rejected += 1;
-                log_event!(self, debug, t = rel.t1, nis = u.nis, "relative pose refused by the gate");
+                log_event!(
+                    self,
+                    debug,
+                    t = rel.t1,
+                    nis = u.nis,
+                    "relative pose refused by the gate"
+                );
             }
             Err(_) => self.stats.covariance_faults += 1,
         }

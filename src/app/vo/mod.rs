@@ -8,7 +8,7 @@
 //! default for `--format kitti` when present) the rotation and translation-direction
 //! errors against the reference are printed.
 
-mod capture;
+pub mod capture;
 mod dataset;
 pub mod gyro;
 

@@ -1,0 +1,249 @@
+//! Vision- and DMI-aided navigation through a GPS outage, end to end: a simulated
+//! capture (no rendering: the relative poses are the truth camera motion with known
+//! noise, written as `rel.csv`, exactly what an external visual odometry would hand
+//! to `--vo`), replayed in the four configurations of the comparison table.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use georef::app::capture_replay::{capture_aiding, decode, replay_capture};
+use georef::app::replay::ReplayOptions;
+use georef::app::vo::capture::TruthReference;
+use georef::config::Config;
+use georef::datasets::read_rel_poses;
+use georef::sim::camera::CameraMount;
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use std::fmt::Write;
+use std::process::Command;
+
+/// 32 s at rest (static alignment), then a straight and a long left curve at 15 m/s;
+/// GPS is out for 30 s across the end of the straight and the curve.
+const SCENARIO: &str = r#"
+name = "aided-outage"
+seed = 11
+[[outages]]
+start_s = 75.0
+duration_s = 30.0
+[camera]
+enabled = false
+[route]
+name = "aided-outage"
+start_lat_deg = 29.6531
+start_lon_deg = -82.4712
+start_h_m = 52.0
+start_heading_deg = 88.0
+[[route.segments]]
+kind = "stop"
+duration_s = 32.0
+[[route.segments]]
+kind = "speed"
+to_mps = 15.0
+accel_mps2 = 1.0
+[[route.segments]]
+kind = "straight"
+length_m = 450.0
+[[route.segments]]
+kind = "curve"
+radius_m = 200.0
+direction = "left"
+arc_length_m = 350.0
+spiral_in_m = 40.0
+spiral_out_m = 40.0
+superelevation = 0.04
+[[route.segments]]
+kind = "straight"
+length_m = 250.0
+"#;
+
+const ROT_SIGMA_DEG: f64 = 0.005;
+const DIR_SIGMA_DEG: f64 = 0.1;
+
+fn georef(args: &[&str]) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_georef"))
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "georef {args:?} failed:\n{text}");
+    text
+}
+
+/// `rel.csv` at 3 frames/s from the truth camera motion, with rotation and direction
+/// noise of the given 1σ per axis (seeded).
+fn write_rel_csv(cap: &std::path::Path, out: &std::path::Path) {
+    let d = decode(cap).unwrap();
+    let c = &d.devices.camera;
+    let [r, p, y] = c.mount_rpy_rad;
+    let mount = CameraMount::from_table8(r, p, y, Vector3::from(c.lever_b_m));
+    let truth = TruthReference::new(d.truth.clone(), mount).unwrap();
+    let (t_first, t_last) = (d.truth[0].t, d.truth.last().unwrap().t);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let rot = Normal::new(0.0, ROT_SIGMA_DEG.to_radians()).unwrap();
+    let dir = Normal::new(0.0, DIR_SIGMA_DEG.to_radians()).unwrap();
+    let mut csv = String::from("frame0,frame1,t0,t1,qw,qx,qy,qz,tx,ty,tz,inliers,status\n");
+    let dt = 1.0 / 3.0;
+    let mut k = 0;
+    let mut t0 = t_first + 1.0;
+    while t0 + dt < t_last - 1.0 {
+        let t1 = t0 + dt;
+        let (r_true, c1) = truth.relative_at(t0, t1).unwrap();
+        let noise = Vector3::from_fn(|_, _| rot.sample(&mut rng));
+        let q = UnitQuaternion::from_scaled_axis(noise)
+            * UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r_true));
+        let (t, status) = if c1.norm() > 0.3 {
+            let u = c1.normalize();
+            let a = u.cross(&Vector3::x()).normalize();
+            let b = u.cross(&a);
+            let noisy = (u + a * dir.sample(&mut rng) + b * dir.sample(&mut rng)).normalize();
+            (noisy, "ok")
+        } else {
+            (Vector3::z(), "no translation")
+        };
+        let qc = q.quaternion();
+        writeln!(
+            csv,
+            "{k},{},{t0:.6},{t1:.6},{:.12},{:.12},{:.12},{:.12},{:.9},{:.9},{:.9},300,{status}",
+            k + 1,
+            qc.w,
+            qc.i,
+            qc.j,
+            qc.k,
+            t.x,
+            t.y,
+            t.z
+        )
+        .unwrap();
+        k += 1;
+        t0 = (t_first + 1.0) + k as f64 * dt;
+    }
+    std::fs::write(out, csv).unwrap();
+}
+
+#[test]
+fn vision_and_dmi_hold_the_ins_through_an_outage() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n);
+    std::fs::write(p("s.toml"), SCENARIO).unwrap();
+    georef(&[
+        "simulate",
+        "--scenario",
+        p("s.toml").to_str().unwrap(),
+        "--out",
+        p("s.mcap").to_str().unwrap(),
+    ]);
+    write_rel_csv(&p("s.mcap"), &p("rel.csv"));
+    let (vo, skipped) = read_rel_poses(p("rel.csv")).unwrap();
+    assert_eq!(skipped, 0);
+
+    let mut cfg = Config::default();
+    cfg.vision_aiding.rotation_sigma_deg = ROT_SIGMA_DEG;
+    cfg.vision_aiding.direction_sigma_deg = DIR_SIGMA_DEG;
+    let run = |vision: bool, nhc: bool, dmi: bool| {
+        let d = decode(&p("s.mcap")).unwrap();
+        let mut opts = ReplayOptions {
+            vo: if vision { vo.clone() } else { Vec::new() },
+            no_nhc: !nhc,
+            ..Default::default()
+        };
+        capture_aiding(&d, &mut opts, dmi);
+        let r = replay_capture(d, Some(cfg.clone()), &opts, |_| Ok(())).unwrap();
+        let acc = r.accuracy.expect("truth");
+        assert_eq!(acc.outages.len(), 1);
+        (acc.outages[0].2, acc.overall, r.report.stats)
+    };
+    let (imu_only, _, _) = run(false, false, false);
+    let (vis, _, st_v) = run(true, false, false);
+    let (vis_nhc, _, _) = run(true, true, false);
+    let (full, overall, st_f) = run(true, true, true);
+    eprintln!(
+        "end-of-outage horizontal error: IMU only {imu_only:.3} m, + vision {vis:.3} m, + NHC {vis_nhc:.3} m, + DMI {full:.3} m"
+    );
+    eprintln!("{st_f:?}");
+    // The relative poses after the alignment (30 s of the 32 s stop) are all used
+    // (but the first, whose frame-0 epoch came before the filter had a clone),
+    // and they are consistent with their stated noise: the mean NIS of χ²₅ is 5.
+    let t_start = vo[0].t0 - 1.0;
+    let after_alignment = vo.iter().filter(|r| r.t0 > t_start + 33.0).count() as u64;
+    assert!(
+        st_v.vision_used + st_v.vision_rotation_only + 1 >= after_alignment,
+        "{after_alignment} rows after the alignment: {st_v:?}"
+    );
+    let nis = st_v.vision_nis_sum / st_v.vision_used as f64;
+    assert!((3.5..7.0).contains(&nis), "vision mean NIS {nis}");
+    assert!(st_f.dmi_used > 100 && st_f.dmi_rejected == 0, "{st_f:?}");
+    // Each aid helps, and vision alone at least halves the IMU-only error.
+    assert!(vis < 0.5 * imu_only, "vision {vis} vs IMU only {imu_only}");
+    assert!(vis_nhc <= vis * 1.05, "{vis_nhc} vs {vis}");
+    assert!(
+        full < 0.6 * vis_nhc && full < 0.5,
+        "full {full} vs vision+NHC {vis_nhc}"
+    );
+    // (The vertical, held by the GNSS of the short aided stretch alone, is 1.5 m off
+    // in every configuration: the simulated receiver's vertical error.)
+    assert!(overall.horizontal_max < 0.8, "{overall:?}");
+}
+
+#[test]
+fn replay_command_line_takes_vo_and_dmi_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
+    std::fs::write(p("s.toml"), SCENARIO).unwrap();
+    georef(&[
+        "simulate",
+        "--scenario",
+        &p("s.toml"),
+        "--duration",
+        "60",
+        "--out",
+        &p("s.mcap"),
+    ]);
+    write_rel_csv(
+        std::path::Path::new(&p("s.mcap")),
+        std::path::Path::new(&p("rel.csv")),
+    );
+    // DMI ticks as an external CSV at 1 mm per tick (from the capture's own).
+    let d = decode(std::path::Path::new(&p("s.mcap"))).unwrap();
+    let mut opts = ReplayOptions::default();
+    capture_aiding(&d, &mut opts, true);
+    let mut csv = String::from("sow,ticks\n");
+    for r in &opts.dmi {
+        writeln!(csv, "{:.6},{}", r.t, r.ticks).unwrap();
+    }
+    std::fs::write(p("dmi.csv"), csv).unwrap();
+    let out = georef(&[
+        "replay",
+        &p("s.mcap"),
+        "--direct",
+        "--vo",
+        &p("rel.csv"),
+        "--dmi",
+        &p("dmi.csv"),
+        "--dmi-scale",
+        "0.001",
+        "--out",
+        &p("s.nav"),
+    ]);
+    assert!(out.contains("relative poses used"), "{out}");
+    assert!(out.contains("DMI increments used"), "{out}");
+    // Without a scale for external ticks on a non-capture replay the error is clear;
+    // on the daemon path the aiding options are refused with the reason.
+    let err = Command::new(env!("CARGO_BIN_EXE_georef"))
+        .args([
+            "replay",
+            &p("s.mcap"),
+            "--vo",
+            &p("rel.csv"),
+            "--out",
+            &p("x.nav"),
+        ])
+        .output()
+        .unwrap();
+    assert!(!err.status.success());
+    assert!(String::from_utf8_lossy(&err.stderr).contains("need --direct"));
+}
