@@ -105,6 +105,20 @@ pub struct VisionAidingConfig {
     pub mount_rpy_deg: Option<[f64; 3]>,
     /// Camera optical centre in the body frame [m] (with `mount_rpy_deg`).
     pub lever_arm_m: [f64; 3],
+    /// `clone`: SO(3) × S² residuals against the states cloned at both frame epochs
+    /// (ours). `seed`: Randeniya's Eqs. 6-17 … 6-20, a position residual
+    /// `|P_IMU| (U_vis − U_IMU)` and an orientation residual, both applied to the
+    /// current state at arrival (for comparison).
+    pub formulation: VisionFormulation,
+}
+
+/// See [`VisionAidingConfig::formulation`].
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum VisionFormulation {
+    #[default]
+    Clone,
+    Seed,
 }
 
 impl Default for VisionAidingConfig {
@@ -117,6 +131,7 @@ impl Default for VisionAidingConfig {
             gate_probability: 0.9999,
             mount_rpy_deg: None,
             lever_arm_m: [0.0, 0.0, 0.0],
+            formulation: VisionFormulation::Clone,
         }
     }
 }
@@ -391,6 +406,7 @@ pub struct VisionAidingParams {
     pub c_bc: Option<nalgebra::Matrix3<f64>>,
     /// Camera optical centre in the body frame [m].
     pub lever_b: nalgebra::Vector3<f64>,
+    pub formulation: VisionFormulation,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -605,6 +621,7 @@ impl Config {
                     .c_bc
                 }),
                 lever_b: v3(va.lever_arm_m),
+                formulation: va.formulation,
             }),
             zupt_detector: DetectorParams {
                 window_s: z.window_s,

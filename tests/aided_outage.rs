@@ -144,7 +144,7 @@ fn vision_and_dmi_hold_the_ins_through_an_outage() {
     let mut cfg = Config::default();
     cfg.vision_aiding.rotation_sigma_deg = ROT_SIGMA_DEG;
     cfg.vision_aiding.direction_sigma_deg = DIR_SIGMA_DEG;
-    let run = |vision: bool, nhc: bool, dmi: bool| {
+    let run_with = |cfg: &Config, vision: bool, nhc: bool, dmi: bool| {
         let d = decode(&p("s.mcap")).unwrap();
         let mut opts = ReplayOptions {
             vo: if vision { vo.clone() } else { Vec::new() },
@@ -153,10 +153,13 @@ fn vision_and_dmi_hold_the_ins_through_an_outage() {
         };
         capture_aiding(&d, &mut opts, dmi);
         let r = replay_capture(d, Some(cfg.clone()), &opts, |_| Ok(())).unwrap();
+        // (Checked here: every configuration's covariance stays healthy.)
+        assert_eq!(r.report.stats.covariance_faults, 0);
         let acc = r.accuracy.expect("truth");
         assert_eq!(acc.outages.len(), 1);
         (acc.outages[0].2, acc.overall, r.report.stats)
     };
+    let run = |vision: bool, nhc: bool, dmi: bool| run_with(&cfg, vision, nhc, dmi);
     let (imu_only, _, _) = run(false, false, false);
     let (vis, _, st_v) = run(true, false, false);
     let (vis_nhc, _, _) = run(true, true, false);
@@ -165,6 +168,16 @@ fn vision_and_dmi_hold_the_ins_through_an_outage() {
         "end-of-outage horizontal error: IMU only {imu_only:.3} m, + vision {vis:.3} m, + NHC {vis_nhc:.3} m, + DMI {full:.3} m"
     );
     eprintln!("{st_f:?}");
+    // The seed's formulation (Eqs. 6-17 … 6-20 at arrival) on the same data.
+    let mut seed_cfg = cfg.clone();
+    seed_cfg.vision_aiding.formulation = georef::config::VisionFormulation::Seed;
+    let (seed_vis, _, _) = run_with(&seed_cfg, true, false, false);
+    let (seed_full, _, _) = run_with(&seed_cfg, true, true, true);
+    eprintln!("seed formulation: + vision {seed_vis:.3} m, + NHC + DMI {seed_full:.3} m");
+    assert!(
+        vis < seed_vis && full < seed_full,
+        "{vis} {seed_vis} {full} {seed_full}"
+    );
     // The relative poses after the alignment (30 s of the 32 s stop) are all used
     // (but the first, whose frame-0 epoch came before the filter had a clone),
     // and they are consistent with their stated noise: the mean NIS of χ²₅ is 5.

@@ -297,6 +297,56 @@ pub fn vision_rotation(
     }
 }
 
+/// The seed's vision measurement (Randeniya 2007, Eqs. 6-17 … 6-20), for comparison
+/// with [`vision_relative_pose`]. Both directions are expressed in the navigation
+/// frame (the seed uses the e-frame; the residual is the same vector rotated): the
+/// vision one `U_vis = C_nb(t1) C_bc t_c0` with the *current* attitude, as Eq. 6-17
+/// writes it, and the INS one `U_IMU` from the nominal displacement since the last
+/// frame; the residual `dT = |P_IMU| (U_IMU − U_vis)` [m] is applied as a position
+/// error of the current state (H = I on `POS`, as the seed's filter treats it).
+/// The orientation residual compares the current attitude with the previous one
+/// rotated by the vision rotation, `Log(Ĉ_nb1 (C_nb0 C_bc R̃ C_bcᵀ)ᵀ) = −φ₁`, taking
+/// the previous attitude as exact. Neither the clone's covariance nor its
+/// correlations are used.
+pub fn vision_seed(
+    clone: &PoseClone,
+    nav: &NavState,
+    cam: &CameraExtrinsics,
+    rel: &RelativePose,
+    rot_sigma: f64,
+    dir_sigma: f64,
+    min_baseline: f64,
+) -> Option<Measurement<6>> {
+    let t_c0 = rel.t_c0.filter(|t| t.norm() > 0.5)?.normalize();
+    let c0 = clone.q_nb.to_rotation_matrix().into_inner();
+    let c1 = nav.q_nb.to_rotation_matrix().into_inner();
+    let p_imu = nav.pos.ned_from(&clone.pos) + c1 * cam.lever_b - c0 * cam.lever_b;
+    let dist = p_imu.norm();
+    if !dist.is_finite() || dist < min_baseline.max(1e-6) {
+        return None;
+    }
+    let u_vis = c1 * cam.c_bc * t_c0;
+    let d_t = dist * (p_imu / dist - u_vis);
+    let r_meas = rel.q_c0_c1.to_rotation_matrix().into_inner();
+    let c_nb1_vis = c0 * cam.c_bc * r_meas * cam.c_bc.transpose();
+    let rot = nalgebra::Rotation3::from_matrix_unchecked(c1 * c_nb1_vis.transpose()).scaled_axis();
+    let mut h = SMatrix::<f64, 6, N>::zeros();
+    h.fixed_view_mut::<3, 3>(0, POS)
+        .copy_from(&Matrix3::identity());
+    h.fixed_view_mut::<3, 3>(3, ATT)
+        .copy_from(&(-Matrix3::identity()));
+    let mut dz = nalgebra::SVector::<f64, 6>::zeros();
+    dz.fixed_rows_mut::<3>(0).copy_from(&d_t);
+    dz.fixed_rows_mut::<3>(3).copy_from(&rot);
+    let mut r = SMatrix::<f64, 6, 6>::zeros();
+    let s_pos = dist * dir_sigma;
+    for k in 0..3 {
+        r[(k, k)] = s_pos * s_pos;
+        r[(3 + k, 3 + k)] = rot_sigma * rot_sigma;
+    }
+    Some(Measurement { dz, h, r })
+}
+
 /// Zero-velocity update: the IMU is at rest, v_n = 0.
 pub fn zero_velocity(nav: &NavState, sigma: f64) -> Measurement<3> {
     let mut h = SMatrix::<f64, 3, N>::zeros();

@@ -116,6 +116,7 @@ struct AidingState {
     dmi_gate: f64,
     vision_gate5: f64,
     vision_gate3: f64,
+    vision_gate6: f64,
     camera: Option<measurements::CameraExtrinsics>,
 }
 
@@ -239,6 +240,7 @@ impl Navigator {
             ),
             vision_gate5: measurements::chi2_gate(5, vp),
             vision_gate3: measurements::chi2_gate(3, vp),
+            vision_gate6: measurements::chi2_gate(6, vp),
             camera: params.vision.as_ref().and_then(|v| {
                 v.c_bc.map(|c_bc| measurements::CameraExtrinsics {
                     c_bc,
@@ -627,25 +629,44 @@ impl Navigator {
             return;
         };
         let nav = *filter.nav();
-        let full = measurements::vision_relative_pose(
-            &clone,
-            &nav,
-            &cam,
-            rel,
-            v.rotation_sigma,
-            v.direction_sigma,
-            v.min_baseline,
-        );
-        let res = match &full {
-            Some(m) => filter.apply(m, Some(self.aiding.vision_gate5)),
-            None => {
-                let m = measurements::vision_rotation(&clone, &nav, &cam, rel, v.rotation_sigma);
-                filter.apply(&m, Some(self.aiding.vision_gate3))
+        let (full, res) = if v.formulation == crate::config::VisionFormulation::Seed {
+            let m = measurements::vision_seed(
+                &clone,
+                &nav,
+                &cam,
+                rel,
+                v.rotation_sigma,
+                v.direction_sigma,
+                v.min_baseline,
+            );
+            match m {
+                Some(m) => (true, filter.apply(&m, Some(self.aiding.vision_gate6))),
+                None => {
+                    self.stats.vision_skipped += 1;
+                    return;
+                }
+            }
+        } else {
+            match measurements::vision_relative_pose(
+                &clone,
+                &nav,
+                &cam,
+                rel,
+                v.rotation_sigma,
+                v.direction_sigma,
+                v.min_baseline,
+            ) {
+                Some(m) => (true, filter.apply(&m, Some(self.aiding.vision_gate5))),
+                None => {
+                    let m =
+                        measurements::vision_rotation(&clone, &nav, &cam, rel, v.rotation_sigma);
+                    (false, filter.apply(&m, Some(self.aiding.vision_gate3)))
+                }
             }
         };
         match res {
             Ok(u) if u.dx.is_some() => {
-                if full.is_some() {
+                if full {
                     self.stats.vision_used += 1;
                     self.stats.vision_nis_sum += u.nis;
                 } else {
