@@ -228,6 +228,10 @@ struct ReplayArgs {
     /// Turn the non-holonomic constraint off.
     #[arg(long)]
     no_nhc: bool,
+    /// Rauch–Tung–Striebel smoothing of the whole run: the solution file holds the
+    /// smoothed trajectory (the office product).
+    #[arg(long)]
+    smooth: bool,
 }
 
 /// The aiding inputs of `georef replay` (relative poses, DMI, camera mounting).
@@ -257,6 +261,7 @@ fn replay_aiding(a: &ReplayArgs, opts: &mut ReplayOptions) -> Result<()> {
         opts.camera = Some(datasets::read_camera_imu(p)?.extrinsics());
     }
     opts.no_nhc = a.no_nhc;
+    opts.smooth = a.smooth;
     Ok(())
 }
 
@@ -694,11 +699,12 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
         || a.dmi_scale.is_some()
         || a.no_dmi
         || a.camera_imu.is_some()
-        || a.no_nhc;
+        || a.no_nhc
+        || a.smooth;
     if !a.direct {
         if direct_only {
             bail!(
-                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc) need --direct (the daemon path replays the whole capture as recorded)"
+                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
             );
         }
         return cmd_replay_capture_bus(file, a, cfg);

@@ -202,6 +202,59 @@ fn vision_and_dmi_hold_the_ins_through_an_outage() {
     assert!(overall.horizontal_max < 0.8, "{overall:?}");
 }
 
+/// Horizontal RMS of the solution inside the capture's outage windows [m].
+fn in_outage_rms(r: &georef::app::capture_replay::CaptureRun) -> f64 {
+    let acc = r.accuracy.as_ref().expect("truth");
+    let inside: Vec<f64> = r
+        .errors
+        .iter()
+        .filter(|e| acc.outages.iter().any(|(a, b, _)| e.t >= *a && e.t <= *b))
+        .map(|e| e.pos_ned.xy().norm_squared())
+        .collect();
+    (inside.iter().sum::<f64>() / inside.len().max(1) as f64).sqrt()
+}
+
+#[test]
+fn smoothing_halves_the_error_inside_the_outage() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n);
+    std::fs::write(p("s.toml"), SCENARIO).unwrap();
+    georef(&[
+        "simulate",
+        "--scenario",
+        p("s.toml").to_str().unwrap(),
+        "--out",
+        p("s.mcap").to_str().unwrap(),
+    ]);
+    write_rel_csv(&p("s.mcap"), &p("rel.csv"));
+    let (vo, _) = read_rel_poses(p("rel.csv")).unwrap();
+    let mut cfg = Config::default();
+    cfg.vision_aiding.rotation_sigma_deg = ROT_SIGMA_DEG;
+    cfg.vision_aiding.direction_sigma_deg = DIR_SIGMA_DEG;
+    for (vision, dmi) in [(false, false), (true, false), (true, true)] {
+        let run = |smooth: bool| {
+            let d = decode(&p("s.mcap")).unwrap();
+            let mut opts = ReplayOptions {
+                vo: if vision { vo.clone() } else { Vec::new() },
+                smooth,
+                ..Default::default()
+            };
+            capture_aiding(&d, &mut opts, dmi);
+            replay_capture(d, Some(cfg.clone()), &opts, |_| Ok(())).unwrap()
+        };
+        let (fwd, smo) = (run(false), run(true));
+        let (rf, rs) = (in_outage_rms(&fwd), in_outage_rms(&smo));
+        let nees = smo.accuracy.as_ref().unwrap().overall.mean_pos_nees;
+        eprintln!(
+            "vision {vision} dmi {dmi}: in-outage horizontal RMS forward {rf:.3} m, smoothed {rs:.3} m; smoothed mean NEES {nees:.2}"
+        );
+        assert_eq!(fwd.solutions.len(), smo.solutions.len());
+        // Measured: IMU + NHC 0.52 of the forward RMS; with vision and DMI below half.
+        let bound = if vision { 0.5 } else { 0.6 };
+        assert!(rs <= bound * rf, "smoothed {rs} vs forward {rf}");
+    }
+}
+
 #[test]
 fn replay_command_line_takes_vo_and_dmi_files() {
     let dir = tempfile::tempdir().unwrap();

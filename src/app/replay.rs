@@ -67,6 +67,9 @@ pub struct ReplayOptions {
     pub camera: Option<crate::filter::measurements::CameraExtrinsics>,
     /// Turn the non-holonomic constraint off.
     pub no_nhc: bool,
+    /// Rauch–Tung–Striebel smoothing: the sink gets the smoothed solutions, after the
+    /// forward pass (which is kept in memory: about 0.4 MB per second of run).
+    pub smooth: bool,
 }
 
 /// Counters of one replay.
@@ -175,6 +178,9 @@ pub fn replay(
     let mut timeline = Timeline::new(imu.iter().copied(), aiding.into_iter(), 1e-6);
     let mut last_slot = i64::MIN;
     let mut count = 0u64;
+    // Smoothing: forward solutions with the index of the log record they follow.
+    let mut forward: Vec<(Solution, usize)> = Vec::new();
+    let mut logging = false;
     while let Some(event) = timeline.next_event() {
         match event? {
             Event::Measurement(Aiding::Gnss(fix)) => nav.push_gnss(&fix),
@@ -203,7 +209,18 @@ pub fn replay(
                 }
                 report.first_solution_t.get_or_insert(sol.nav.t);
                 report.solutions += 1;
-                sink(&sol)?;
+                if opts.smooth {
+                    if !logging {
+                        logging = nav.start_smoother_log();
+                    }
+                    let k = nav
+                        .filter()
+                        .and_then(|f| f.smoother_log())
+                        .map_or(0, |l| l.len().saturating_sub(1));
+                    forward.push((sol, k));
+                } else {
+                    sink(&sol)?;
+                }
             }
         }
     }
@@ -212,7 +229,76 @@ pub fn replay(
     }
     report.late_measurements = timeline.late;
     report.stats = nav.stats.clone();
+    if opts.smooth {
+        let log = nav.filter().and_then(|f| f.smoother_log());
+        match log {
+            Some(log) => {
+                for s in smooth_solutions(log, &forward) {
+                    sink(&s)?;
+                }
+            }
+            None => {
+                for (s, _) in &forward {
+                    sink(s)?;
+                }
+            }
+        }
+    }
     Ok(report)
+}
+
+/// The forward solutions corrected by the RTS backward pass: between two logged
+/// epochs the smoothed correction is interpolated linearly in time from the first's
+/// posterior to the second's prior (both are states the forward pass held), and so is
+/// the smoothed covariance.
+fn smooth_solutions(
+    log: &crate::filter::smoother::SmootherLog,
+    forward: &[(Solution, usize)],
+) -> Vec<Solution> {
+    use crate::filter::layout::{ATT, POS, VEL};
+    let sm = log.smooth();
+    let n = log.len();
+    forward
+        .iter()
+        .map(|(sol, k)| {
+            let k = (*k).min(n - 1);
+            let (d, p) = if k + 1 < n {
+                let (t0, t1) = (log.time(k), log.time(k + 1));
+                let w = if t1 > t0 {
+                    ((sol.nav.t - t0) / (t1 - t0)).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                (
+                    sm.d_post[k] * (1.0 - w) + sm.d_prior[k + 1] * w,
+                    sm.p_s[k] * (1.0 - w) + sm.p_s[k + 1] * w,
+                )
+            } else {
+                (sm.d_post[k], sm.p_s[k])
+            };
+            let nominal = crate::filter::smoother::Nominal {
+                nav: sol.nav,
+                imu: Default::default(),
+                dmi_scale: 0.0,
+                clone: None,
+            };
+            let mut s = *sol;
+            s.nav = nominal.corrected(&d).nav;
+            s.nav.t = sol.nav.t;
+            let sd = |o: usize| {
+                nalgebra::Vector3::new(
+                    p[(o, o)].max(0.0).sqrt(),
+                    p[(o + 1, o + 1)].max(0.0).sqrt(),
+                    p[(o + 2, o + 2)].max(0.0).sqrt(),
+                )
+            };
+            s.sigma.pos_ned = sd(POS);
+            s.sigma.vel_ned = sd(VEL);
+            s.sigma.att_ned = sd(ATT);
+            s.pos_cov_ned = p.fixed_view::<3, 3>(POS, POS).into_owned();
+            s
+        })
+        .collect()
 }
 
 pub(crate) fn progress_bar(wanted: bool, len: u64) -> Option<indicatif::ProgressBar> {

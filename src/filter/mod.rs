@@ -10,6 +10,7 @@ pub mod covariance;
 pub mod layout;
 pub mod measurements;
 pub mod process;
+pub mod smoother;
 
 pub use covariance::{Covariance, CovarianceFault, Measurement, UpdateResult};
 
@@ -78,6 +79,8 @@ pub struct NavFilter {
     dmi_scale: f64,
     /// Nominal pose of the clone states (`None` until the first clone).
     clone: Option<PoseClone>,
+    /// The forward pass's log for RTS smoothing (offline replay only).
+    log: Option<Box<smoother::SmootherLog>>,
     /// Corrected mean rates of the last interval (for measurement models).
     last_w_ib_b: Vector3<f64>,
     last_f_b: Vector3<f64>,
@@ -99,6 +102,7 @@ impl NavFilter {
             params,
             dmi_scale: 0.0,
             clone: None,
+            log: None,
             last_w_ib_b: Vector3::zeros(),
             last_f_b: Vector3::zeros(),
             bias_decay: (f64::NAN, 1.0, 1.0),
@@ -155,6 +159,30 @@ impl NavFilter {
         &self.cov
     }
 
+    /// Everything the error state corrects, as it stands.
+    pub fn nominal(&self) -> smoother::Nominal {
+        smoother::Nominal {
+            nav: *self.ins.nav(),
+            imu: self.imu_errors,
+            dmi_scale: self.dmi_scale,
+            clone: self.clone,
+        }
+    }
+
+    /// Starts logging the forward pass for [`smoother::SmootherLog::smooth`] (it
+    /// allocates: offline use only).
+    pub fn start_smoother_log(&mut self) {
+        self.log = Some(Box::new(smoother::SmootherLog::new(
+            &self.nominal(),
+            self.cov.matrix(),
+        )));
+    }
+
+    /// The log, if recording.
+    pub fn smoother_log(&self) -> Option<&smoother::SmootherLog> {
+        self.log.as_deref()
+    }
+
     /// DMI scale-factor estimate k̂ [–].
     pub fn dmi_scale(&self) -> f64 {
         self.dmi_scale
@@ -176,6 +204,9 @@ impl NavFilter {
         });
         self.cov.clone_block(POS, CLONE_POS);
         self.cov.clone_block(ATT, CLONE_ATT);
+        if let Some(log) = self.log.as_mut() {
+            log.cloned();
+        }
     }
 
     pub fn params(&self) -> &FilterParams {
@@ -215,6 +246,10 @@ impl NavFilter {
             &self.params,
         );
         self.cov.propagate(&f, imu.dt);
+        if let Some(log) = self.log.as_mut() {
+            let step = layout::StateMatrix::identity() + f.to_dense() * imu.dt;
+            log.propagated(&step);
+        }
         self.decay_imu_errors(imu.dt);
     }
 
@@ -242,9 +277,21 @@ impl NavFilter {
         m: &Measurement<M>,
         gate: Option<f64>,
     ) -> Result<UpdateResult, CovarianceFault> {
+        if self.log.is_some() {
+            let n = self.nominal();
+            if let Some(log) = self.log.as_mut() {
+                log.before_update(&n, self.cov.matrix());
+            }
+        }
         let res = self.cov.update(m, gate)?;
         if let Some(dx) = res.dx {
             self.feed_back(&dx);
+        }
+        if self.log.is_some() {
+            let n = self.nominal();
+            if let Some(log) = self.log.as_mut() {
+                log.after_update(&n, self.cov.matrix());
+            }
         }
         Ok(res)
     }

@@ -294,6 +294,18 @@ impl Navigator {
         self.filter.as_ref()
     }
 
+    /// Starts logging the forward pass for RTS smoothing (offline replay); false
+    /// until aligned.
+    pub fn start_smoother_log(&mut self) -> bool {
+        match self.filter.as_mut() {
+            Some(f) => {
+                f.start_smoother_log();
+                true
+            }
+            None => false,
+        }
+    }
+
     /// The current solution, once aligned.
     pub fn solution(&self) -> Option<Solution> {
         self.filter.as_ref().map(|f| Solution {

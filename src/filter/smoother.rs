@@ -1,0 +1,240 @@
+//! Rauch–Tung–Striebel smoothing of a whole run (the office product, like a POSPac
+//! SBET): the forward filter logs, at every epoch where a measurement is applied, the
+//! nominal state and covariance before and after it and the error-state transition
+//! since the previous such epoch; the backward pass then runs the RTS recursion on
+//! the error state (Groves 2013 §3.4.2, in error-state form).
+//!
+//! With δ = estimated − smoothed (the filter's error convention), the recursion is
+//! `δ_k = A_k δ⁻_{k+1}`, `A_k = P_{k|k} Φ_kᵀ P_{k+1|k}⁻¹`, with `δ⁻_{k+1}` the error of
+//! the forward prediction at k+1 against the smoothed state there, and
+//! `P_s,k = P_{k|k} + A_k (P_s,k+1 − P_{k+1|k}) A_kᵀ`. The clone (and its copy at each
+//! frame epoch) is part of the state, so relative-pose updates are smoothed exactly;
+//! the clone's copy is a row operation on Φ.
+//!
+//! Memory: three 28×28 matrices and two nominal states per logged epoch, about 19 kB;
+//! at the default 10 Hz NHC, 5 Hz DMI and 3 Hz camera ≈ 0.4 MB per second of run.
+
+use super::layout::{
+    ATT, BA, BG, CLONE_ATT, CLONE_POS, DMI_SCALE, POS, SA, SG, StateMatrix, StateVector, VEL,
+};
+use super::{ImuErrors, PoseClone};
+use crate::attitude::{quat_from_rotvec, rotvec_from_quat};
+use crate::ins::NavState;
+use nalgebra::Vector3;
+
+/// Everything the error state corrects.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Nominal {
+    pub nav: NavState,
+    pub imu: ImuErrors,
+    pub dmi_scale: f64,
+    pub clone: Option<PoseClone>,
+}
+
+impl Nominal {
+    /// `self` corrected by the error estimate `dx` (estimated − true): what the
+    /// filter's feedback does.
+    pub fn corrected(&self, dx: &StateVector) -> Nominal {
+        let mut n = *self;
+        n.nav.pos = n.nav.pos.offset_ned(&(-dx.fixed_rows::<3>(POS)));
+        n.nav.v_n -= dx.fixed_rows::<3>(VEL);
+        let dphi: Vector3<f64> = dx.fixed_rows::<3>(ATT).into_owned();
+        n.nav.q_nb = quat_from_rotvec(&dphi) * n.nav.q_nb;
+        n.imu.b_g -= dx.fixed_rows::<3>(BG);
+        n.imu.b_a -= dx.fixed_rows::<3>(BA);
+        n.imu.s_g -= dx.fixed_rows::<3>(SG);
+        n.imu.s_a -= dx.fixed_rows::<3>(SA);
+        n.dmi_scale -= dx[DMI_SCALE];
+        if let Some(c) = n.clone.as_mut() {
+            c.pos = c.pos.offset_ned(&(-dx.fixed_rows::<3>(CLONE_POS)));
+            let dphi_c: Vector3<f64> = dx.fixed_rows::<3>(CLONE_ATT).into_owned();
+            c.q_nb = quat_from_rotvec(&dphi_c) * c.q_nb;
+        }
+        n
+    }
+
+    /// The error of `self` against `reference` (self − reference, in the filter's
+    /// conventions), so that `self.corrected(&e) == reference` to first order.
+    pub fn error_from(&self, reference: &Nominal) -> StateVector {
+        let mut e = StateVector::zeros();
+        e.fixed_rows_mut::<3>(POS)
+            .copy_from(&self.nav.pos.ned_from(&reference.nav.pos));
+        e.fixed_rows_mut::<3>(VEL)
+            .copy_from(&(self.nav.v_n - reference.nav.v_n));
+        e.fixed_rows_mut::<3>(ATT)
+            .copy_from(&(-rotvec_from_quat(&(self.nav.q_nb * reference.nav.q_nb.inverse()))));
+        e.fixed_rows_mut::<3>(BG)
+            .copy_from(&(self.imu.b_g - reference.imu.b_g));
+        e.fixed_rows_mut::<3>(BA)
+            .copy_from(&(self.imu.b_a - reference.imu.b_a));
+        e.fixed_rows_mut::<3>(SG)
+            .copy_from(&(self.imu.s_g - reference.imu.s_g));
+        e.fixed_rows_mut::<3>(SA)
+            .copy_from(&(self.imu.s_a - reference.imu.s_a));
+        e[DMI_SCALE] = self.dmi_scale - reference.dmi_scale;
+        if let (Some(a), Some(b)) = (&self.clone, &reference.clone) {
+            e.fixed_rows_mut::<3>(CLONE_POS)
+                .copy_from(&a.pos.ned_from(&b.pos));
+            e.fixed_rows_mut::<3>(CLONE_ATT)
+                .copy_from(&(-rotvec_from_quat(&(a.q_nb * b.q_nb.inverse()))));
+        }
+        e
+    }
+}
+
+/// One logged measurement epoch.
+#[derive(Debug, Clone)]
+struct Record {
+    /// Nominal and covariance before the epoch's updates (the prediction).
+    prior: Nominal,
+    p_prior: StateMatrix,
+    /// Error-state transition from the previous record's posterior to `prior`.
+    phi: StateMatrix,
+    /// After the updates (and feedback).
+    post: Nominal,
+    p_post: StateMatrix,
+}
+
+/// The forward pass's log (owned by [`super::NavFilter`] while recording).
+#[derive(Debug, Clone, Default)]
+pub struct SmootherLog {
+    records: Vec<Record>,
+    /// Transition accumulated since the last record.
+    phi: Option<Box<StateMatrix>>,
+    /// Propagated since the last record.
+    dirty: bool,
+}
+
+impl SmootherLog {
+    /// Starts the log at the filter's current state.
+    pub fn new(n: &Nominal, p: &StateMatrix) -> Self {
+        Self {
+            records: vec![Record {
+                prior: *n,
+                p_prior: *p,
+                phi: StateMatrix::identity(),
+                post: *n,
+                p_post: *p,
+            }],
+            phi: Some(Box::new(StateMatrix::identity())),
+            dirty: false,
+        }
+    }
+
+    /// Number of records (the index the next solution refers to is `len() − 1`).
+    pub fn len(&self) -> usize {
+        self.records.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.records.is_empty()
+    }
+
+    /// One propagation step with transition `Φ = I + F dt`.
+    pub(super) fn propagated(&mut self, step: &StateMatrix) {
+        if let Some(phi) = self.phi.as_mut() {
+            **phi = step * **phi;
+        }
+        self.dirty = true;
+    }
+
+    /// The clone copy (rows of the clone become those of position and attitude).
+    pub(super) fn cloned(&mut self) {
+        if let Some(phi) = self.phi.as_mut() {
+            for r in 0..3 {
+                let pos = phi.row(POS + r).into_owned();
+                phi.row_mut(CLONE_POS + r).copy_from(&pos);
+                let att = phi.row(ATT + r).into_owned();
+                phi.row_mut(CLONE_ATT + r).copy_from(&att);
+            }
+        }
+        self.dirty = true;
+    }
+
+    /// Before an update: opens a new record if time moved since the last one.
+    pub(super) fn before_update(&mut self, n: &Nominal, p: &StateMatrix) {
+        if !self.dirty {
+            return;
+        }
+        let phi = self.phi.as_mut().map_or_else(StateMatrix::identity, |m| {
+            std::mem::replace(&mut **m, StateMatrix::identity())
+        });
+        self.records.push(Record {
+            prior: *n,
+            p_prior: *p,
+            phi,
+            post: *n,
+            p_post: *p,
+        });
+        self.dirty = false;
+    }
+
+    /// After an update: the record's posterior.
+    pub(super) fn after_update(&mut self, n: &Nominal, p: &StateMatrix) {
+        if let Some(r) = self.records.last_mut() {
+            r.post = *n;
+            r.p_post = *p;
+        }
+    }
+
+    /// The backward pass. Returns, per record, the smoothed correction of its
+    /// posterior and of its prior (δ = forward − smoothed) and the smoothed covariance.
+    pub fn smooth(&self) -> Smoothed {
+        let n = self.records.len();
+        let mut d_post = vec![StateVector::zeros(); n];
+        let mut d_prior = vec![StateVector::zeros(); n];
+        let mut p_s = vec![StateMatrix::zeros(); n];
+        let Some(last) = self.records.last() else {
+            return Smoothed {
+                d_post,
+                d_prior,
+                p_s,
+            };
+        };
+        p_s[n - 1] = last.p_post;
+        let mut x_s_next = last.post;
+        d_prior[n - 1] = last.prior.error_from(&x_s_next);
+        for k in (0..n - 1).rev() {
+            let (rk, rn) = (&self.records[k], &self.records[k + 1]);
+            // A = P_k|k Φᵀ P_k+1|k⁻¹, as (P_k+1|k⁻¹ Φ P_k|k)ᵀ (P symmetric).
+            let rhs = rn.phi * rk.p_post;
+            let sol = match rn.p_prior.cholesky() {
+                Some(c) => c.solve(&rhs),
+                None => {
+                    // Singular right after a clone (an exact copy): regularise.
+                    let eps = 1e-12 * rn.p_prior.diagonal().max().max(1e-300);
+                    let reg = rn.p_prior + StateMatrix::identity() * eps;
+                    reg.lu().solve(&rhs).unwrap_or_else(StateMatrix::zeros)
+                }
+            };
+            let a = sol.transpose();
+            let e_next = rn.prior.error_from(&x_s_next);
+            d_prior[k + 1] = e_next;
+            let dk = a * e_next;
+            d_post[k] = dk;
+            let x_s = rk.post.corrected(&dk);
+            let p = rk.p_post + a * (p_s[k + 1] - rn.p_prior) * a.transpose();
+            p_s[k] = (p + p.transpose()) * 0.5;
+            x_s_next = x_s;
+        }
+        d_prior[0] = self.records[0].prior.error_from(&x_s_next);
+        Smoothed {
+            d_post,
+            d_prior,
+            p_s,
+        }
+    }
+
+    /// Time of record `k`'s epoch.
+    pub fn time(&self, k: usize) -> f64 {
+        self.records.get(k).map_or(f64::NAN, |r| r.post.nav.t)
+    }
+}
+
+/// Output of [`SmootherLog::smooth`].
+#[derive(Debug, Clone)]
+pub struct Smoothed {
+    pub d_post: Vec<StateVector>,
+    pub d_prior: Vec<StateVector>,
+    pub p_s: Vec<StateMatrix>,
+}
