@@ -163,6 +163,8 @@ pub mod mode {
     pub const DEAD_RECKONING: u32 = 3;
     /// No IMU data for longer than the degraded threshold.
     pub const DEGRADED: u32 = 4;
+    /// GNSS back after an outage, not yet confirmed.
+    pub const RECOVERY: u32 = 5;
 
     pub fn name(m: u32) -> &'static str {
         match m {
@@ -171,6 +173,7 @@ pub mod mode {
             GNSS_AIDED => "gnss-aided",
             DEAD_RECKONING => "outage-dead-reckoning",
             DEGRADED => "degraded",
+            RECOVERY => "recovery",
             _ => "unknown",
         }
     }
@@ -227,6 +230,7 @@ impl NavMsg {
                 NavMode::Stationary => mode::STATIONARY,
                 NavMode::GnssAided => mode::GNSS_AIDED,
                 NavMode::DeadReckoning => mode::DEAD_RECKONING,
+                NavMode::Recovery => mode::RECOVERY,
             },
             lat: sol.nav.pos.lat,
             lon: sol.nav.pos.lon,
@@ -273,6 +277,7 @@ impl NavMsg {
                 mode::STATIONARY => NavMode::Stationary,
                 mode::GNSS_AIDED => NavMode::GnssAided,
                 mode::DEAD_RECKONING | mode::DEGRADED => NavMode::DeadReckoning,
+                mode::RECOVERY => NavMode::Recovery,
                 _ => NavMode::Aligning,
             },
         }

@@ -31,8 +31,13 @@ pub enum NavMode {
     /// At rest after alignment (ZUPT).
     Stationary,
     GnssAided,
-    /// No accepted GNSS fix for longer than the outage threshold.
+    /// No accepted GNSS fix for longer than the outage threshold: the INS held by
+    /// vision, DMI and NHC.
     DeadReckoning,
+    /// GNSS back after dead reckoning, not yet confirmed by [`RECOVERY_FIXES`]
+    /// consecutive fixes passing the innovation gate (a receiver re-acquiring in an
+    /// urban canyon jumps; those fixes are gated, not swallowed).
+    Recovery,
 }
 
 impl NavMode {
@@ -42,6 +47,7 @@ impl NavMode {
             NavMode::Stationary => "stationary",
             NavMode::GnssAided => "gnss-aided",
             NavMode::DeadReckoning => "dead-reckoning",
+            NavMode::Recovery => "recovery",
         }
     }
 }
@@ -131,6 +137,8 @@ const UNTRUSTED_ACCEL_SIGMA: f64 = 2.0;
 
 /// Seconds without an accepted fix after which the mode is dead reckoning.
 const OUTAGE_AFTER_S: f64 = 2.5;
+/// Consecutive accepted fixes that end the recovery after an outage.
+pub const RECOVERY_FIXES: u32 = 5;
 
 #[derive(Debug)]
 pub struct Navigator {
@@ -158,6 +166,9 @@ pub struct Navigator {
     last_gnss_used: f64,
     mode: NavMode,
     aiding: AidingState,
+    /// Accepted fixes in a row since GNSS came back after dead reckoning (`None`:
+    /// not recovering).
+    recovery_accepts: Option<u32>,
     /// Events are not logged (re-integration after a rollback).
     quiet: bool,
     pub stats: NavStats,
@@ -191,6 +202,7 @@ impl Clone for Navigator {
             last_gnss_used: self.last_gnss_used.clone(),
             mode: self.mode.clone(),
             aiding: self.aiding.clone(),
+            recovery_accepts: self.recovery_accepts.clone(),
             quiet: self.quiet.clone(),
             stats: self.stats.clone(),
         }
@@ -216,6 +228,7 @@ impl Clone for Navigator {
         self.last_gnss_used = src.last_gnss_used.clone();
         self.mode = src.mode.clone();
         self.aiding = src.aiding.clone();
+        self.recovery_accepts = src.recovery_accepts.clone();
         self.quiet = src.quiet.clone();
         self.stats = src.stats.clone();
     }
@@ -272,6 +285,7 @@ impl Navigator {
             last_gnss_used: f64::NEG_INFINITY,
             mode: NavMode::Aligning,
             aiding,
+            recovery_accepts: None,
             quiet: false,
             stats: NavStats::default(),
         }
@@ -431,6 +445,8 @@ impl Navigator {
             NavMode::Stationary
         } else if t - self.last_gnss_accept > OUTAGE_AFTER_S {
             NavMode::DeadReckoning
+        } else if self.recovery_accepts.is_some() {
+            NavMode::Recovery
         } else {
             NavMode::GnssAided
         };
@@ -517,11 +533,23 @@ impl Navigator {
                     );
                 }
                 self.rejections_in_row = 0;
+                if self.mode == NavMode::DeadReckoning {
+                    self.recovery_accepts = Some(0);
+                }
+                if let Some(n) = self.recovery_accepts.as_mut() {
+                    *n += 1;
+                    if *n >= RECOVERY_FIXES {
+                        self.recovery_accepts = None;
+                    }
+                }
                 self.last_gnss_accept = fix.t;
             }
             Ok(r) => {
                 self.stats.gnss_rejected += 1;
                 self.rejections_in_row += 1;
+                if let Some(n) = self.recovery_accepts.as_mut() {
+                    *n = 0;
+                }
                 log_event!(
                     self,
                     warn,

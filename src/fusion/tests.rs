@@ -127,3 +127,51 @@ fn frozen_scale_factors_keep_the_covariance_healthy() {
     // The frozen states neither move nor gain variance.
     assert!(f.covariance().sigma3(crate::filter::layout::SG).max() <= 1e-9 + 1e-15);
 }
+
+#[test]
+fn outage_then_recovery_modes_and_a_jumping_fix_is_gated() {
+    let params = Config::default().params().expect("defaults");
+    let mut nav = Navigator::with_initial_state(params, start());
+    let mut k = 0;
+    let mut run_to = |nav: &mut Navigator, t: f64| {
+        while sample(k, false).t <= t + 1e-9 {
+            nav.push_imu(&sample(k, false));
+            k += 1;
+        }
+    };
+    let fix_at = |nav: &Navigator, offset_m: f64| {
+        let s = nav.solution().expect("navigating").nav;
+        let lever_n = s.q_nb * Vector3::new(0.0, 0.0, -1.5);
+        GnssFix::position(
+            s.t,
+            s.pos
+                .offset_ned(&(lever_n + Vector3::new(offset_m, 0.0, 0.0))),
+            Vector3::new(0.3, 0.3, 0.6),
+        )
+    };
+    for i in 1..=3 {
+        run_to(&mut nav, f64::from(i));
+        nav.push_gnss(&fix_at(&nav, 0.0));
+    }
+    assert_eq!(nav.mode(), NavMode::GnssAided);
+    // 10 s without GNSS: dead reckoning.
+    run_to(&mut nav, 13.0);
+    assert_eq!(nav.mode(), NavMode::DeadReckoning);
+    // GNSS comes back 40 m off (a re-acquiring receiver): refused, still dead reckoning.
+    nav.push_gnss(&fix_at(&nav, 40.0));
+    assert_eq!(nav.stats.gnss_rejected, 1);
+    run_to(&mut nav, 13.5);
+    assert_eq!(nav.mode(), NavMode::DeadReckoning);
+    // Good fixes: recovery, then after RECOVERY_FIXES of them, GNSS-aided.
+    for i in 0..RECOVERY_FIXES {
+        run_to(&mut nav, 14.0 + f64::from(i));
+        nav.push_gnss(&fix_at(&nav, 0.0));
+        run_to(&mut nav, 14.01 + f64::from(i));
+        let expect = if i + 1 < RECOVERY_FIXES {
+            NavMode::Recovery
+        } else {
+            NavMode::GnssAided
+        };
+        assert_eq!(nav.mode(), expect, "after {} good fixes", i + 1);
+    }
+}

@@ -207,7 +207,8 @@ impl RateGate {
 pub(crate) enum FixKind {
     /// Aligning, degraded (no IMU data) or unknown: nothing to report as a fix.
     None,
-    /// GNSS-aided or stationary after alignment: inertial blended with GNSS.
+    /// GNSS-aided (or recovering) or stationary after alignment: inertial blended with
+    /// GNSS.
     Aided,
     /// GNSS outage: inertial only.
     DeadReckoning,
@@ -217,7 +218,7 @@ impl FixKind {
     pub(crate) fn of(m: u32) -> Self {
         use crate::bus::mode;
         match m {
-            mode::GNSS_AIDED | mode::STATIONARY => Self::Aided,
+            mode::GNSS_AIDED | mode::STATIONARY | mode::RECOVERY => Self::Aided,
             mode::DEAD_RECKONING => Self::DeadReckoning,
             _ => Self::None,
         }
