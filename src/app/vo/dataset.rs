@@ -1,6 +1,6 @@
 //! The KITTI odometry and EuRoC ASL folder layouts.
 
-use super::gyro::{GyroPrior, GyroReference, read_euroc_rates};
+use super::gyro::{GyroPrior, GyroReference};
 use super::{Dataset, KittiPoses, RawFrame, RawImage, Reference};
 use crate::vision::CameraModel;
 use anyhow::{Context, Result, bail};
@@ -88,9 +88,13 @@ pub fn euroc(d: &Path) -> Result<Dataset> {
     let imu = mav.join("imu0/data.csv");
     let reference: Option<Box<dyn Reference>> = if imu.exists() {
         let r_body_cam = euroc_t_bs_rotation(&yaml)?;
-        let rates = read_euroc_rates(&imu)?;
+        // The data-set reader's trapezoidal increments over (t_{k−1}, t_k].
+        let increments = crate::datasets::read_imu(&imu, crate::datasets::ImuFormat::Euroc, None)?
+            .iter()
+            .map(|s| (s.t - s.dt, s.t, s.dtheta_b))
+            .collect();
         let (t0, t1) = (frames[0].t, frames[frames.len() - 1].t);
-        let gyro = GyroPrior::from_rates(&rates, r_body_cam).with_mean_rate_removed(t0, t1);
+        let gyro = GyroPrior::new(increments, r_body_cam).with_mean_rate_removed(t0, t1);
         Some(Box::new(GyroReference {
             name: format!("{} (mean rate over the frames removed)", imu.display()),
             gyro,

@@ -2,9 +2,7 @@
 //! (LN-200 captures) and a rotation reference (EuRoC's `imu0`).
 
 use super::{Reference, RelRow};
-use anyhow::{Context, Result, bail};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
-use std::path::Path;
 
 /// Angular increments of a body-fixed gyro triad, and how the camera sits on it.
 #[derive(Debug, Clone)]
@@ -124,34 +122,6 @@ impl Reference for GyroReference {
     fn relative(&self, row: &RelRow) -> Option<(Matrix3<f64>, Option<Vector3<f64>>)> {
         Some((self.gyro.rotation(row.t0, row.t1)?, None))
     }
-}
-
-/// EuRoC `imu0/data.csv`: `ns, ω_x, ω_y, ω_z [rad/s], a_x, a_y, a_z` in the IMU (body)
-/// frame.
-pub fn read_euroc_rates(path: &Path) -> Result<Vec<(f64, Vector3<f64>)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-    let mut out = Vec::new();
-    for (n, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let v: Vec<f64> = line
-            .split(',')
-            .map(|x| x.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .with_context(|| format!("{} line {}", path.display(), n + 1))?;
-        if v.len() < 4 {
-            bail!(
-                "{} line {}: {} columns, need ≥ 4",
-                path.display(),
-                n + 1,
-                v.len()
-            );
-        }
-        out.push((v[0] * 1e-9, Vector3::new(v[1], v[2], v[3])));
-    }
-    Ok(out)
 }
 
 #[cfg(test)]
