@@ -90,13 +90,14 @@ pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -
 pub fn describe_aiding(s: &crate::fusion::NavStats) -> String {
     let mut t = String::new();
     let mean = |sum: f64, n: u64| if n > 0 { sum / n as f64 } else { f64::NAN };
-    if s.dmi_used + s.dmi_rejected + s.dmi_skipped > 0 {
+    if s.dmi_used + s.dmi_rejected + s.dmi_skipped + s.dmi_before_alignment > 0 {
         let _ = writeln!(
             t,
-            "  DMI increments used {} rejected {} skipped {} · mean NIS {:.2} (χ²₁: 1)",
+            "  DMI increments used {} rejected {} skipped {} ({} readings before alignment) · mean NIS {:.2} (χ²₁: 1)",
             s.dmi_used,
             s.dmi_rejected,
             s.dmi_skipped,
+            s.dmi_before_alignment,
             mean(s.dmi_nis_sum, s.dmi_used)
         );
     }

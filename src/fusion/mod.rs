@@ -90,6 +90,8 @@ pub struct NavStats {
     pub dmi_used: u64,
     pub dmi_rejected: u64,
     pub dmi_skipped: u64,
+    /// DMI readings before the filter was aligned (not used, not an error).
+    pub dmi_before_alignment: u64,
     /// Sum of the DMI NIS over applied increments.
     pub dmi_nis_sum: f64,
     /// Relative poses applied with the direction / rotation only / refused by the gate
@@ -585,7 +587,11 @@ impl Navigator {
     /// A DMI reading at the current state time: closes the current span when it is at
     /// least `dmi.interval_s` long and applies its distance increment.
     pub fn push_dmi(&mut self, r: &DmiReading) {
-        let (Some(d), Some(filter)) = (&self.params.dmi, self.filter.as_mut()) else {
+        let Some(filter) = self.filter.as_mut() else {
+            self.stats.dmi_before_alignment += 1;
+            return;
+        };
+        let Some(d) = &self.params.dmi else {
             self.stats.dmi_skipped += 1;
             return;
         };
