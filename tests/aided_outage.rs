@@ -60,6 +60,18 @@ length_m = 250.0
 const ROT_SIGMA_DEG: f64 = 0.005;
 const DIR_SIGMA_DEG: f64 = 0.1;
 
+/// The navigation configuration the capture carries (the simulated installation's
+/// GNSS lever arm and IMU model), to which the tests add the relative-pose noise.
+fn capture_config(cap: &std::path::Path) -> Config {
+    let d = decode(cap).unwrap();
+    Config::from_toml(
+        d.config_toml
+            .as_deref()
+            .expect("simulated captures carry georef.config"),
+    )
+    .unwrap()
+}
+
 fn georef(args: &[&str]) -> String {
     let o = Command::new(env!("CARGO_BIN_EXE_georef"))
         .args(args)
@@ -141,7 +153,7 @@ fn vision_and_dmi_hold_the_ins_through_an_outage() {
     let (vo, skipped) = read_rel_poses(p("rel.csv")).unwrap();
     assert_eq!(skipped, 0);
 
-    let mut cfg = Config::default();
+    let mut cfg = capture_config(&p("s.mcap"));
     cfg.vision_aiding.rotation_sigma_deg = ROT_SIGMA_DEG;
     cfg.vision_aiding.direction_sigma_deg = DIR_SIGMA_DEG;
     let run_with = |cfg: &Config, vision: bool, nhc: bool, dmi: bool| {
@@ -197,9 +209,8 @@ fn vision_and_dmi_hold_the_ins_through_an_outage() {
         full < 0.6 * vis_nhc && full < 0.5,
         "full {full} vs vision+NHC {vis_nhc}"
     );
-    // (The vertical, held by the GNSS of the short aided stretch alone, is 1.5 m off
-    // in every configuration: the simulated receiver's vertical error.)
     assert!(overall.horizontal_max < 0.8, "{overall:?}");
+    assert!(overall.mean_pos_nees < 6.0, "{overall:?}");
 }
 
 /// Horizontal RMS of the solution inside the capture's outage windows [m].
@@ -228,7 +239,7 @@ fn smoothing_halves_the_error_inside_the_outage() {
     ]);
     write_rel_csv(&p("s.mcap"), &p("rel.csv"));
     let (vo, _) = read_rel_poses(p("rel.csv")).unwrap();
-    let mut cfg = Config::default();
+    let mut cfg = capture_config(&p("s.mcap"));
     cfg.vision_aiding.rotation_sigma_deg = ROT_SIGMA_DEG;
     cfg.vision_aiding.direction_sigma_deg = DIR_SIGMA_DEG;
     for (vision, dmi) in [(false, false), (true, false), (true, true)] {

@@ -97,7 +97,7 @@ pub fn non_holonomic(
 
 /// Rows of the body-frame velocity of the point `lever_b` against the error state:
 /// `δv_b = C_bn δv − C_bn [v_n×] φ + [l×] δb_g` (see [`non_holonomic`]), and `v_b`.
-fn body_velocity_rows(
+pub(crate) fn body_velocity_rows(
     nav: &NavState,
     w_ib_b: &Vector3<f64>,
     lever_b: &Vector3<f64>,

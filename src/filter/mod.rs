@@ -68,6 +68,18 @@ pub struct PoseClone {
     pub q_nb: nalgebra::UnitQuaternion<f64>,
 }
 
+/// The INS side of a DMI span: the along-track distance of the wheel point since
+/// `t0`, integrated from the nominal velocity and corrected with every feedback, so
+/// that its error stays `(t − t0) · δv_x` as [`measurements::dmi_distance`] models it
+/// (a velocity correction in the middle of a span would otherwise be counted twice).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DmiSpan {
+    pub t0: f64,
+    pub lever_b: Vector3<f64>,
+    /// [m]
+    pub distance: f64,
+}
+
 /// The filter: nominal state + covariance.
 #[derive(Debug, Clone)]
 pub struct NavFilter {
@@ -81,6 +93,8 @@ pub struct NavFilter {
     clone: Option<PoseClone>,
     /// The forward pass's log for RTS smoothing (offline replay only).
     log: Option<Box<smoother::SmootherLog>>,
+    /// The open DMI span, if any.
+    dmi_span: Option<DmiSpan>,
     /// Corrected mean rates of the last interval (for measurement models).
     last_w_ib_b: Vector3<f64>,
     last_f_b: Vector3<f64>,
@@ -103,6 +117,7 @@ impl NavFilter {
             dmi_scale: 0.0,
             clone: None,
             log: None,
+            dmi_span: None,
             last_w_ib_b: Vector3::zeros(),
             last_f_b: Vector3::zeros(),
             bias_decay: (f64::NAN, 1.0, 1.0),
@@ -183,6 +198,25 @@ impl NavFilter {
         self.log.as_deref()
     }
 
+    /// Opens a DMI span at the current time for the wheel point `lever_b`.
+    pub fn start_dmi_span(&mut self, lever_b: &Vector3<f64>) {
+        self.dmi_span = Some(DmiSpan {
+            t0: self.ins.nav().t,
+            lever_b: *lever_b,
+            distance: 0.0,
+        });
+    }
+
+    /// Closes the DMI span (a faulty count).
+    pub fn end_dmi_span(&mut self) {
+        self.dmi_span = None;
+    }
+
+    /// The open DMI span.
+    pub fn dmi_span(&self) -> Option<&DmiSpan> {
+        self.dmi_span.as_ref()
+    }
+
     /// DMI scale-factor estimate k̂ [–].
     pub fn dmi_scale(&self) -> f64 {
         self.dmi_scale
@@ -246,6 +280,11 @@ impl NavFilter {
             &self.params,
         );
         self.cov.propagate(&f, imu.dt);
+        if let Some(span) = self.dmi_span.as_mut() {
+            span.distance +=
+                measurements::dmi_forward_speed(self.ins.nav(), &self.last_w_ib_b, &span.lever_b)
+                    * imu.dt;
+        }
         if let Some(log) = self.log.as_mut() {
             let step = layout::StateMatrix::identity() + f.to_dense() * imu.dt;
             log.propagated(&step);
@@ -304,6 +343,15 @@ impl NavFilter {
     /// Subtracts the estimated errors (estimated − true) from the nominal state and
     /// resets the error state; the covariance gets the matching reset Jacobian.
     fn feed_back(&mut self, dx: &StateVector) {
+        if let Some(span) = self.dmi_span.as_mut() {
+            let nav = self.ins.nav();
+            let (_, [h_v, h_att, h_bg]) =
+                measurements::body_velocity_rows(nav, &self.last_w_ib_b, &span.lever_b);
+            let dv_x = h_v.row(0).dot(&dx.fixed_rows::<3>(VEL).transpose())
+                + h_att.row(0).dot(&dx.fixed_rows::<3>(ATT).transpose())
+                + h_bg.row(0).dot(&dx.fixed_rows::<3>(BG).transpose());
+            span.distance -= (nav.t - span.t0) * dv_x;
+        }
         let mut nav = *self.ins.nav();
         nav.pos = nav.pos.offset_ned(&(-dx.fixed_rows::<3>(POS)));
         nav.v_n -= dx.fixed_rows::<3>(VEL);

@@ -119,8 +119,6 @@ pub struct DmiReading {
 struct AidingState {
     /// The reading that starts the current DMI span.
     dmi_start: Option<DmiReading>,
-    /// INS along-track distance of the wheel point since `dmi_start` [m].
-    dmi_ins_distance: f64,
     dmi_gate: f64,
     vision_gate5: f64,
     vision_gate3: f64,
@@ -248,7 +246,6 @@ impl Navigator {
             .map_or(0.9999, |v| v.gate_probability);
         let aiding = AidingState {
             dmi_start: None,
-            dmi_ins_distance: 0.0,
             dmi_gate: measurements::chi2_gate(
                 1,
                 params.dmi.as_ref().map_or(0.9999, |d| d.gate_probability),
@@ -367,13 +364,6 @@ impl Navigator {
             return;
         };
         filter.propagate(&raw);
-        if let Some(d) = &self.params.dmi
-            && self.aiding.dmi_start.is_some()
-        {
-            self.aiding.dmi_ins_distance +=
-                measurements::dmi_forward_speed(filter.nav(), filter.last_rate_b(), &d.lever_b)
-                    * raw.dt;
-        }
         let t = raw.t;
         // Health check of P once per second of samples (a 21×21 Cholesky, ~2 µs).
         if self
@@ -599,11 +589,12 @@ impl Navigator {
             // The span across a faulty count is lost; the next good reading restarts.
             self.stats.dmi_skipped += 1;
             self.aiding.dmi_start = None;
+            filter.end_dmi_span();
             return;
         }
-        let Some(start) = self.aiding.dmi_start else {
+        let (Some(start), Some(span)) = (self.aiding.dmi_start, filter.dmi_span().copied()) else {
             self.aiding.dmi_start = Some(*r);
-            self.aiding.dmi_ins_distance = 0.0;
+            filter.start_dmi_span(&d.lever_b);
             return;
         };
         let dt = r.t - start.t;
@@ -618,7 +609,7 @@ impl Navigator {
             filter.last_rate_b(),
             &d.lever_b,
             &measurements::DmiIncrement {
-                ins_distance: self.aiding.dmi_ins_distance,
+                ins_distance: span.distance,
                 raw_distance: raw,
                 k_hat: filter.dmi_scale(),
                 dt,
@@ -643,7 +634,7 @@ impl Navigator {
             Err(_) => self.stats.covariance_faults += 1,
         }
         self.aiding.dmi_start = Some(*r);
-        self.aiding.dmi_ins_distance = 0.0;
+        filter.start_dmi_span(&d.lever_b);
     }
 
     /// A camera frame epoch at the current state time: clones the pose for the
