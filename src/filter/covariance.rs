@@ -150,7 +150,9 @@ impl Covariance {
         let s = m.h * ph_t + m.r;
         let chol = s.cholesky().ok_or(CovarianceFault::SingularInnovation)?;
         let nis = m.dz.dot(&chol.solve(&m.dz));
-        if gate.is_some_and(|g| nis > g) {
+        // A non-finite innovation (a NaN from a model or a sensor) is refused like a
+        // gated one: it would otherwise pass every gate and poison the state.
+        if !nis.is_finite() || gate.is_some_and(|g| nis > g) {
             return Ok(UpdateResult { nis, dx: None });
         }
         // K = P Hᵀ S⁻¹, computed as (S⁻¹ H P)ᵀ since S is symmetric.

@@ -273,6 +273,14 @@ pub fn vision_relative_pose(
     Some(Measurement { dz, h, r })
 }
 
+/// `Log(R)` as a rotation vector, through the quaternion (Shepperd's method): the
+/// axis–angle of `Rotation3` takes `acos` of the trace and gives NaN when round-off
+/// puts a near-identity trace above 3 (found by proptest: an exact measurement).
+fn rotation_log(r: &Matrix3<f64>) -> Vector3<f64> {
+    nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*r))
+        .scaled_axis()
+}
+
 /// The rotation part of [`vision_relative_pose`] alone (no translation measured, or
 /// too short a baseline).
 pub fn vision_rotation(
@@ -284,7 +292,7 @@ pub fn vision_rotation(
 ) -> Measurement<3> {
     let (r_pred, _) = predicted_relative_pose(clone, nav, cam);
     let r_meas = rel.q_c0_c1.to_rotation_matrix().into_inner();
-    let dz = nalgebra::Rotation3::from_matrix_unchecked(r_pred * r_meas.transpose()).scaled_axis();
+    let dz = rotation_log(&(r_pred * r_meas.transpose()));
     let c0 = clone.q_nb.to_rotation_matrix().into_inner();
     let c_c0n = cam.c_bc.transpose() * c0.transpose();
     let mut h = SMatrix::<f64, 3, N>::zeros();
@@ -329,7 +337,7 @@ pub fn vision_seed(
     let d_t = dist * (p_imu / dist - u_vis);
     let r_meas = rel.q_c0_c1.to_rotation_matrix().into_inner();
     let c_nb1_vis = c0 * cam.c_bc * r_meas * cam.c_bc.transpose();
-    let rot = nalgebra::Rotation3::from_matrix_unchecked(c1 * c_nb1_vis.transpose()).scaled_axis();
+    let rot = rotation_log(&(c1 * c_nb1_vis.transpose()));
     let mut h = SMatrix::<f64, 6, N>::zeros();
     h.fixed_view_mut::<3, 3>(0, POS)
         .copy_from(&Matrix3::identity());

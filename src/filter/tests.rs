@@ -389,3 +389,69 @@ fn dmi_distance_jacobian_matches_finite_differences() {
         &m.h,
     );
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig { cases: 64, ..Default::default() })]
+    /// For any two poses, the measurement that the geometry itself produces has zero
+    /// residual, and a small rotation of the measured direction shows up as that
+    /// angle in the two direction rows.
+    #[test]
+    fn relative_pose_of_the_true_geometry_has_zero_residual(
+        roll0 in -0.2f64..0.2, pitch0 in -0.2f64..0.2, yaw0 in -3.1f64..3.1,
+        droll in -0.05f64..0.05, dpitch in -0.05f64..0.05, dyaw in -0.3f64..0.3,
+        north in -15.0f64..15.0, east in -15.0f64..15.0, down in -1.0f64..1.0,
+        tilt in -0.01f64..0.01,
+    ) {
+        let truth = moving_state();
+        let clone = PoseClone {
+            t: -0.3,
+            pos: truth.pos.offset_ned(&Vector3::new(north, east, down)),
+            q_nb: Euler::new(roll0, pitch0, yaw0).to_quaternion(),
+        };
+        let nav = NavState {
+            q_nb: Euler::new(roll0 + droll, pitch0 + dpitch, yaw0 + dyaw).to_quaternion(),
+            ..truth
+        };
+        let cam = camera();
+        let (r, d) = measurements::predicted_relative_pose(&clone, &nav, &cam);
+        proptest::prop_assume!(d.norm() > 1.0);
+        let rel = measurements::RelativePose {
+            t0: clone.t,
+            t1: nav.t,
+            q_c0_c1: nalgebra::UnitQuaternion::from_matrix(&r),
+            t_c0: Some(d.normalize()),
+        };
+        let m = measurements::vision_relative_pose(&clone, &nav, &cam, &rel, 1e-4, 1e-3, 0.5)
+            .expect("baseline");
+        proptest::prop_assert!(m.dz.norm() < 1e-9, "{}", m.dz);
+        // Tilt the measured direction by `tilt` rad about an axis ⟂ to it.
+        let axis = d.normalize().cross(&Vector3::z()).normalize();
+        let tilted = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), tilt)
+            * d.normalize();
+        let rel2 = measurements::RelativePose { t_c0: Some(tilted), ..rel };
+        let m2 = measurements::vision_relative_pose(&clone, &nav, &cam, &rel2, 1e-4, 1e-3, 0.5)
+            .expect("baseline");
+        let angle = (m2.dz[3].powi(2) + m2.dz[4].powi(2)).sqrt();
+        proptest::prop_assert!((angle - tilt.abs()).abs() < 1e-6 + 1e-3 * tilt.abs(), "{angle} vs {tilt}");
+        proptest::prop_assert!(m2.dz.fixed_rows::<3>(0).norm() < 1e-9);
+    }
+}
+
+#[test]
+fn a_non_finite_innovation_is_refused_not_applied() {
+    let p = params();
+    let truth = moving_state();
+    let cov = NavFilter::initial_covariance(
+        &p,
+        &Vector3::repeat(1.0),
+        &Vector3::repeat(0.1),
+        &Vector3::repeat(0.01),
+    );
+    let mut f = NavFilter::new(truth, ImuErrors::default(), cov, p);
+    let mut m = measurements::zero_velocity(&truth, 0.01);
+    m.dz[1] = f64::NAN;
+    let r = f.apply(&m, None).expect("no fault");
+    assert!(r.dx.is_none());
+    assert_eq!(f.nav(), &truth);
+    assert!(f.check().is_ok());
+}
