@@ -137,8 +137,13 @@ fn write_rel_csv(cap: &std::path::Path, out: &std::path::Path) {
     std::fs::write(out, csv).unwrap();
 }
 
-#[test]
-fn vision_and_dmi_hold_the_ins_through_an_outage() {
+/// The scenario simulated into `s.mcap`, its `rel.csv` read back (every row usable),
+/// and the capture's configuration with the relative-pose noise stated.
+fn simulated_run() -> (
+    tempfile::TempDir,
+    Vec<georef::filter::measurements::RelativePose>,
+    Config,
+) {
     let dir = tempfile::tempdir().unwrap();
     let p = |n: &str| dir.path().join(n);
     std::fs::write(p("s.toml"), SCENARIO).unwrap();
@@ -152,10 +157,16 @@ fn vision_and_dmi_hold_the_ins_through_an_outage() {
     write_rel_csv(&p("s.mcap"), &p("rel.csv"));
     let (vo, skipped) = read_rel_poses(p("rel.csv")).unwrap();
     assert_eq!(skipped, 0);
-
     let mut cfg = capture_config(&p("s.mcap"));
     cfg.vision_aiding.rotation_sigma_deg = ROT_SIGMA_DEG;
     cfg.vision_aiding.direction_sigma_deg = DIR_SIGMA_DEG;
+    (dir, vo, cfg)
+}
+
+#[test]
+fn vision_and_dmi_hold_the_ins_through_an_outage() {
+    let (dir, vo, cfg) = simulated_run();
+    let p = |n: &str| dir.path().join(n);
     let run_with = |cfg: &Config, vision: bool, nhc: bool, dmi: bool| {
         let d = decode(&p("s.mcap")).unwrap();
         let mut opts = ReplayOptions {
@@ -227,21 +238,8 @@ fn in_outage_rms(r: &georef::app::capture_replay::CaptureRun) -> f64 {
 
 #[test]
 fn smoothing_halves_the_error_inside_the_outage() {
-    let dir = tempfile::tempdir().unwrap();
+    let (dir, vo, cfg) = simulated_run();
     let p = |n: &str| dir.path().join(n);
-    std::fs::write(p("s.toml"), SCENARIO).unwrap();
-    georef(&[
-        "simulate",
-        "--scenario",
-        p("s.toml").to_str().unwrap(),
-        "--out",
-        p("s.mcap").to_str().unwrap(),
-    ]);
-    write_rel_csv(&p("s.mcap"), &p("rel.csv"));
-    let (vo, _) = read_rel_poses(p("rel.csv")).unwrap();
-    let mut cfg = capture_config(&p("s.mcap"));
-    cfg.vision_aiding.rotation_sigma_deg = ROT_SIGMA_DEG;
-    cfg.vision_aiding.direction_sigma_deg = DIR_SIGMA_DEG;
     for (vision, dmi) in [(false, false), (true, false), (true, true)] {
         let run = |smooth: bool| {
             let d = decode(&p("s.mcap")).unwrap();

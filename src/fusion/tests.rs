@@ -35,6 +35,27 @@ fn sample(k: usize, linear: bool) -> ImuSample {
     }
 }
 
+/// Feeds the straight-line samples up to time `t` (`k`: the next sample's index).
+fn run_imu_to(nav: &mut Navigator, k: &mut usize, t: f64) {
+    while sample(*k, false).t <= t + 1e-9 {
+        nav.push_imu(&sample(*k, false));
+        *k += 1;
+    }
+}
+
+/// A fix at the solution's antenna (1.5 m above the IMU), `offset_m` north of it,
+/// with the given horizontal and vertical 1σ.
+fn fix_on_track(nav: &Navigator, offset_m: f64, sigma_h: f64, sigma_v: f64) -> GnssFix {
+    let s = nav.solution().expect("navigating").nav;
+    let lever_n = s.q_nb * Vector3::new(0.0, 0.0, -1.5);
+    GnssFix::position(
+        s.t,
+        s.pos
+            .offset_ned(&(lever_n + Vector3::new(offset_m, 0.0, 0.0))),
+        Vector3::new(sigma_h, sigma_h, sigma_v),
+    )
+}
+
 #[test]
 fn exactly_linear_imu_data_is_not_trusted() {
     let params = Config::default().params().expect("defaults");
@@ -69,22 +90,8 @@ fn gnss_jump_is_gated_then_recovered_with_inflated_covariance() {
     let max = params.gnss_max_rejections;
     let mut nav = Navigator::with_initial_state(params, start());
     let mut k = 0;
-    let mut run_to = |nav: &mut Navigator, t: f64| {
-        while sample(k, false).t <= t + 1e-9 {
-            nav.push_imu(&sample(k, false));
-            k += 1;
-        }
-    };
-    let fix_at = |nav: &Navigator, offset_m: f64| {
-        let s = nav.solution().expect("navigating").nav;
-        let lever_n = s.q_nb * Vector3::new(0.0, 0.0, -1.5);
-        GnssFix::position(
-            s.t,
-            s.pos
-                .offset_ned(&(lever_n + Vector3::new(offset_m, 0.0, 0.0))),
-            Vector3::new(0.6, 0.6, 1.0),
-        )
-    };
+    let mut run_to = |nav: &mut Navigator, t: f64| run_imu_to(nav, &mut k, t);
+    let fix_at = |nav: &Navigator, offset_m: f64| fix_on_track(nav, offset_m, 0.6, 1.0);
     for i in 1..=3 {
         run_to(&mut nav, f64::from(i));
         let f = fix_at(&nav, 0.0);
@@ -133,22 +140,8 @@ fn outage_then_recovery_modes_and_a_jumping_fix_is_gated() {
     let params = Config::default().params().expect("defaults");
     let mut nav = Navigator::with_initial_state(params, start());
     let mut k = 0;
-    let mut run_to = |nav: &mut Navigator, t: f64| {
-        while sample(k, false).t <= t + 1e-9 {
-            nav.push_imu(&sample(k, false));
-            k += 1;
-        }
-    };
-    let fix_at = |nav: &Navigator, offset_m: f64| {
-        let s = nav.solution().expect("navigating").nav;
-        let lever_n = s.q_nb * Vector3::new(0.0, 0.0, -1.5);
-        GnssFix::position(
-            s.t,
-            s.pos
-                .offset_ned(&(lever_n + Vector3::new(offset_m, 0.0, 0.0))),
-            Vector3::new(0.3, 0.3, 0.6),
-        )
-    };
+    let mut run_to = |nav: &mut Navigator, t: f64| run_imu_to(nav, &mut k, t);
+    let fix_at = |nav: &Navigator, offset_m: f64| fix_on_track(nav, offset_m, 0.3, 0.6);
     for i in 1..=3 {
         run_to(&mut nav, f64::from(i));
         nav.push_gnss(&fix_at(&nav, 0.0));
