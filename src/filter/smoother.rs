@@ -238,3 +238,93 @@ pub struct Smoothed {
     pub d_prior: Vec<StateVector>,
     pub p_s: Vec<StateMatrix>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::filter::{NavFilter, measurements};
+    use crate::ins::ImuSample;
+
+    /// A filter at rest with a zero-velocity update every 0.1 s and a position fix
+    /// at the end, logged for smoothing.
+    fn logged_run() -> NavFilter {
+        let p = Config::default().params().expect("defaults");
+        let nav = NavState {
+            t: 0.0,
+            pos: crate::earth::Geodetic::from_degrees(29.65, -82.32, 40.0),
+            v_n: Vector3::zeros(),
+            q_nb: nalgebra::UnitQuaternion::identity(),
+        };
+        let cov = NavFilter::initial_covariance(
+            &p,
+            &Vector3::repeat(1.0),
+            &Vector3::repeat(0.1),
+            &Vector3::repeat(0.01),
+        );
+        let mut f = NavFilter::new(nav, ImuErrors::default(), cov, p);
+        f.start_smoother_log();
+        let w = crate::earth::omega_ie_n(nav.pos.lat);
+        let g = -crate::earth::gravity_n(&nav.pos);
+        let dt = 0.005;
+        for k in 1..=2000 {
+            f.propagate(&ImuSample {
+                t: k as f64 * dt,
+                dt,
+                dtheta_b: w * dt,
+                dvel_b: g * dt,
+            });
+            if k % 20 == 0 {
+                let m = measurements::zero_velocity(f.nav(), 0.01);
+                f.apply(&m, None).expect("update");
+            }
+            if k == 1000 {
+                f.clone_pose();
+            }
+        }
+        f
+    }
+
+    #[test]
+    fn smoothed_variances_never_exceed_the_forward_ones() {
+        let f = logged_run();
+        let log = f.smoother_log().expect("logging");
+        assert_eq!(log.len(), 101, "the start and one record per update");
+        let sm = log.smooth();
+        for (k, r) in log.records.iter().enumerate() {
+            for i in 0..r.p_post.nrows() {
+                let (fwd, smo) = (r.p_post[(i, i)], sm.p_s[k][(i, i)]);
+                assert!(
+                    smo <= fwd * (1.0 + 1e-9) + 1e-18,
+                    "record {k} state {i}: {smo} > {fwd}"
+                );
+            }
+        }
+        // At the end the smoothed state is the forward one.
+        let last = log.len() - 1;
+        assert_eq!(sm.d_post[last], StateVector::zeros());
+        assert!((sm.p_s[last] - log.records[last].p_post).norm() == 0.0);
+        // Early on, the later updates make the velocity better known than the forward
+        // pass knew it there.
+        let v0 = (log.records[1].p_post[(VEL, VEL)], sm.p_s[1][(VEL, VEL)]);
+        assert!(v0.1 < v0.0, "{v0:?}");
+    }
+
+    #[test]
+    fn corrected_undoes_error_from() {
+        let f = logged_run();
+        let a = f.nominal();
+        let mut b = a;
+        b.nav.pos = b.nav.pos.offset_ned(&Vector3::new(0.3, -0.2, 0.1));
+        b.nav.v_n += Vector3::new(0.01, 0.02, -0.01);
+        b.nav.q_nb = quat_from_rotvec(&Vector3::new(1e-4, -2e-4, 3e-4)) * b.nav.q_nb;
+        b.imu.b_g += Vector3::repeat(1e-6);
+        b.dmi_scale += 1e-3;
+        let e = b.error_from(&a);
+        let back = b.corrected(&e);
+        assert!(back.nav.pos.ned_from(&a.nav.pos).norm() < 1e-6);
+        assert!((back.nav.v_n - a.nav.v_n).norm() < 1e-12);
+        assert!(back.nav.q_nb.angle_to(&a.nav.q_nb) < 1e-9);
+        assert!((back.dmi_scale - a.dmi_scale).abs() < 1e-15);
+    }
+}
