@@ -117,14 +117,7 @@ pub fn capture_aiding(d: &Decoded, opts: &mut ReplayOptions, use_dmi: bool) {
     if d.devices_from_capture {
         opts.dmi_m_per_tick
             .get_or_insert(1.0 / d.devices.dmi.ticks_per_m);
-        let c = &d.devices.camera;
-        let [roll, pitch, yaw] = c.mount_rpy_rad;
-        let mount = crate::sim::camera::CameraMount::from_table8(
-            roll,
-            pitch,
-            yaw,
-            nalgebra::Vector3::from(c.lever_b_m),
-        );
+        let mount = d.devices.camera.mount();
         opts.camera
             .get_or_insert(crate::filter::measurements::CameraExtrinsics {
                 c_bc: mount.c_bc,

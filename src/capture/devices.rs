@@ -113,6 +113,17 @@ impl CameraDevice {
         }
     }
 
+    /// The installation this record describes (Table 8 angles and lever arm).
+    pub fn mount(&self) -> crate::sim::camera::CameraMount {
+        let [roll, pitch, yaw] = self.mount_rpy_rad;
+        crate::sim::camera::CameraMount::from_table8(
+            roll,
+            pitch,
+            yaw,
+            nalgebra::Vector3::from(self.lever_b_m),
+        )
+    }
+
     /// The lens model this record describes.
     pub fn model(&self) -> CameraModel {
         CameraModel {

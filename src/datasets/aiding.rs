@@ -20,11 +20,9 @@ pub fn read_rel_poses(path: impl AsRef<Path>) -> Result<(Vec<RelativePose>, usiz
     let mut out: Vec<RelativePose> = Vec::new();
     let mut skipped = 0;
     let mut prev_t1 = f64::NEG_INFINITY;
+    let header: Vec<&str> = crate::app::vo::REL_HEADER.split(',').collect();
     while let Some(line) = rd.next_data()? {
-        if line.is_header(
-            Sep::Comma,
-            &crate::app::vo::REL_HEADER.split(',').collect::<Vec<_>>(),
-        ) {
+        if line.is_header(Sep::Comma, &header) {
             continue;
         }
         let f = line.fields::<13>(Sep::Comma, &[13])?;

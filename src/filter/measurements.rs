@@ -184,6 +184,45 @@ pub struct CameraExtrinsics {
     pub lever_b: Vector3<f64>,
 }
 
+/// Noise and use limits of a relative-pose measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VisionNoise {
+    /// 1σ per axis of the rotation [rad].
+    pub rotation_sigma: f64,
+    /// 1σ per axis of the translation direction [rad].
+    pub direction_sigma: f64,
+    /// Shortest camera travel for a direction update [m].
+    pub min_baseline: f64,
+}
+
+/// The nominal geometry of two frame epochs: `c0`, `c1` are `C_nb` at the clone and
+/// now, `c_c0n` maps navigation into camera-0 coordinates, `d_n` is the camera-centre
+/// displacement from frame 0 to frame 1 (NED at frame 0) [m].
+struct FrameGeometry {
+    c0: Matrix3<f64>,
+    c1: Matrix3<f64>,
+    c_c0n: Matrix3<f64>,
+    d_n: Vector3<f64>,
+}
+
+impl FrameGeometry {
+    fn new(clone: &PoseClone, nav: &NavState, cam: &CameraExtrinsics) -> Self {
+        let c0 = clone.q_nb.to_rotation_matrix().into_inner();
+        let c1 = nav.q_nb.to_rotation_matrix().into_inner();
+        Self {
+            c0,
+            c1,
+            c_c0n: cam.c_bc.transpose() * c0.transpose(),
+            d_n: nav.pos.ned_from(&clone.pos) + c1 * cam.lever_b - c0 * cam.lever_b,
+        }
+    }
+
+    /// `R_c0_c1`: camera-1 coordinates into camera-0 coordinates.
+    fn r_c0_c1(&self, cam: &CameraExtrinsics) -> Matrix3<f64> {
+        self.c_c0n * self.c1 * cam.c_bc
+    }
+}
+
 /// The predicted relative pose between the clone (frame 0) and the current state
 /// (frame 1): `(R_c0_c1, d_c0)` with `d_c0` the camera-centre displacement in camera-0
 /// coordinates [m].
@@ -192,11 +231,8 @@ pub fn predicted_relative_pose(
     nav: &NavState,
     cam: &CameraExtrinsics,
 ) -> (Matrix3<f64>, Vector3<f64>) {
-    let c0 = clone.q_nb.to_rotation_matrix().into_inner();
-    let c1 = nav.q_nb.to_rotation_matrix().into_inner();
-    let r = cam.c_bc.transpose() * c0.transpose() * c1 * cam.c_bc;
-    let d_n = nav.pos.ned_from(&clone.pos) + c1 * cam.lever_b - c0 * cam.lever_b;
-    (r, cam.c_bc.transpose() * c0.transpose() * d_n)
+    let g = FrameGeometry::new(clone, nav, cam);
+    (g.r_c0_c1(cam), g.c_c0n * g.d_n)
 }
 
 /// Relative-pose update on SO(3) × S² against the clone and the current state.
@@ -220,17 +256,16 @@ pub fn vision_relative_pose(
     nav: &NavState,
     cam: &CameraExtrinsics,
     rel: &RelativePose,
-    rot_sigma: f64,
-    dir_sigma: f64,
-    min_baseline: f64,
+    noise: &VisionNoise,
 ) -> Option<Measurement<5>> {
     let t_meas = rel.t_c0.filter(|t| t.norm() > 0.5)?.normalize();
-    let (_, d_c0) = predicted_relative_pose(clone, nav, cam);
+    let g = FrameGeometry::new(clone, nav, cam);
+    let d_c0 = g.c_c0n * g.d_n;
     let dist = d_c0.norm();
-    if !dist.is_finite() || dist < min_baseline.max(1e-6) {
+    if !dist.is_finite() || dist < noise.min_baseline.max(1e-6) {
         return None;
     }
-    let rot = vision_rotation(clone, nav, cam, rel, rot_sigma);
+    let rot = rotation_rows(&g, cam, rel, noise.rotation_sigma);
     let u = d_c0 / dist;
     // Basis of the tangent plane at the measured direction.
     let seed = if t_meas.x.abs() < 0.9 {
@@ -240,18 +275,14 @@ pub fn vision_relative_pose(
     };
     let b1 = t_meas.cross(&seed).normalize();
     let b2 = t_meas.cross(&b1);
-    let c0 = clone.q_nb.to_rotation_matrix().into_inner();
-    let c1 = nav.q_nb.to_rotation_matrix().into_inner();
-    let c_c0n = cam.c_bc.transpose() * c0.transpose();
-    let d_n = c0 * cam.c_bc * d_c0;
-    let j = (Matrix3::identity() - u * u.transpose()) / dist * c_c0n;
-    let l0 = c0 * cam.lever_b;
-    let l1 = c1 * cam.lever_b;
+    let j = (Matrix3::identity() - u * u.transpose()) / dist * g.c_c0n;
+    let l0 = g.c0 * cam.lever_b;
+    let l1 = g.c1 * cam.lever_b;
     let blocks: [(usize, Matrix3<f64>); 4] = [
         (POS, j),
         (ATT, j * skew(&l1)),
         (CLONE_POS, -j),
-        (CLONE_ATT, -j * (skew(&l0) + skew(&d_n))),
+        (CLONE_ATT, -j * (skew(&l0) + skew(&g.d_n))),
     ];
     let mut h = SMatrix::<f64, 5, N>::zeros();
     h.fixed_rows_mut::<3>(0).copy_from(&rot.h);
@@ -268,8 +299,8 @@ pub fn vision_relative_pose(
     dz[4] = b2.dot(&u);
     let mut r = nalgebra::SMatrix::<f64, 5, 5>::zeros();
     r.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot.r);
-    r[(3, 3)] = dir_sigma * dir_sigma;
-    r[(4, 4)] = dir_sigma * dir_sigma;
+    r[(3, 3)] = noise.direction_sigma.powi(2);
+    r[(4, 4)] = noise.direction_sigma.powi(2);
     Some(Measurement { dz, h, r })
 }
 
@@ -290,14 +321,20 @@ pub fn vision_rotation(
     rel: &RelativePose,
     rot_sigma: f64,
 ) -> Measurement<3> {
-    let (r_pred, _) = predicted_relative_pose(clone, nav, cam);
+    rotation_rows(&FrameGeometry::new(clone, nav, cam), cam, rel, rot_sigma)
+}
+
+fn rotation_rows(
+    g: &FrameGeometry,
+    cam: &CameraExtrinsics,
+    rel: &RelativePose,
+    rot_sigma: f64,
+) -> Measurement<3> {
     let r_meas = rel.q_c0_c1.to_rotation_matrix().into_inner();
-    let dz = rotation_log(&(r_pred * r_meas.transpose()));
-    let c0 = clone.q_nb.to_rotation_matrix().into_inner();
-    let c_c0n = cam.c_bc.transpose() * c0.transpose();
+    let dz = rotation_log(&(g.r_c0_c1(cam) * r_meas.transpose()));
     let mut h = SMatrix::<f64, 3, N>::zeros();
-    h.fixed_view_mut::<3, 3>(0, ATT).copy_from(&(-c_c0n));
-    h.fixed_view_mut::<3, 3>(0, CLONE_ATT).copy_from(&c_c0n);
+    h.fixed_view_mut::<3, 3>(0, ATT).copy_from(&(-g.c_c0n));
+    h.fixed_view_mut::<3, 3>(0, CLONE_ATT).copy_from(&g.c_c0n);
     Measurement {
         dz,
         h,
@@ -321,16 +358,14 @@ pub fn vision_seed(
     nav: &NavState,
     cam: &CameraExtrinsics,
     rel: &RelativePose,
-    rot_sigma: f64,
-    dir_sigma: f64,
-    min_baseline: f64,
+    noise: &VisionNoise,
 ) -> Option<Measurement<6>> {
     let t_c0 = rel.t_c0.filter(|t| t.norm() > 0.5)?.normalize();
-    let c0 = clone.q_nb.to_rotation_matrix().into_inner();
-    let c1 = nav.q_nb.to_rotation_matrix().into_inner();
-    let p_imu = nav.pos.ned_from(&clone.pos) + c1 * cam.lever_b - c0 * cam.lever_b;
+    let FrameGeometry {
+        c0, c1, d_n: p_imu, ..
+    } = FrameGeometry::new(clone, nav, cam);
     let dist = p_imu.norm();
-    if !dist.is_finite() || dist < min_baseline.max(1e-6) {
+    if !dist.is_finite() || dist < noise.min_baseline.max(1e-6) {
         return None;
     }
     let u_vis = c1 * cam.c_bc * t_c0;
@@ -347,10 +382,10 @@ pub fn vision_seed(
     dz.fixed_rows_mut::<3>(0).copy_from(&d_t);
     dz.fixed_rows_mut::<3>(3).copy_from(&rot);
     let mut r = SMatrix::<f64, 6, 6>::zeros();
-    let s_pos = dist * dir_sigma;
+    let s_pos = dist * noise.direction_sigma;
     for k in 0..3 {
         r[(k, k)] = s_pos * s_pos;
-        r[(3 + k, 3 + k)] = rot_sigma * rot_sigma;
+        r[(3 + k, 3 + k)] = noise.rotation_sigma.powi(2);
     }
     Some(Measurement { dz, h, r })
 }

@@ -96,11 +96,11 @@ struct Record {
 }
 
 /// The forward pass's log (owned by [`super::NavFilter`] while recording).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct SmootherLog {
     records: Vec<Record>,
     /// Transition accumulated since the last record.
-    phi: Option<Box<StateMatrix>>,
+    phi: StateMatrix,
     /// Propagated since the last record.
     dirty: bool,
 }
@@ -116,7 +116,7 @@ impl SmootherLog {
                 post: *n,
                 p_post: *p,
             }],
-            phi: Some(Box::new(StateMatrix::identity())),
+            phi: StateMatrix::identity(),
             dirty: false,
         }
     }
@@ -132,21 +132,17 @@ impl SmootherLog {
 
     /// One propagation step with transition `Φ = I + F dt`.
     pub(super) fn propagated(&mut self, step: &StateMatrix) {
-        if let Some(phi) = self.phi.as_mut() {
-            **phi = step * **phi;
-        }
+        self.phi = step * self.phi;
         self.dirty = true;
     }
 
     /// The clone copy (rows of the clone become those of position and attitude).
     pub(super) fn cloned(&mut self) {
-        if let Some(phi) = self.phi.as_mut() {
-            for r in 0..3 {
-                let pos = phi.row(POS + r).into_owned();
-                phi.row_mut(CLONE_POS + r).copy_from(&pos);
-                let att = phi.row(ATT + r).into_owned();
-                phi.row_mut(CLONE_ATT + r).copy_from(&att);
-            }
+        for r in 0..3 {
+            let pos = self.phi.row(POS + r).into_owned();
+            self.phi.row_mut(CLONE_POS + r).copy_from(&pos);
+            let att = self.phi.row(ATT + r).into_owned();
+            self.phi.row_mut(CLONE_ATT + r).copy_from(&att);
         }
         self.dirty = true;
     }
@@ -156,9 +152,7 @@ impl SmootherLog {
         if !self.dirty {
             return;
         }
-        let phi = self.phi.as_mut().map_or_else(StateMatrix::identity, |m| {
-            std::mem::replace(&mut **m, StateMatrix::identity())
-        });
+        let phi = std::mem::replace(&mut self.phi, StateMatrix::identity());
         self.records.push(Record {
             prior: *n,
             p_prior: *p,

@@ -291,6 +291,15 @@ fn check_full_jacobian<const M: usize>(
     }
 }
 
+/// Relative-pose noise: 1e-4 rad rotation, the given direction 1σ and baseline.
+fn noise(direction_sigma: f64, min_baseline: f64) -> measurements::VisionNoise {
+    measurements::VisionNoise {
+        rotation_sigma: 1e-4,
+        direction_sigma,
+        min_baseline,
+    }
+}
+
 fn camera() -> measurements::CameraExtrinsics {
     let mount = crate::sim::camera::CameraMount::from_table8(
         1.9f64.to_radians(),
@@ -325,13 +334,13 @@ fn vision_relative_pose_jacobian_matches_finite_differences() {
         q_c0_c1: q_meas,
         t_c0: Some(t_meas),
     };
-    let m = measurements::vision_relative_pose(&clone_truth, &truth, &cam, &rel, 1e-4, 1e-2, 0.5)
+    let m = measurements::vision_relative_pose(&clone_truth, &truth, &cam, &rel, &noise(1e-2, 0.5))
         .expect("baseline is long enough");
     check_full_jacobian(
         "vision relative pose",
         |dx| {
             let (c, n, _, _) = perturbed_pair(&clone_truth, &truth, dx);
-            measurements::vision_relative_pose(&c, &n, &cam, &rel, 1e-4, 1e-2, 0.5)
+            measurements::vision_relative_pose(&c, &n, &cam, &rel, &noise(1e-2, 0.5))
                 .expect("baseline")
                 .dz
         },
@@ -343,12 +352,13 @@ fn vision_relative_pose_jacobian_matches_finite_differences() {
         t_c0: Some(d_true.normalize()),
         ..rel
     };
-    let m = measurements::vision_relative_pose(&clone_truth, &truth, &cam, &exact, 1e-4, 1e-2, 0.5)
-        .expect("baseline");
+    let m =
+        measurements::vision_relative_pose(&clone_truth, &truth, &cam, &exact, &noise(1e-2, 0.5))
+            .expect("baseline");
     assert!(m.dz.norm() < 1e-12, "{}", m.dz);
     // Too short a baseline: no direction update.
     assert!(
-        measurements::vision_relative_pose(&clone_truth, &truth, &cam, &rel, 1e-4, 1e-2, 100.0)
+        measurements::vision_relative_pose(&clone_truth, &truth, &cam, &rel, &noise(1e-2, 100.0))
             .is_none()
     );
 }
@@ -421,7 +431,7 @@ proptest::proptest! {
             q_c0_c1: nalgebra::UnitQuaternion::from_matrix(&r),
             t_c0: Some(d.normalize()),
         };
-        let m = measurements::vision_relative_pose(&clone, &nav, &cam, &rel, 1e-4, 1e-3, 0.5)
+        let m = measurements::vision_relative_pose(&clone, &nav, &cam, &rel, &noise(1e-3, 0.5))
             .expect("baseline");
         proptest::prop_assert!(m.dz.norm() < 1e-9, "{}", m.dz);
         // Tilt the measured direction by `tilt` rad about an axis ⟂ to it.
@@ -429,7 +439,7 @@ proptest::proptest! {
         let tilted = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), tilt)
             * d.normalize();
         let rel2 = measurements::RelativePose { t_c0: Some(tilted), ..rel };
-        let m2 = measurements::vision_relative_pose(&clone, &nav, &cam, &rel2, 1e-4, 1e-3, 0.5)
+        let m2 = measurements::vision_relative_pose(&clone, &nav, &cam, &rel2, &noise(1e-3, 0.5))
             .expect("baseline");
         let angle = (m2.dz[3].powi(2) + m2.dz[4].powi(2)).sqrt();
         proptest::prop_assert!((angle - tilt.abs()).abs() < 1e-6 + 1e-3 * tilt.abs(), "{angle} vs {tilt}");

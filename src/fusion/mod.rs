@@ -666,40 +666,23 @@ impl Navigator {
             return;
         };
         let nav = *filter.nav();
+        let noise = measurements::VisionNoise {
+            rotation_sigma: v.rotation_sigma,
+            direction_sigma: v.direction_sigma,
+            min_baseline: v.min_baseline,
+        };
         let (full, res) = if v.formulation == crate::config::VisionFormulation::Seed {
-            let m = measurements::vision_seed(
-                &clone,
-                &nav,
-                &cam,
-                rel,
-                v.rotation_sigma,
-                v.direction_sigma,
-                v.min_baseline,
-            );
-            match m {
-                Some(m) => (true, filter.apply(&m, Some(self.aiding.vision_gate6))),
-                None => {
-                    self.stats.vision_skipped += 1;
-                    return;
-                }
-            }
+            let Some(m) = measurements::vision_seed(&clone, &nav, &cam, rel, &noise) else {
+                self.stats.vision_skipped += 1;
+                return;
+            };
+            (true, filter.apply(&m, Some(self.aiding.vision_gate6)))
+        } else if let Some(m) = measurements::vision_relative_pose(&clone, &nav, &cam, rel, &noise)
+        {
+            (true, filter.apply(&m, Some(self.aiding.vision_gate5)))
         } else {
-            match measurements::vision_relative_pose(
-                &clone,
-                &nav,
-                &cam,
-                rel,
-                v.rotation_sigma,
-                v.direction_sigma,
-                v.min_baseline,
-            ) {
-                Some(m) => (true, filter.apply(&m, Some(self.aiding.vision_gate5))),
-                None => {
-                    let m =
-                        measurements::vision_rotation(&clone, &nav, &cam, rel, v.rotation_sigma);
-                    (false, filter.apply(&m, Some(self.aiding.vision_gate3)))
-                }
-            }
+            let m = measurements::vision_rotation(&clone, &nav, &cam, rel, v.rotation_sigma);
+            (false, filter.apply(&m, Some(self.aiding.vision_gate3)))
         };
         match res {
             Ok(u) if u.dx.is_some() => {

@@ -130,9 +130,7 @@ fn check_end(path: &Path, end: &ReadEnd) -> Result<()> {
 /// The camera installation the capture's `georef.devices` describes, built the way
 /// the simulator builds the renderer's ([`CameraMount::from_table8`]).
 fn device_mount(d: &Decoded) -> CameraMount {
-    let c = &d.devices.camera;
-    let [roll, pitch, yaw] = c.mount_rpy_rad;
-    CameraMount::from_table8(roll, pitch, yaw, Vector3::from(c.lever_b_m))
+    d.devices.camera.mount()
 }
 
 /// The LN-200 increments as a prior; `mount.c_bc` maps camera coordinates into body
