@@ -228,10 +228,23 @@ struct ReplayArgs {
     /// Turn the non-holonomic constraint off.
     #[arg(long)]
     no_nhc: bool,
+    /// Vision measurement model (default: `vision_aiding.formulation`, `clone`):
+    /// `clone` (relative pose against cloned states) or `seed` (the seed's Eqs.
+    /// 6-17 … 6-20, for comparison).
+    #[arg(long, value_enum)]
+    vision_formulation: Option<VisionFormulationArg>,
     /// Rauch–Tung–Striebel smoothing of the whole run: the solution file holds the
     /// smoothed trajectory (the office product).
     #[arg(long)]
     smooth: bool,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum VisionFormulationArg {
+    /// Relative pose on SO(3) × S² against the states cloned at both frame epochs.
+    Clone,
+    /// The seed's unit vectors in the e-frame and orientation residual (Eqs. 6-17 … 6-20).
+    Seed,
 }
 
 /// The aiding inputs of `georef replay` (relative poses, DMI, camera mounting).
@@ -261,6 +274,10 @@ fn replay_aiding(a: &ReplayArgs, opts: &mut ReplayOptions) -> Result<()> {
         opts.camera = Some(datasets::read_camera_imu(p)?.extrinsics());
     }
     opts.no_nhc = a.no_nhc;
+    opts.vision_formulation = a.vision_formulation.map(|f| match f {
+        VisionFormulationArg::Clone => georef::config::VisionFormulation::Clone,
+        VisionFormulationArg::Seed => georef::config::VisionFormulation::Seed,
+    });
     opts.smooth = a.smooth;
     Ok(())
 }
@@ -284,6 +301,15 @@ struct SimulateArgs {
     /// Leave the camera out of the capture.
     #[arg(long, requires = "scenario")]
     no_camera: bool,
+    /// Replace the scenario's GPS outages by the three standard acceptance windows
+    /// of this many seconds: centred on the longest straight, covering the reverse
+    /// curve, inside the longest gentle curve's arc.
+    #[arg(long, requires = "scenario", value_name = "SECONDS")]
+    acceptance_outages: Option<f64>,
+    /// Render camera frames only from this many seconds before each GPS outage to as
+    /// many after it (much faster for batch runs; the default renders every frame).
+    #[arg(long, requires = "scenario", value_name = "SECONDS")]
+    camera_around_outages: Option<f64>,
     #[arg(long, default_value_t = 200.0)]
     imu_rate: f64,
     /// Output: FILE.mcap with --scenario, a folder with --route.
@@ -700,11 +726,12 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
         || a.no_dmi
         || a.camera_imu.is_some()
         || a.no_nhc
+        || a.vision_formulation.is_some()
         || a.smooth;
     if !a.direct {
         if direct_only {
             bail!(
-                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
+                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc, --vision-formulation) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
             );
         }
         return cmd_replay_capture_bus(file, a, cfg);
@@ -792,6 +819,8 @@ fn cmd_simulate_capture(path: &Path, a: &SimulateArgs) -> Result<()> {
         seed: a.seed,
         duration_s: a.duration,
         no_camera: a.no_camera,
+        acceptance_outage_s: a.acceptance_outages,
+        camera_around_outages_s: a.camera_around_outages,
         progress: true,
     };
     let r = simulate_capture(&scenario, &opts, &a.out)?;

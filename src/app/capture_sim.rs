@@ -34,6 +34,14 @@ pub struct CaptureSimOptions {
     pub duration_s: Option<f64>,
     /// Leaves the camera out (much smaller, much faster captures).
     pub no_camera: bool,
+    /// Replaces the scenario's outages by the three standard acceptance windows of
+    /// this length [s] (straight, reverse curve, long curve:
+    /// [`sim::outage_windows_for`]).
+    pub acceptance_outage_s: Option<f64>,
+    /// Renders camera frames only from this many seconds before each GPS outage to
+    /// as many after it (batch acceptance runs: the frames that matter, a fraction of
+    /// the rendering time); `None` renders the whole run.
+    pub camera_around_outages_s: Option<f64>,
     /// Show a progress bar on a terminal.
     pub progress: bool,
 }
@@ -170,8 +178,11 @@ pub fn simulate_capture(
     let rate = scenario.ln200.rate_hz;
     let t0 = traj.t0_sow;
     let t_end = traj.t_end_sow();
-    let outages: Vec<(f64, f64)> = scenario
-        .outage_windows(t0)
+    let windows = match opts.acceptance_outage_s {
+        Some(d) => sim::outage_windows_for(&traj, d)?.to_vec(),
+        None => scenario.outage_windows(t0),
+    };
+    let outages: Vec<(f64, f64)> = windows
         .into_iter()
         .filter(|(a, _)| *a < t_end)
         .map(|(a, b)| (a, b.min(t_end)))
@@ -203,7 +214,11 @@ pub fn simulate_capture(
 
     let camera_on = scenario.camera.enabled && !opts.no_camera;
     let (triggers, missed) = if camera_on {
-        camera_triggers(&traj, &scenario.camera)
+        let (mut triggers, missed) = camera_triggers(&traj, &scenario.camera);
+        if let Some(m) = opts.camera_around_outages_s {
+            triggers.retain(|t| outages.iter().any(|(a, b)| a - m <= *t && *t <= b + m));
+        }
+        (triggers, missed)
     } else {
         (Vec::new(), 0)
     };

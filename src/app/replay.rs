@@ -67,6 +67,8 @@ pub struct ReplayOptions {
     pub camera: Option<crate::filter::measurements::CameraExtrinsics>,
     /// Turn the non-holonomic constraint off.
     pub no_nhc: bool,
+    /// Vision measurement model (overrides `vision_aiding.formulation`).
+    pub vision_formulation: Option<crate::config::VisionFormulation>,
     /// Rauch–Tung–Striebel smoothing: the sink gets the smoothed solutions, after the
     /// forward pass (which is kept in memory: about 0.4 MB per second of run).
     pub smooth: bool,
@@ -127,6 +129,9 @@ pub fn replay(
     if let (Some(v), Some(c)) = (params.vision.as_mut(), opts.camera) {
         v.c_bc = Some(c.c_bc);
         v.lever_b = c.lever_b;
+    }
+    if let (Some(v), Some(f)) = (params.vision.as_mut(), opts.vision_formulation) {
+        v.formulation = f;
     }
     if !opts.dmi.is_empty() {
         match &params.dmi {
