@@ -260,3 +260,84 @@ fn bit_errors_in_the_ln200_channel_lose_only_frames() {
     );
     assert_eq!(stats.clock_restarts, 0, "the frame grid stays in step");
 }
+
+/// `--acceptance-outages`: both seed scenarios get the three standard 60 s windows
+/// (straight, reverse curve, long curve), disjoint, after the alignment, with GNSS
+/// between them and none inside.
+#[test]
+fn acceptance_outages_replace_the_scenario_windows_on_both_seed_routes() {
+    for name in ["seed-sr26", "seed-i4"] {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.mcap");
+        let opts = CaptureSimOptions {
+            no_camera: true,
+            acceptance_outage_s: Some(60.0),
+            ..Default::default()
+        };
+        let r = simulate_capture(&scenario(name), &opts, &path).unwrap();
+        assert_eq!(r.outages.len(), 3, "{name}: {:?}", r.outages);
+        let d = decode(&path).unwrap();
+        let t0 = d.imu[0].t;
+        for (k, &(a, b)) in r.outages.iter().enumerate() {
+            assert!((b - a - 60.0).abs() < 1e-9, "{name}: {a}–{b}");
+            assert!(
+                a > t0 + 90.0,
+                "{name}: window {k} starts during the alignment"
+            );
+            assert!(
+                !d.gnss.iter().any(|f| f.t > a + 1.0 && f.t < b),
+                "{name}: a fix inside window {k}"
+            );
+            if let Some(&(_, prev_end)) = k.checked_sub(1).map(|j| &r.outages[j]) {
+                let between = d.gnss.iter().filter(|f| f.t > prev_end && f.t < a).count();
+                assert!(
+                    a - prev_end > 30.0 && between >= 20,
+                    "{name}: {between} fixes between windows"
+                );
+            }
+        }
+    }
+}
+
+/// `--camera-around-outages`: frames only from the margin before each outage to the
+/// margin after it, and every trigger there is still rendered (a wider margin keeps
+/// them all).
+#[test]
+fn camera_frames_can_be_limited_to_the_outages() {
+    let mut sc = scenario("demo");
+    sc.outages = vec![georef::sim::scenario::OutageSpec {
+        start_s: 70.0,
+        duration_s: 2.0,
+    }];
+    sc.camera.rate_hz = 3.0;
+    let dir = tempfile::tempdir().unwrap();
+    let run = |margin: Option<f64>, file: &str| {
+        let path = dir.path().join(file);
+        let opts = CaptureSimOptions {
+            duration_s: Some(74.0),
+            camera_around_outages_s: margin,
+            ..Default::default()
+        };
+        let r = simulate_capture(&sc, &opts, &path).unwrap();
+        (r.outages[0], decode(&path).unwrap().frames)
+    };
+    let ((a, b), frames) = run(Some(0.5), "near.mcap");
+    assert!(frames.len() >= 3, "{} frames", frames.len());
+    // Frame times are mid-exposure, the trigger's time plus half the exposure.
+    assert!(
+        frames.iter().all(|f| f.t >= a - 0.5 && f.t <= b + 0.51),
+        "{frames:?}"
+    );
+    // A wider margin keeps the same frames and adds the ones just outside.
+    let (_, wider) = run(Some(1.0), "wider.mcap");
+    let inside = wider
+        .iter()
+        .filter(|f| f.t >= a - 0.5 && f.t <= b + 0.51)
+        .count();
+    assert!(
+        wider.len() > frames.len() && inside == frames.len(),
+        "{} of {}",
+        inside,
+        wider.len()
+    );
+}
