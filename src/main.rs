@@ -71,6 +71,21 @@ enum Command {
     /// The built-in demonstration: simulate a highway run, replay it with and without
     /// GNSS outages, and print the accuracy summary.
     Demo(DemoArgs),
+    /// Evaluate on real data, a EuRoC sequence (IMU + cam0 + GT): our visual odometry
+    /// through the `--vo` path from the ground truth at the first frame, with and
+    /// without vision; prints the figures.
+    #[command(name = "eval-euroc")]
+    EvalEuroc {
+        /// EuRoC folder (with `mav0/` or the `mav0` folder itself).
+        #[arg(long)]
+        data: PathBuf,
+        /// Configuration (TOML); default config/euroc.toml if present, else the built-in copy.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Folder for rel.csv.
+        #[arg(long, default_value = "out/euroc")]
+        work: PathBuf,
+    },
     /// Evaluate on real data, KITTI-00 (IMU + GPS + GT): aided and with a 30 s outage
     /// in the sharpest curve; prints the table and writes SVG plots.
     #[command(name = "eval-kitti00")]
@@ -425,6 +440,9 @@ fn main() {
         Command::Calibrate(c) => georef::app::calibrate::run(c),
         Command::Vo(a) => georef::app::vo::run(a),
         Command::Demo(a) => cmd_demo(a),
+        Command::EvalEuroc { data, config, work } => {
+            cmd_eval_euroc(&data, config.as_deref(), &work)
+        }
         Command::EvalKitti00 {
             data,
             config,
@@ -936,6 +954,19 @@ fn cmd_eval_kitti00(data: &Path, config: Option<&Path>, report: &Path) -> Result
     };
     cfg.log();
     let r = georef::app::kitti::evaluate(data, &cfg.params()?, Some(report))?;
+    print!("{r}");
+    Ok(())
+}
+
+fn cmd_eval_euroc(data: &Path, config: Option<&Path>, work: &Path) -> Result<()> {
+    let default = Path::new("config/euroc.toml");
+    let cfg = match config {
+        Some(p) => Config::load(p)?,
+        None if default.is_file() => Config::load(default)?,
+        None => Config::from_toml(georef::app::euroc_eval::EUROC_CONFIG)?,
+    };
+    cfg.log();
+    let r = georef::app::euroc_eval::evaluate(data, &cfg, work)?;
     print!("{r}");
     Ok(())
 }

@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod capture_replay;
 pub mod capture_sim;
 pub mod capture_tools;
+pub mod euroc_eval;
 pub mod euroc_export;
 pub mod kitti;
 pub mod monitor;

@@ -4,7 +4,7 @@ use super::gyro::{GyroPrior, GyroReference};
 use super::{Dataset, KittiPoses, RawFrame, RawImage, Reference};
 use crate::vision::CameraModel;
 use anyhow::{Context, Result, bail};
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Vector3};
 use std::path::{Path, PathBuf};
 
 /// KITTI odometry: `image_0/*.png`, `calib.txt` (`P0`), `times.txt`, `poses.txt`.
@@ -87,7 +87,7 @@ pub fn euroc(d: &Path) -> Result<Dataset> {
         CameraModel::from_euroc_yaml(&yaml).with_context(|| format!("{}", yaml.display()))?;
     let imu = mav.join("imu0/data.csv");
     let reference: Option<Box<dyn Reference>> = if imu.exists() {
-        let r_body_cam = euroc_t_bs_rotation(&yaml)?;
+        let (r_body_cam, _) = euroc_t_bs(&yaml)?;
         // The data-set reader's trapezoidal increments over (t_{k−1}, t_k].
         let increments = crate::datasets::read_imu(&imu, crate::datasets::ImuFormat::Euroc, None)?
             .iter()
@@ -110,8 +110,10 @@ pub fn euroc(d: &Path) -> Result<Dataset> {
     })
 }
 
-/// The rotation of EuRoC's `T_BS` (sensor → body) from a `sensor.yaml`.
-fn euroc_t_bs_rotation(yaml: &Path) -> Result<Matrix3<f64>> {
+/// EuRoC's `T_BS` (sensor → body) from a `sensor.yaml`: the rotation `C_bs` (maps
+/// sensor coordinates into body coordinates) and the sensor's origin in the body
+/// frame [m].
+pub fn euroc_t_bs(yaml: &Path) -> Result<(Matrix3<f64>, Vector3<f64>)> {
     let text = std::fs::read_to_string(yaml).with_context(|| format!("{}", yaml.display()))?;
     let start = text
         .find("T_BS")
@@ -128,8 +130,9 @@ fn euroc_t_bs_rotation(yaml: &Path) -> Result<Matrix3<f64>> {
     if v.len() != 16 {
         bail!("{}: T_BS has {} numbers, not 16", yaml.display(), v.len());
     }
-    Ok(Matrix3::new(
-        v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10],
+    Ok((
+        Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]),
+        Vector3::new(v[3], v[7], v[11]),
     ))
 }
 

@@ -9,7 +9,7 @@
 //! errors against the reference are printed.
 
 pub mod capture;
-mod dataset;
+pub mod dataset;
 pub mod gyro;
 
 use crate::sim::target::read_gray_png;
