@@ -1,7 +1,10 @@
 //! Accuracy evaluation against a reference trajectory: per-epoch errors in the
 //! truth's local NED frame, RMS and maxima, end-of-outage errors and NEES.
 
+pub mod input;
+pub mod map;
 pub mod plot;
+pub mod table;
 
 use crate::attitude::{Euler, rotvec_from_quat, slerp};
 use crate::earth::{Geodetic, wrap_pi};
@@ -111,6 +114,25 @@ pub fn solution_errors(solutions: &[Solution], reference: &Reference) -> Vec<Epo
         .collect()
 }
 
+/// Errors of a trajectory read from a file against the reference; the position
+/// covariance is diag(σ²) from the file's NED σ where it has them (epochs outside the
+/// reference are skipped).
+pub fn track_errors(epochs: &[input::TrackEpoch], reference: &Reference) -> Vec<EpochError> {
+    epochs
+        .iter()
+        .filter_map(|s| {
+            let r = reference.at(s.nav.t)?;
+            let cov = s.sigma_pos_ned.map(|sg| Matrix3::from_diagonal(&sg.component_mul(&sg)));
+            Some(state_error(
+                &s.nav,
+                &r,
+                cov.as_ref(),
+                s.sigma_pos_ned.unwrap_or_else(Vector3::zeros),
+            ))
+        })
+        .collect()
+}
+
 /// Figures over a time window.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Summary {
@@ -119,40 +141,56 @@ pub struct Summary {
     pub horizontal_max: f64,
     pub vertical_rms: f64,
     pub vertical_max: f64,
+    pub roll_rms: f64,
+    pub pitch_rms: f64,
     pub yaw_rms: f64,
     pub yaw_max: f64,
+    /// RMS of roll and pitch together.
     pub tilt_rms: f64,
-    /// Mean position NEES (3 dof: 3 is consistent).
+    /// Mean position NEES eᵀP⁻¹e over the epochs with a covariance. Not normalised: it
+    /// has 3 degrees of freedom, so a consistent filter gives ≈ 3.
     pub mean_pos_nees: f64,
+    /// Epochs with a position covariance (NEES and the 3σ fraction count only these).
+    pub nees_epochs: usize,
+    /// Fraction of those epochs whose north, east and down errors are all within ±3σ
+    /// of their own axis (0.9973³ ≈ 0.992 for a consistent Gaussian filter).
+    pub within_3sigma: f64,
 }
 
 pub fn summarize<'a>(errors: impl IntoIterator<Item = &'a EpochError>) -> Summary {
     let mut s = Summary::default();
-    let (mut h2, mut v2, mut y2, mut t2, mut nees, mut n_nees) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
+    let (mut h2, mut v2, mut r2, mut p2, mut y2) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut nees, mut inside) = (0.0, 0usize);
     for e in errors {
         s.epochs += 1;
         let h = e.horizontal();
         h2 += h * h;
         v2 += e.pos_ned.z * e.pos_ned.z;
+        r2 += e.rpy.x * e.rpy.x;
+        p2 += e.rpy.y * e.rpy.y;
         y2 += e.rpy.z * e.rpy.z;
-        t2 += e.rpy.x * e.rpy.x + e.rpy.y * e.rpy.y;
         s.horizontal_max = s.horizontal_max.max(h);
         s.vertical_max = s.vertical_max.max(e.pos_ned.z.abs());
         s.yaw_max = s.yaw_max.max(e.rpy.z.abs());
         if let Some(x) = e.pos_nees {
             nees += x;
-            n_nees += 1;
+            s.nees_epochs += 1;
+            let within = (0..3).all(|i| e.pos_ned[i].abs() <= 3.0 * e.sigma_pos_ned[i]);
+            inside += usize::from(within);
         }
     }
     if s.epochs > 0 {
         let n = s.epochs as f64;
         s.horizontal_rms = (h2 / n).sqrt();
         s.vertical_rms = (v2 / n).sqrt();
+        s.roll_rms = (r2 / n).sqrt();
+        s.pitch_rms = (p2 / n).sqrt();
         s.yaw_rms = (y2 / n).sqrt();
-        s.tilt_rms = (t2 / (2.0 * n)).sqrt();
+        s.tilt_rms = ((r2 + p2) / (2.0 * n)).sqrt();
     }
-    if n_nees > 0 {
-        s.mean_pos_nees = nees / n_nees as f64;
+    if s.nees_epochs > 0 {
+        s.mean_pos_nees = nees / s.nees_epochs as f64;
+        s.within_3sigma = inside as f64 / s.nees_epochs as f64;
     }
     s
 }

@@ -1,7 +1,8 @@
 //! TUM trajectory text, `t x y z qx qy qz qw`, for evo and similar tools.
 //!
 //! * **Frame**: a fixed local ENU Cartesian frame tangent to the ellipsoid at the
-//!   first record's position (x east, y north, z up). Positions are the exact ECEF
+//!   first record's position, or at an origin given up front (`TumWriter::with_origin`)
+//!   (x east, y north, z up). Positions are the exact ECEF
 //!   difference to the origin rotated into that frame (no small-area
 //!   approximation). The origin is printed in the first line, a `#` comment:
 //!   `# origin lat_deg=… lon_deg=… h_m=… (WGS-84) …`, then a `# t x y z qx qy qz qw`
@@ -48,6 +49,8 @@ impl Origin {
 pub struct TumWriter<W: Write> {
     sink: LineOut<W>,
     origin: Option<Origin>,
+    /// The frame's origin when given up front (else the first record's position).
+    origin_pos: Option<Geodetic>,
     prev_q: Option<UnitQuaternion<f64>>,
 }
 
@@ -56,8 +59,18 @@ impl<W: Write> TumWriter<W> {
         Self {
             sink: LineOut::new(out, 256),
             origin: None,
+            origin_pos: None,
             prev_q: None,
         }
+    }
+
+    /// A writer whose frame is tangent at `origin` instead of the first record, so
+    /// several trajectories share one frame (the origin comment line is still written
+    /// with the first record).
+    pub fn with_origin(out: W, origin: &Geodetic) -> Self {
+        let mut w = Self::new(out);
+        w.origin_pos = Some(*origin);
+        w
     }
 }
 
@@ -73,14 +86,15 @@ impl<W: Write> SolutionWriter for TumWriter<W> {
         let origin = match self.origin {
             Some(o) => o,
             None => {
-                let o = Origin::at(&nav.pos);
+                let at = self.origin_pos.unwrap_or(nav.pos);
+                let o = Origin::at(&at);
                 let l = &mut self.sink.line;
                 l.extend_from_slice(b"# origin lat_deg=");
-                push_fixed(l, nav.pos.lat.to_degrees(), 10);
+                push_fixed(l, at.lat.to_degrees(), 10);
                 l.extend_from_slice(b" lon_deg=");
-                push_fixed(l, nav.pos.lon.to_degrees(), 10);
+                push_fixed(l, at.lon.to_degrees(), 10);
                 l.extend_from_slice(b" h_m=");
-                push_fixed(l, nav.pos.h, 4);
+                push_fixed(l, at.h, 4);
                 l.extend_from_slice(
                     b" (WGS-84); frame: local ENU tangent at the origin (x east, y north, z up) [m]; \
                       q = q_enu_b (Hamilton), body FRD (x forward, y right, z down) -> ENU\n\
