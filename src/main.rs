@@ -61,7 +61,7 @@ enum Command {
     /// Inspect or convert a capture (MCAP).
     #[command(subcommand)]
     Capture(CaptureCommand),
-    /// Compare a solution with a reference trajectory.
+    /// Compare solutions with a reference trajectory: table, plots, GeoJSON, TUM.
     Eval(EvalArgs),
     /// Sensor calibration: `camera` intrinsics from circle-grid images.
     #[command(subcommand)]
@@ -293,16 +293,18 @@ struct SimulateArgs {
 
 #[derive(Args, Debug)]
 struct EvalArgs {
-    /// Solution in KF-GINS navigation format.
-    #[arg(long)]
-    solution: PathBuf,
-    /// Reference in KF-GINS navigation format.
+    /// Solution `[LABEL=]FILE` (repeatable): KF-GINS nav or georef CSV with σ, told
+    /// by content; the label defaults to the file stem.
+    #[arg(long, required = true, value_parser = georef::app::eval::parse_solution_arg)]
+    solution: Vec<georef::app::eval::SolutionArg>,
+    /// Reference: KF-GINS nav, georef CSV, or a simulated capture (.mcap, its truth).
     #[arg(long)]
     truth: PathBuf,
-    /// Outage window START:END (repeatable): end-of-outage errors are reported.
+    /// Outage window START:END in GPS seconds of week (repeatable; default: the
+    /// capture's own when --truth is one).
     #[arg(long, value_parser = parse_window)]
     outage: Vec<(f64, f64)>,
-    /// Folder for the plots.
+    /// Folder for summary.md/.csv, plots (SVG + PNG), tracks.geojson and TUM files.
     #[arg(long)]
     report: Option<PathBuf>,
 }
@@ -603,38 +605,13 @@ fn cmd_simulate(a: SimulateArgs) -> Result<()> {
 }
 
 fn cmd_eval(a: EvalArgs) -> Result<()> {
-    let sol = datasets::read_kfgins_nav(&a.solution)?;
-    let truth = datasets::read_kfgins_nav(&a.truth)?;
-    let reference = georef::eval::Reference::new(truth.iter().map(|r| r.nav).collect())
-        .map_err(anyhow::Error::msg)?;
-    let errors: Vec<_> = sol
-        .iter()
-        .filter_map(|r| {
-            reference
-                .at(r.nav.t)
-                .map(|t| georef::eval::state_error(&r.nav, &t, None, nalgebra::Vector3::zeros()))
-        })
-        .collect();
-    if errors.is_empty() {
-        bail!("solution and truth do not overlap in time");
-    }
-    print_summary("whole run", &georef::eval::summarize(&errors));
-    for (s, e) in &a.outage {
-        if let Some(x) = georef::eval::error_at(&errors, *e) {
-            println!(
-                "outage {s:.1}:{e:.1}  end-of-outage horizontal {:.3} m, yaw {:.4}°",
-                x.horizontal(),
-                x.rpy.z.to_degrees()
-            );
-        }
-    }
-    if let Some(dir) = &a.report {
-        std::fs::create_dir_all(dir)?;
-        let path = dir.join("position_errors.svg");
-        georef::eval::plot::position_errors(&path, "Position error", &errors, &a.outage)
-            .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
-        println!("plot: {}", path.display());
-    }
+    let report = georef::app::eval::run(&georef::app::eval::EvalOptions {
+        solutions: a.solution,
+        truth: a.truth,
+        outages: a.outage,
+        report: a.report,
+    })?;
+    print!("{}", georef::app::eval::printed(&report));
     Ok(())
 }
 
@@ -817,17 +794,6 @@ fn cmd_capture(c: CaptureCommand) -> Result<()> {
         }
     }
     Ok(())
-}
-
-fn print_summary(label: &str, s: &georef::eval::Summary) {
-    println!(
-        "{label:<28} horizontal RMS {:>7.3} m  max {:>7.3} m | vertical RMS {:>7.3} m | yaw RMS {:>7.4}° | tilt RMS {:>7.4}°",
-        s.horizontal_rms,
-        s.horizontal_max,
-        s.vertical_rms,
-        s.yaw_rms.to_degrees(),
-        s.tilt_rms.to_degrees()
-    );
 }
 
 fn cmd_demo(a: DemoArgs) -> Result<()> {

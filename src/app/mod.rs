@@ -6,6 +6,7 @@ pub mod capture_replay;
 pub mod capture_sim;
 pub mod capture_tools;
 pub mod euroc_export;
+pub mod eval;
 pub mod kitti;
 pub mod monitor;
 pub mod replay;

@@ -287,7 +287,9 @@ pub fn parse_outage_list(s: &str) -> Vec<(f64, f64)> {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::output::{CsvWriter, KfGinsNavWriter, SolutionRecord, SolutionSigma, SolutionWriter};
+    use crate::output::{
+        CsvWriter, KfGinsNavWriter, SolutionRecord, SolutionSigma, SolutionWriter,
+    };
 
     fn rec(t: f64, sigma: bool) -> SolutionRecord {
         SolutionRecord {

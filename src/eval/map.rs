@@ -108,7 +108,15 @@ mod tests {
         let outages = [(3.0, 5.0), (9.0, 20.0)];
         let t: Vec<f64> = states.iter().map(|s| s.t).collect();
         let r = runs(&t, &outages);
-        assert_eq!(r, vec![(0..3, None), (3..6, Some(0)), (6..9, None), (9..10, Some(1))]);
+        assert_eq!(
+            r,
+            vec![
+                (0..3, None),
+                (3..6, Some(0)),
+                (6..9, None),
+                (9..10, Some(1))
+            ]
+        );
         let g = tracks_geojson(
             &[MapTrack {
                 name: "truth",
@@ -142,7 +150,9 @@ mod tests {
             &[],
             5,
         );
-        let c = g["features"][0]["geometry"]["coordinates"].as_array().unwrap();
+        let c = g["features"][0]["geometry"]["coordinates"]
+            .as_array()
+            .unwrap();
         assert_eq!(c.len(), 6, "{c:?}");
     }
 }

@@ -122,7 +122,9 @@ pub fn track_errors(epochs: &[input::TrackEpoch], reference: &Reference) -> Vec<
         .iter()
         .filter_map(|s| {
             let r = reference.at(s.nav.t)?;
-            let cov = s.sigma_pos_ned.map(|sg| Matrix3::from_diagonal(&sg.component_mul(&sg)));
+            let cov = s
+                .sigma_pos_ned
+                .map(|sg| Matrix3::from_diagonal(&sg.component_mul(&sg)));
             Some(state_error(
                 &s.nav,
                 &r,

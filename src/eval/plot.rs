@@ -159,7 +159,10 @@ impl Figure for ErrorFigure<'_> {
             };
             let blue = PALETTE[0];
             chart
-                .draw_series(LineSeries::new(pts(&|e| e.pos_ned[axis]), blue.stroke_width(1)))?
+                .draw_series(LineSeries::new(
+                    pts(&|e| e.pos_ned[axis]),
+                    blue.stroke_width(1),
+                ))?
                 .label("error")
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], blue));
             if with_sigma {
@@ -388,10 +391,10 @@ impl TimeSeries {
             if jump || pieces.is_empty() {
                 pieces.push(Vec::new());
             }
-            if jump || i % step == 0 || i + 1 == samples.len() {
-                if let Some(p) = pieces.last_mut() {
-                    p.push((t, v));
-                }
+            if (jump || i % step == 0 || i + 1 == samples.len())
+                && let Some(p) = pieces.last_mut()
+            {
+                p.push((t, v));
             }
         }
         Self {
@@ -578,7 +581,10 @@ mod tests {
             let mut rd = dec.read_info().unwrap();
             let mut buf = vec![0; rd.output_buffer_size()];
             let info = rd.next_frame(&mut buf).unwrap();
-            buf[..info.buffer_size()].iter().filter(|&&c| c < 128).count()
+            buf[..info.buffer_size()]
+                .iter()
+                .filter(|&&c| c < 128)
+                .count()
         };
         assert!(ink("WWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWWW") > ink("") + 1000);
     }

@@ -34,7 +34,11 @@ pub struct SolutionRow {
 
 impl SolutionRow {
     fn end_horizontals(&self) -> Vec<f64> {
-        self.outage_ends.iter().flatten().map(|o| o.horizontal).collect()
+        self.outage_ends
+            .iter()
+            .flatten()
+            .map(|o| o.horizontal)
+            .collect()
     }
 
     /// Median over the outages of the end-of-outage horizontal error.
@@ -182,12 +186,22 @@ mod tests {
         let t = truth();
         let r = Reference::new(t.clone()).unwrap();
         // Error (1, 1, 1) m against σ = 0.5 m: eᵀP⁻¹e = 3 · 4 = 12; 1 m < 1.5 m inside 3σ.
-        let sol = solution(&t, |_| Vector3::repeat(1.0), Vector3::zeros(), Some(Vector3::repeat(0.5)));
+        let sol = solution(
+            &t,
+            |_| Vector3::repeat(1.0),
+            Vector3::zeros(),
+            Some(Vector3::repeat(0.5)),
+        );
         let w = summarize(&track_errors(&sol, &r));
         assert!((w.mean_pos_nees - 12.0).abs() < 1e-4, "{}", w.mean_pos_nees);
         assert_eq!(w.within_3sigma, 1.0);
         // σ = 0.25 m: 1 m > 0.75 m, outside 3σ at every epoch; NEES 48.
-        let sol = solution(&t, |_| Vector3::repeat(1.0), Vector3::zeros(), Some(Vector3::repeat(0.25)));
+        let sol = solution(
+            &t,
+            |_| Vector3::repeat(1.0),
+            Vector3::zeros(),
+            Some(Vector3::repeat(0.25)),
+        );
         let w = summarize(&track_errors(&sol, &r));
         assert!((w.mean_pos_nees - 48.0).abs() < 1e-3);
         assert_eq!(w.within_3sigma, 0.0);
@@ -234,7 +248,11 @@ mod tests {
         let expect = ((sq(4.0, 200.0) + sq(5.0, 100.0)) / 302.0).sqrt();
         let io = row.in_outage.unwrap();
         assert_eq!(io.epochs, 302);
-        assert!((io.horizontal_rms - expect).abs() < 1e-4, "{} vs {expect}", io.horizontal_rms);
+        assert!(
+            (io.horizontal_rms - expect).abs() < 1e-4,
+            "{} vs {expect}",
+            io.horizontal_rms
+        );
         assert!((io.horizontal_max - 5.0).abs() < 1e-4);
         // Whole run: the same squares over all 1001 epochs.
         let whole = ((sq(4.0, 200.0) + sq(5.0, 100.0)) / 1001.0).sqrt();
@@ -245,7 +263,12 @@ mod tests {
     fn end_of_outage_heading_error_is_signed() {
         let t = truth();
         let r = Reference::new(t.clone()).unwrap();
-        let sol = solution(&t, |_| Vector3::zeros(), Vector3::new(0.0, 0.0, -0.02), None);
+        let sol = solution(
+            &t,
+            |_| Vector3::zeros(),
+            Vector3::new(0.0, 0.0, -0.02),
+            None,
+        );
         let row = solution_row("yaw", &track_errors(&sol, &r), &[(1010.0, 1050.0)]);
         let end = row.outage_ends[0].unwrap();
         assert!((end.yaw + 0.02).abs() < 1e-12);
