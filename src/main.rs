@@ -307,6 +307,12 @@ struct EvalArgs {
     /// Folder for summary.md/.csv, plots (SVG + PNG), tracks.geojson and TUM files.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Count only epochs from this GPS second of week (e.g. after the alignment).
+    #[arg(long)]
+    start: Option<f64>,
+    /// Count only epochs up to this GPS second of week.
+    #[arg(long)]
+    end: Option<f64>,
 }
 
 #[derive(Args, Debug)]
@@ -610,6 +616,8 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
         truth: a.truth,
         outages: a.outage,
         report: a.report,
+        start: a.start,
+        end: a.end,
     })?;
     print!("{}", georef::app::eval::printed(&report));
     Ok(())

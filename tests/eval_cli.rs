@@ -259,3 +259,53 @@ fn a_solution_outside_the_truth_is_refused() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no epoch inside the truth"), "{err}");
 }
+
+#[test]
+fn start_and_end_limit_the_counted_epochs() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let truth = truth();
+    write(
+        &d.join("truth.nav"),
+        truth.iter().map(|s| rec(*s, None)),
+        false,
+    );
+    // 2 m east off before 356430, exact after: the window 356435..356440 sees no error.
+    write(
+        &d.join("sol.nav"),
+        truth.iter().map(|s| {
+            let mut n = *s;
+            if s.t < T0 + 30.0 {
+                n.pos = s.pos.offset_ned(&Vector3::new(0.0, 2.0, 0.0));
+            }
+            rec(n, None)
+        }),
+        false,
+    );
+    let run = |extra: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_georef"))
+            .args(["eval", "--truth"])
+            .arg(d.join("truth.nav"))
+            .arg("--solution")
+            .arg(d.join("sol.nav"))
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        let s = String::from_utf8_lossy(&out.stdout).into_owned();
+        let row = s
+            .lines()
+            .find(|l| l.starts_with("sol "))
+            .unwrap()
+            .to_string();
+        row.split_whitespace().map(String::from).collect::<Vec<_>>()
+    };
+    let all = run(&[]);
+    assert_eq!((all[1].as_str(), all[3].as_str()), ("601", "2.000"));
+    let late = run(&["--start", "356435", "--end", "356440"]);
+    assert_eq!(
+        (late[1].as_str(), late[3].as_str()),
+        ("51", "0.000"),
+        "{late:?}"
+    );
+}

@@ -51,6 +51,10 @@ pub struct EvalOptions {
     pub outages: Vec<(f64, f64)>,
     /// Folder for the report files; `None`: the table only.
     pub report: Option<PathBuf>,
+    /// Only epochs at or after / at or before these times (s of week) count in the
+    /// table and the error plots (e.g. to leave out the initial alignment).
+    pub start: Option<f64>,
+    pub end: Option<f64>,
 }
 
 /// Where the outage windows came from.
@@ -80,6 +84,8 @@ pub struct EvalReport {
     pub truth: Track,
     pub outages: Vec<(f64, f64)>,
     pub outage_source: OutageSource,
+    /// `--start`, `--end`.
+    pub window: (Option<f64>, Option<f64>),
     pub solutions: Vec<EvaluatedSolution>,
     /// The report files written.
     pub files: Vec<PathBuf>,
@@ -104,12 +110,18 @@ pub fn run(opts: &EvalOptions) -> Result<EvalReport> {
     let mut solutions = Vec::new();
     for arg in &opts.solutions {
         let track = read_track(&arg.path)?;
-        let errors = track_errors(&track.epochs, &reference);
+        let mut errors = track_errors(&track.epochs, &reference);
+        errors.retain(|e| opts.start.is_none_or(|a| e.t >= a) && opts.end.is_none_or(|b| e.t <= b));
         if errors.is_empty() {
             bail!(
-                "{}: no epoch inside the truth's time span {:?}",
+                "{}: no epoch inside the truth's time span {:?}{}",
                 arg.path.display(),
-                reference.span()
+                reference.span(),
+                if opts.start.is_some() || opts.end.is_some() {
+                    " and --start/--end"
+                } else {
+                    ""
+                }
             );
         }
         let row = solution_row(&arg.label, &errors, &outages);
@@ -127,6 +139,7 @@ pub fn run(opts: &EvalOptions) -> Result<EvalReport> {
         truth,
         outages,
         outage_source,
+        window: (opts.start, opts.end),
         solutions,
         files: Vec::new(),
     };
@@ -305,6 +318,15 @@ fn header_lines(r: &EvalReport) -> String {
             e.format,
             e.track.epochs.len(),
             e.errors.len()
+        );
+    }
+    if r.window != (None, None) {
+        let f = |x: Option<f64>| x.map_or_else(|| "…".to_string(), |t| format!("{t:.3}"));
+        let _ = writeln!(
+            s,
+            "counted: epochs in {}:{} s of week",
+            f(r.window.0),
+            f(r.window.1)
         );
     }
     let src = match r.outage_source {
