@@ -20,7 +20,7 @@ use crate::filter::measurements::CameraExtrinsics;
 use crate::fusion::Solution;
 use crate::ins::NavState;
 use anyhow::{Context, Result, bail};
-use nalgebra::{Matrix3, UnitQuaternion};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use std::fmt;
 use std::path::Path;
 
@@ -50,9 +50,12 @@ pub struct EurocRun {
     pub end_position_m: f64,
     /// Attitude error at the last frame (rotation angle) [rad].
     pub end_attitude_rad: f64,
+    /// Relative poses applied in full / rotation only (camera travel below
+    /// `min_baseline_m`) / refused by the gate / skipped.
     pub relative_poses_used: u64,
+    pub relative_poses_rotation_only: u64,
     pub relative_poses_rejected: u64,
-    pub vision_mean_nis: f64,
+    pub relative_poses_skipped: u64,
 }
 
 /// What `eval-euroc` measured.
@@ -77,14 +80,15 @@ impl fmt::Display for EurocReport {
         for r in &self.runs {
             writeln!(
                 f,
-                "  {:<14} position RMS {:.4} m, at the end {:.4} m | attitude at the end {:.4}° | relative poses used {} rejected {} · mean NIS {:.2}",
+                "  {:<14} position RMS {:.4} m, at the end {:.4} m | attitude at the end {:.4}° | relative poses: {} full, {} rotation only, {} rejected, {} skipped",
                 r.label,
                 (r.summary.horizontal_rms.powi(2) + r.summary.vertical_rms.powi(2)).sqrt(),
                 r.end_position_m,
                 r.end_attitude_rad.to_degrees(),
                 r.relative_poses_used,
+                r.relative_poses_rotation_only,
                 r.relative_poses_rejected,
-                r.vision_mean_nis
+                r.relative_poses_skipped,
             )?;
         }
         Ok(())
@@ -119,6 +123,49 @@ fn truth_states(path: &Path) -> Result<Vec<NavState>> {
             }
         })
         .collect())
+}
+
+/// Span at rest at the first frame used for the initial biases [s].
+const STATIC_S: f64 = 1.0;
+
+/// Gyro and accelerometer biases [rad/s, m/s²] over `[t0, t1]`, which must be at
+/// rest (checked against the ground truth: < 0.5 °/s, < 0.05 m/s): the mean measured
+/// rate minus the earth rate, the mean specific force minus the one gravity gives, both
+/// in the body frame at the ground-truth attitude.
+fn static_biases(
+    imu: &[crate::ins::ImuSample],
+    truth: &Reference,
+    t0: f64,
+    t1: f64,
+) -> Result<(Vector3<f64>, Vector3<f64>)> {
+    let (a, b) = (
+        truth.at(t0).context("no ground truth at the first frame")?,
+        truth
+            .at(t1)
+            .context("no ground truth one second after the first frame")?,
+    );
+    let turned = (a.q_nb.inverse() * b.q_nb).angle() / (t1 - t0);
+    if turned > 0.5_f64.to_radians() || a.v_n.norm() > 0.05 || b.v_n.norm() > 0.05 {
+        bail!(
+            "the first {:.1} s after the first frame are not at rest ({:.2} °/s, {:.3} m/s)",
+            t1 - t0,
+            turned.to_degrees(),
+            a.v_n.norm().max(b.v_n.norm())
+        );
+    }
+    let (mut w, mut f, mut dt) = (Vector3::zeros(), Vector3::zeros(), 0.0);
+    for s in imu.iter().filter(|s| s.t > t0 && s.t <= t1) {
+        w += s.dtheta_b;
+        f += s.dvel_b;
+        dt += s.dt;
+    }
+    if dt < 0.5 * (t1 - t0) {
+        bail!("too few IMU samples in the first second");
+    }
+    let c_bn = a.q_nb.inverse().to_rotation_matrix().into_inner();
+    let w_ie_b = c_bn * crate::earth::omega_ie_n(a.pos.lat);
+    let f_b = c_bn * -crate::earth::gravity_n(&a.pos);
+    Ok((w / dt - w_ie_b, f / dt - f_b))
 }
 
 /// Runs the evaluation on the EuRoC folder `data` (with or without the `mav0` level);
@@ -161,6 +208,19 @@ pub fn evaluate(data: &Path, config: &Config, work: &Path) -> Result<EurocReport
     let init = truth
         .at(t_first)
         .context("the ground truth does not cover the first frame")?;
+    // The VI-Sensor's gyros start several °/s off (EuRoC's own estimate for V1_01 is
+    // ≈ 0.08 rad/s about z), beyond any turn-on σ a filter would be given. As
+    // visual-inertial systems do on EuRoC, the biases are taken from the first second
+    // at rest — against the ground-truth attitude there — and removed from the samples.
+    let (bias_gyro, bias_accel) = static_biases(&imu, &truth, t_first, t_first + STATIC_S)?;
+    let imu: Vec<_> = imu
+        .iter()
+        .map(|s| crate::ins::ImuSample {
+            dtheta_b: s.dtheta_b - bias_gyro * s.dt,
+            dvel_b: s.dvel_b - bias_accel * s.dt,
+            ..*s
+        })
+        .collect();
     // Vision is the only aiding: the MAV rests on the ground in the short excerpt, and
     // zero-velocity updates would hide what vision does.
     let mut params = config.params()?;
@@ -192,12 +252,9 @@ pub fn evaluate(data: &Path, config: &Config, work: &Path) -> Result<EurocReport
             end_position_m: end.pos_ned.norm(),
             end_attitude_rad: end.att_ned.norm(),
             relative_poses_used: st.vision_used,
+            relative_poses_rotation_only: st.vision_rotation_only,
             relative_poses_rejected: st.vision_rejected,
-            vision_mean_nis: if st.vision_used > 0 {
-                st.vision_nis_sum / st.vision_used as f64
-            } else {
-                f64::NAN
-            },
+            relative_poses_skipped: st.vision_skipped,
         });
     }
     Ok(EurocReport {
@@ -213,7 +270,6 @@ pub fn evaluate(data: &Path, config: &Config, work: &Path) -> Result<EurocReport
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Vector3;
 
     #[test]
     fn world_axes_map_east_north_up_to_ned() {
