@@ -8,6 +8,7 @@
 pub mod app;
 pub mod attitude;
 pub mod bus;
+pub mod calib;
 pub mod capture;
 pub mod config;
 pub mod daemon;

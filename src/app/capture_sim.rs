@@ -248,14 +248,10 @@ pub fn simulate_capture(
         Vector3::from(scenario.camera.lever_b_m),
     );
     let (scene, mut renderer) = if camera_on {
-        (
-            Some(Scene::from_trajectory(
-                &traj,
-                &scenario.camera.scene,
-                part_seed(seed, 6),
-            )?),
-            Some(Renderer::new(CameraModel::dvc1310c())),
-        )
+        let mut scene = Scene::from_trajectory(&traj, &scenario.camera.scene, part_seed(seed, 6))?;
+        // The marks the photo-eye sees are painted where the camera sees them.
+        scene.add_tapes(&tapes.marks, &tape_cfg.target);
+        (Some(scene), Some(Renderer::new(CameraModel::dvc1310c())))
     } else {
         (None, None)
     };

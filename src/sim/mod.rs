@@ -44,5 +44,8 @@ pub use outages::{
 };
 pub use profile::{Kinematics, Profile, SegmentSpan};
 pub use route::{MAX_GRADE, MAX_SUPERELEVATION, Route, SHIPPED_ROUTES, Segment, Turn};
-pub use tapes::{TapeLayout, TapeMark, TapeSeries, TapeSimConfig, TapeSimOutput, simulate_tapes};
+pub use tapes::{
+    SurveyPoint, TapeLayout, TapeMark, TapeSeries, TapeSimConfig, TapeSimOutput, TapeTarget,
+    simulate_tapes,
+};
 pub use trajectory::{Trajectory, generate};

@@ -19,16 +19,24 @@
 //!
 //! Marks are numbered in along-track order from `first_id`; the frame's counter is
 //! the id modulo 2¹⁶, so the decoder's unwrapped id equals [`TapeMark::id`].
+//!
+//! The camera sees each mark as a bright stripe across the lane ([`TapeTarget`])
+//! carrying dark disks at fixed lateral offsets: the control points. Their true
+//! positions lie on the mark's line in the road surface, P + C_nb(t_s)·[0, w, 0]
+//! (exact, through ECEF); the record carries them as a total station would give
+//! them, with independent N, E, D noise of σ = `survey_sigma_m`.
 
+use super::camera::LocalFrame;
 use super::trajectory::Trajectory;
 use crate::drivers::can::CandumpLine;
 use crate::drivers::dmi::AGE_UNIT_NS;
 use crate::drivers::events::EventFrame;
 use crate::earth::{Geodetic, wrap_pi};
 use crate::gpstime::GpsTime;
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 /// A regular series of marks.
@@ -80,6 +88,39 @@ impl TapeLayout {
     }
 }
 
+/// What a mark looks like to the camera (a scenario TOML's `[tapes.target]`): a
+/// reflective stripe across the lane, centred on the mark's line, with dark disks
+/// (the surveyed control points) on its centre line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TapeTarget {
+    /// Stripe extent along the road (the tape's width) [m]. Wide enough that the
+    /// disks keep a bright margin of a few pixels at 30 m: the forward camera
+    /// (f ≈ 3660 px, 2.3 m up) sees the road only from ~12 m ahead.
+    pub stripe_width_m: f64,
+    /// Stripe extent across the road (the tape's length) [m].
+    pub stripe_length_m: f64,
+    /// Lateral offsets of the control points from the lane centre (+ right) [m]:
+    /// the seed's four points per cross-section, across the lane.
+    pub points_w_m: Vec<f64>,
+    /// Radius of the dark disks [m].
+    pub dot_radius_m: f64,
+    /// Total-station noise of each surveyed coordinate (N, E, D) [m].
+    pub survey_sigma_m: f64,
+}
+
+impl Default for TapeTarget {
+    fn default() -> Self {
+        Self {
+            stripe_width_m: 1.2,
+            stripe_length_m: 3.66,
+            points_w_m: vec![-1.5, -0.5, 0.5, 1.5],
+            dot_radius_m: 0.2,
+            survey_sigma_m: 0.002,
+        }
+    }
+}
+
 /// Tape-event simulation settings (a scenario TOML's `[tapes]` table).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -99,6 +140,8 @@ pub struct TapeSimConfig {
     pub gps_week: u32,
     pub leap_seconds: i32,
     pub iface: String,
+    /// The marks' appearance and survey.
+    pub target: TapeTarget,
 }
 
 impl Default for TapeSimConfig {
@@ -114,6 +157,7 @@ impl Default for TapeSimConfig {
             gps_week: 2390,
             leap_seconds: crate::gpstime::LEAP_SECONDS_2017,
             iface: "can0".into(),
+            target: TapeTarget::default(),
         }
     }
 }
@@ -133,8 +177,19 @@ fn geodetic_si<S: serde::Serializer>(p: &Geodetic, s: S) -> Result<S::Ok, S::Err
     .serialize(s)
 }
 
+/// One surveyed control point of a mark.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SurveyPoint {
+    /// Lateral offset from the lane centre (+ right) [m] (the point's label).
+    pub w_m: f64,
+    /// Surveyed position (ellipsoidal height), with the total station's noise.
+    pub lat_rad: f64,
+    pub lon_rad: f64,
+    pub h_m: f64,
+}
+
 /// One mark and its surveyed pose, as written to `/truth/tapes` (JSON).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TapeMark {
     /// Event id the trigger reports for this mark.
     pub id: u32,
@@ -152,6 +207,17 @@ pub struct TapeMark {
     pub road_rpy_rad: [f64; 3],
     /// Truth time the photo-eye crossed it [GPS s of week].
     pub t_cross_sow: f64,
+    /// The control points as surveyed, in lateral order.
+    pub points: Vec<SurveyPoint>,
+    /// σ of each surveyed coordinate [m].
+    pub survey_sigma_m: f64,
+    /// Radius of the control-point disks [m].
+    pub dot_radius_m: f64,
+    /// `C_ns`: the mark's surface frame s (x along travel, y across to the right,
+    /// z the road normal, down) → NED at `pos`; the renderer draws the stripe and
+    /// the disks in it (truth, not written).
+    #[serde(skip)]
+    pub c_ns: Matrix3<f64>,
 }
 
 /// The simulator's result.
@@ -209,6 +275,9 @@ pub fn simulate_tapes(tr: &Trajectory, cfg: &TapeSimConfig, seed: u64) -> TapeSi
     let mut out = TapeSimOutput::default();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(5);
+    // The survey draws from its own stream: the trigger's jitter stays as it was.
+    let mut survey_rng = ChaCha8Rng::seed_from_u64(seed);
+    survey_rng.set_stream(6);
     let lever = Vector3::from(cfg.trigger_lever_b_m);
     let imu_height = cfg.trigger_height_m + lever.z;
     let spot_b = lever + Vector3::new(0.0, 0.0, cfg.trigger_height_m);
@@ -222,6 +291,32 @@ pub fn simulate_tapes(tr: &Trajectory, cfg: &TapeSimConfig, seed: u64) -> TapeSi
         };
         let kin = tr.kinematics_at(t_s);
         let mark = imu_pos_at(tr, t_s).offset_ned(&(kin.c_nb * Vector3::new(0.0, 0.0, imu_height)));
+        // Control points on the mark's line in the road surface (the body y axis,
+        // banked with the road), exact through the mark's local Cartesian frame.
+        let local = LocalFrame::new(mark);
+        let sigma = cfg.target.survey_sigma_m.max(0.0);
+        let points: Vec<SurveyPoint> = cfg
+            .target
+            .points_w_m
+            .iter()
+            .map(|&w| {
+                let truth = local.to_geodetic(&(kin.c_nb * Vector3::new(0.0, w, 0.0)));
+                let noise = Vector3::from_fn(|_, _| {
+                    sigma
+                        * <StandardNormal as Distribution<f64>>::sample(
+                            &StandardNormal,
+                            &mut survey_rng,
+                        )
+                });
+                let p = truth.offset_ned(&noise);
+                SurveyPoint {
+                    w_m: w,
+                    lat_rad: p.lat,
+                    lon_rad: p.lon,
+                    h_m: p.h,
+                }
+            })
+            .collect();
         let psi = kin.euler.yaw;
         let u = Vector3::new(psi.cos(), psi.sin(), 0.0);
         let g = |t: f64| {
@@ -285,6 +380,10 @@ pub fn simulate_tapes(tr: &Trajectory, cfg: &TapeSimConfig, seed: u64) -> TapeSi
             heading_rad: wrap_pi(psi),
             road_rpy_rad: [kin.euler.roll, kin.euler.pitch, wrap_pi(psi)],
             t_cross_sow: t_cross,
+            points,
+            survey_sigma_m: sigma,
+            dot_radius_m: cfg.target.dot_radius_m,
+            c_ns: kin.c_nb,
         });
         id = id.wrapping_add(1);
     }

@@ -83,6 +83,15 @@ struct CamStation {
     n: Vector3<f64>,
 }
 
+/// A tape mark in camera coordinates (index into `Scene::tapes`).
+#[derive(Debug, Clone, Copy)]
+struct CamTape {
+    idx: usize,
+    c: Vector3<f64>,
+    t: Vector3<f64>,
+    e: Vector3<f64>,
+}
+
 /// A primitive prepared for one frame.
 #[derive(Debug, Clone, Copy)]
 struct FramePrim {
@@ -107,6 +116,7 @@ struct FrameCtx<'a> {
     tile_items: &'a [u32],
     prims: &'a [FramePrim],
     stations: &'a [CamStation],
+    tapes: &'a [CamTape],
     /// Along-track distance of `stations[0]` and the camera's window index.
     s_win0: f64,
     sig_cam: f64,
@@ -128,6 +138,7 @@ pub struct Renderer {
     tiles: Vec<Tile>,
     tiles_x: usize,
     stations: Vec<CamStation>,
+    tapes: Vec<CamTape>,
     prims: Vec<FramePrim>,
     vehicle_prims: Vec<Primitive>,
     /// Per frame primitive: bounding-sphere direction, cos β, sin β (β its angular
@@ -210,6 +221,7 @@ impl Renderer {
             tiles,
             tiles_x,
             stations: Vec::with_capacity(n_st),
+            tapes: Vec::with_capacity(16),
             prims: Vec::with_capacity(4096),
             vehicle_prims: Vec::with_capacity(256),
             bound_dirs: Vec::with_capacity(4096),
@@ -281,6 +293,17 @@ impl Renderer {
         }
         let s_cam = scene.s_first + k_cam as f64 * scene.ds;
         let s_win0 = scene.s_first + k0 as f64 * scene.ds;
+        self.tapes.clear();
+        for (idx, tp) in scene.tapes.iter().enumerate() {
+            if tp.s > s_cam - 20.0 && tp.s < s_cam + self.config.max_range_m {
+                self.tapes.push(CamTape {
+                    idx,
+                    c: to_c(&tp.c_l),
+                    t: c_cl * tp.t_l,
+                    e: c_cl * tp.e_l,
+                });
+            }
+        }
         let sun_c = c_cl * self.config.sun_l;
         let down_c = c_cl * scene.stations[k_cam].down_l;
 
@@ -354,6 +377,7 @@ impl Renderer {
             tile_items: &self.tile_items,
             prims: &self.prims,
             stations: &self.stations,
+            tapes: &self.tapes,
             s_win0,
             sig_cam: (k_cam - k0) as f64,
             ground_max_up: self.ground_max_up(down_c, scene.section.half_width),
@@ -878,7 +902,12 @@ impl FrameCtx<'_> {
                 col = scale3(col, 1.1);
             }
             let (cov, paint) = self.markings(s, w, fp_s, fp_w);
-            lerp3(col, paint, cov)
+            let col = lerp3(col, paint, cov);
+            if self.tapes.is_empty() {
+                col
+            } else {
+                self.paint_tapes(col, s, &(r * tau), fp_s, fp_w)
+            }
         } else {
             // Grass verge and fields: clumps, soil patches, gravel strip at the edge.
             let x = if w > pr { w - pr } else { pl - w };
@@ -905,6 +934,54 @@ impl FrameCtx<'_> {
         let up = -*n;
         let light = 0.45 + 0.7 * up.dot(&self.sun_c).max(0.0);
         scale3(albedo, light)
+    }
+
+    /// The tape marks over the asphalt colour `col` at the ground point `p` (camera
+    /// coordinates, road coordinate `s`): stripe and disks box-filtered over the
+    /// pixel footprint (`fp_s` along, `fp_w` across the road), so that the grey-level
+    /// centroid of a disk is unbiased.
+    fn paint_tapes(
+        &self,
+        mut col: [f64; 3],
+        s: f64,
+        p: &Vector3<f64>,
+        fp_s: f64,
+        fp_w: f64,
+    ) -> [f64; 3] {
+        const STRIPE: [f64; 3] = [0.9, 0.9, 0.9];
+        const DOT: [f64; 3] = [0.03, 0.03, 0.03];
+        for ct in self.tapes {
+            let tp = &self.scene.tapes[ct.idx];
+            if (s - tp.s).abs() > tp.half_width_m + fp_s + 0.5 {
+                continue;
+            }
+            let d = p - ct.c;
+            let (a, b) = (d.dot(&ct.t), d.dot(&ct.e));
+            let stripe = band_coverage(a, -tp.half_width_m, tp.half_width_m, fp_s)
+                * band_coverage(b, -tp.half_length_m, tp.half_length_m, fp_w);
+            if stripe <= 0.0 {
+                continue;
+            }
+            col = lerp3(col, STRIPE, stripe);
+            for &w in &tp.dots_w_m {
+                let db = b - w;
+                let r = (a * a + db * db).sqrt();
+                if r > tp.dot_radius_m + fp_s.max(fp_w) {
+                    continue;
+                }
+                // Footprint across the boundary: the extent of the pixel's footprint
+                // ellipse along the radial direction.
+                let (ga, gb) = if r > 1e-9 {
+                    (a / r, db / r)
+                } else {
+                    (1.0, 0.0)
+                };
+                let fp = ((ga * fp_s).powi(2) + (gb * fp_w).powi(2)).sqrt().max(1e-6);
+                let cov = (0.5 - (r - tp.dot_radius_m) / fp).clamp(0.0, 1.0);
+                col = lerp3(col, DOT, cov);
+            }
+        }
+        col
     }
 
     /// Paint coverage and colour at (s, w).

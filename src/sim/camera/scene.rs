@@ -254,6 +254,27 @@ pub struct Vehicle {
     pub rgb: [f32; 3],
 }
 
+/// A tape mark painted on the road: a bright stripe with dark disks on its
+/// centre line (see [`crate::sim::tapes::TapeTarget`]). Its geometry is the mark's
+/// true surface frame, not the road coordinates (s, w): the disks are drawn around
+/// their true 3-D positions, so their images are what the survey predicts, to the
+/// station interpolation's height error (≪ 1 mm).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneTape {
+    /// Along-track position [m].
+    pub s: f64,
+    /// Centre of the stripe on the lane centre, in `l` [m].
+    pub c_l: Vector3<f64>,
+    /// Along-travel and across (right) unit axes of the mark's surface, in `l`.
+    pub t_l: Vector3<f64>,
+    pub e_l: Vector3<f64>,
+    pub half_width_m: f64,
+    pub half_length_m: f64,
+    /// Lateral offsets of the disk centres along `e_l` [m] and their radius.
+    pub dots_w_m: Vec<f64>,
+    pub dot_radius_m: f64,
+}
+
 /// The world: road stations, static primitives sorted by s, vehicles.
 #[derive(Debug, Clone)]
 pub struct Scene {
@@ -270,6 +291,8 @@ pub struct Scene {
     pub t0: f64,
     /// Seed for textures.
     pub seed: u64,
+    /// Tape marks, sorted by s (none unless [`Scene::add_tapes`] is called).
+    pub tapes: Vec<SceneTape>,
 }
 
 fn param_err(name: &'static str, value: f64, reason: &'static str) -> SimError {
@@ -407,9 +430,30 @@ impl Scene {
             vehicles: Vec::new(),
             t0: traj.t0_sow,
             seed,
+            tapes: Vec::new(),
         };
         scene.place_objects(seed);
         Ok(scene)
+    }
+
+    /// Paints the tape marks of a simulation (their true surface frames and control
+    /// points) on the road.
+    pub fn add_tapes(&mut self, marks: &[crate::sim::TapeMark], target: &crate::sim::TapeTarget) {
+        for m in marks {
+            let c_ln = self.frame.c_ln(&m.pos);
+            let c_ls = c_ln * m.c_ns;
+            self.tapes.push(SceneTape {
+                s: m.s_m,
+                c_l: self.frame.to_local(&m.pos),
+                t_l: c_ls.column(0).into_owned(),
+                e_l: c_ls.column(1).into_owned(),
+                half_width_m: 0.5 * target.stripe_width_m,
+                half_length_m: 0.5 * target.stripe_length_m,
+                dots_w_m: target.points_w_m.clone(),
+                dot_radius_m: target.dot_radius_m,
+            });
+        }
+        self.tapes.sort_by(|a, b| a.s.total_cmp(&b.s));
     }
 
     /// Along-track distance of the last station [m].
