@@ -358,6 +358,7 @@ pub fn camera_imu(a: &CameraImuArgs, out: &mut impl Write) -> Result<()> {
     crate::app::capture_replay::capture_aiding(&decoded, &mut ropts, true);
     let run = crate::app::capture_replay::replay_capture(decoded, None, &ropts, |_| Ok(()))?;
     let nav = run.solutions;
+    let truth = crate::eval::Reference::new(run.decoded.truth).ok();
     let mut opts = CameraImuOptions {
         prior_c_bc: nominal.c_bc,
         prior_lever_b: nominal.lever_b,
@@ -492,6 +493,30 @@ pub fn camera_imu(a: &CameraImuArgs, out: &mut impl Write) -> Result<()> {
             write!(out, "  error {:+.4}°", r[k] - t[k].to_degrees())?;
         }
         writeln!(out)?;
+    }
+    // The vision-and-survey part of the error alone: the same mean with the true
+    // IMU attitude in place of the INS's (simulated captures).
+    if let (Some(tr), Some((t_rpy, _))) = (&truth, &truth_mount) {
+        let obs: Option<Vec<_>> = res
+            .frames
+            .iter()
+            .map(|f| {
+                let st = tr.at(f.t)?;
+                let c_lb = survey.frame.c_ln(&st.pos) * *st.q_nb.to_rotation_matrix().matrix();
+                let cov = (f.pnp.cov_pixel + f.pnp.cov_survey)
+                    .fixed_view::<3, 3>(0, 0)
+                    .into_owned();
+                Some((c_lb.transpose() * f.pnp.c_lc, cov))
+            })
+            .collect();
+        if let Some(m) = obs.as_deref().and_then(crate::calib::so3::weighted_mean) {
+            let e = deg(&(mount_rpy(&m.r) - t_rpy));
+            writeln!(
+                out,
+                "  with the true IMU attitude instead of the INS: error roll {:+.4}° pitch {:+.4}° yaw {:+.4}°",
+                e.x, e.y, e.z
+            )?;
+        }
     }
     writeln!(
         out,

@@ -143,6 +143,44 @@ mod tests {
     }
 
     #[test]
+    fn tape_marks_change_only_the_frames_that_see_them() {
+        let traj = generate(&test_route(), 200.0, 356_400.0).unwrap();
+        let params = SceneParams::default();
+        let plain = Scene::from_trajectory(&traj, &params, 5).unwrap();
+        let cfg = crate::sim::TapeSimConfig {
+            layout: crate::sim::TapeLayout {
+                at_m: vec![60.0, 63.5],
+                ..Default::default()
+            },
+            trigger_height_m: params.imu_height_m - 0.4,
+            ..Default::default()
+        };
+        let tapes = crate::sim::simulate_tapes(&traj, &cfg, 1);
+        assert_eq!(tapes.marks.len(), 2);
+        let mut taped = plain.clone();
+        taped.add_tapes(&tapes.marks, &cfg.target);
+        let mount = CameraMount::survey_van(params.imu_height_m);
+        let mut r = Renderer::new(CameraModel::dvc1310c());
+        r.config.threads = 2;
+        let mut frame = |scene: &Scene, k: usize| {
+            let st = &traj.truth[k];
+            let pose = camera_pose(st, &mount, &scene.frame);
+            r.render(scene, &pose, st.t, &mut ChaCha8Rng::seed_from_u64(3))
+                .to_vec()
+        };
+        // 20 m/s: epoch 300 is 30 m along, the marks 30 m ahead (dark disks on
+        // a bright stripe near the bottom of the image); epoch 900 is 90 m along,
+        // past them.
+        let (near_a, near_b) = (frame(&plain, 300), frame(&taped, 300));
+        let changed = near_a.iter().zip(&near_b).filter(|(a, b)| a != b).count();
+        assert!(changed > 1000, "{changed} pixels changed near the marks");
+        assert!(
+            frame(&plain, 900) == frame(&taped, 900),
+            "a frame past the marks changed"
+        );
+    }
+
+    #[test]
     fn odd_poses_do_not_panic() {
         let traj = generate(&test_route(), 200.0, 356_400.0).unwrap();
         let scene = Scene::from_trajectory(&traj, &SceneParams::default(), 3).unwrap();
