@@ -645,6 +645,9 @@ pub fn time_over_mark(nav: &[Solution], t_event: f64, trigger_forward_m: f64) ->
     None
 }
 
+/// Vehicle attitude at one mark: id, from the survey, from vision, from the INS.
+pub type MarkAttitudes = (u32, Rpy, Rpy, Rpy);
+
 /// One row set of the verification (Table 10): the vehicle's rotation from the
 /// first to the last mark, as Euler-angle differences [rad].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -674,7 +677,7 @@ pub fn verify(
     survey: &Survey,
     trigger_forward_m: f64,
     transfer_max_s: f64,
-) -> Option<(Verification, Vec<(u32, Rpy, Rpy, Rpy)>)> {
+) -> Option<(Verification, Vec<MarkAttitudes>)> {
     let surveyed = survey_attitudes(survey);
     let mut rows = Vec::new();
     for &(id, t_e) in events {
