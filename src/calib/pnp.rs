@@ -274,7 +274,7 @@ mod tests {
     fn scene() -> (CameraModel, Matrix3<f64>, Vector3<f64>, Vec<Vector3<f64>>) {
         let cam = CameraModel::dvc1310c();
         let mut pts = Vec::new();
-        for (k, s) in [10.5, 14.0, 17.5].iter().enumerate() {
+        for (k, s) in [12.5, 16.0, 19.5].iter().enumerate() {
             for w in [-1.65, -0.55, 0.55, 1.65] {
                 // x north (ahead), y east (right), z down; a slight bank and grade.
                 pts.push(Vector3::new(*s, w, 0.03 * w - 0.02 * s + 0.001 * k as f64));
