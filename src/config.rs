@@ -110,6 +110,18 @@ pub struct VisionAidingConfig {
     /// `|P_IMU| (U_vis − U_IMU)` and an orientation residual, both applied to the
     /// current state at arrival (for comparison).
     pub formulation: VisionFormulation,
+    /// Camera time offset [s]: a frame stamped `t` was exposed at IMU time
+    /// `t + time_offset_s` (the initial value when it is estimated).
+    pub time_offset_s: f64,
+    /// Refine the camera–IMU mounting rotation, lever arm and time offset online as
+    /// filter states (from the relative poses; they need turns and speed changes to
+    /// be observable).
+    pub estimate_extrinsics: bool,
+    /// Initial 1σ of the estimated mounting rotation per axis [deg], lever arm per
+    /// axis [m] and time offset [s] (with `estimate_extrinsics`).
+    pub mount_sigma_deg: f64,
+    pub lever_sigma_m: f64,
+    pub time_offset_sigma_s: f64,
 }
 
 /// See [`VisionAidingConfig::formulation`].
@@ -132,6 +144,11 @@ impl Default for VisionAidingConfig {
             mount_rpy_deg: None,
             lever_arm_m: [0.0, 0.0, 0.0],
             formulation: VisionFormulation::Clone,
+            time_offset_s: 0.0,
+            estimate_extrinsics: false,
+            mount_sigma_deg: 0.5,
+            lever_sigma_m: 0.05,
+            time_offset_sigma_s: 0.02,
         }
     }
 }
@@ -407,6 +424,12 @@ pub struct VisionAidingParams {
     /// Camera optical centre in the body frame [m].
     pub lever_b: nalgebra::Vector3<f64>,
     pub formulation: VisionFormulation,
+    /// Camera time offset [s] (see [`VisionAidingConfig::time_offset_s`]).
+    pub time_offset: f64,
+    /// Refine the camera–IMU calibration online (the `CAM_*` filter states).
+    pub estimate_extrinsics: bool,
+    /// Initial 1σ of the camera–IMU states per axis [rad, m, s] (when estimated).
+    pub extrinsics_sigma: (f64, f64, f64),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -539,6 +562,10 @@ impl Config {
         positive("vision_aiding.rotation_sigma_deg", va.rotation_sigma_deg)?;
         positive("vision_aiding.direction_sigma_deg", va.direction_sigma_deg)?;
         non_negative("vision_aiding.min_baseline_m", va.min_baseline_m)?;
+        finite("vision_aiding.time_offset_s", va.time_offset_s)?;
+        positive("vision_aiding.mount_sigma_deg", va.mount_sigma_deg)?;
+        positive("vision_aiding.lever_sigma_m", va.lever_sigma_m)?;
+        positive("vision_aiding.time_offset_sigma_s", va.time_offset_sigma_s)?;
         for (name, p) in [
             ("dmi.gate_probability", d.gate_probability),
             ("vision_aiding.gate_probability", va.gate_probability),
@@ -622,6 +649,13 @@ impl Config {
                 }),
                 lever_b: v3(va.lever_arm_m),
                 formulation: va.formulation,
+                time_offset: va.time_offset_s,
+                estimate_extrinsics: va.estimate_extrinsics,
+                extrinsics_sigma: (
+                    va.mount_sigma_deg.to_radians(),
+                    va.lever_sigma_m,
+                    va.time_offset_sigma_s,
+                ),
             }),
             zupt_detector: DetectorParams {
                 window_s: z.window_s,

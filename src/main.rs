@@ -248,6 +248,15 @@ struct ReplayArgs {
     /// 6-17 … 6-20, for comparison).
     #[arg(long, value_enum)]
     vision_formulation: Option<VisionFormulationArg>,
+    /// Refine the camera–IMU mount rotation, lever arm and time offset online, as
+    /// filter states (`vision_aiding.estimate_extrinsics`); the estimates are printed
+    /// at the end.
+    #[arg(long)]
+    estimate_camera_imu: bool,
+    /// Camera time offset [s]: a frame stamped t was exposed at IMU time t + this
+    /// (default `vision_aiding.time_offset_s`).
+    #[arg(long, allow_hyphen_values = true)]
+    camera_time_offset: Option<f64>,
     /// Rauch–Tung–Striebel smoothing of the whole run: the solution file holds the
     /// smoothed trajectory (the office product).
     #[arg(long)]
@@ -294,6 +303,13 @@ fn replay_aiding(a: &ReplayArgs, opts: &mut ReplayOptions) -> Result<()> {
         VisionFormulationArg::Seed => georef::config::VisionFormulation::Seed,
     });
     opts.smooth = a.smooth;
+    if let Some(dt) = a.camera_time_offset {
+        if !dt.is_finite() {
+            bail!("--camera-time-offset {dt}: not a number of seconds");
+        }
+        opts.camera_time_offset = Some(dt);
+    }
+    opts.estimate_camera_imu = a.estimate_camera_imu;
     Ok(())
 }
 
@@ -730,11 +746,13 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
         || a.camera_imu.is_some()
         || a.no_nhc
         || a.vision_formulation.is_some()
+        || a.estimate_camera_imu
+        || a.camera_time_offset.is_some()
         || a.smooth;
     if !a.direct {
         if direct_only {
             bail!(
-                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc, --vision-formulation) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
+                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc, --vision-formulation, --estimate-camera-imu, --camera-time-offset) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
             );
         }
         return cmd_replay_capture_bus(file, a, cfg);

@@ -122,6 +122,7 @@ pub fn capture_aiding(d: &Decoded, opts: &mut ReplayOptions, use_dmi: bool) {
             .get_or_insert(crate::filter::measurements::CameraExtrinsics {
                 c_bc: mount.c_bc,
                 lever_b: mount.lever_b,
+                time_offset: 0.0,
             });
     }
 }

@@ -80,6 +80,9 @@ pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -
         s.covariance_faults
     );
     t.push_str(&describe_aiding(s));
+    if let Some(c) = &run.report.camera_estimate {
+        t.push_str(&describe_camera_estimate(c));
+    }
     if let Some(a) = &run.accuracy {
         t.push_str(&describe_accuracy(a));
     }
@@ -113,6 +116,31 @@ pub fn describe_aiding(s: &crate::fusion::NavStats) -> String {
         );
     }
     t
+}
+
+/// The online camera–IMU calibration at the end of a replay (against the configured one).
+pub fn describe_camera_estimate(c: &crate::app::replay::CameraEstimate) -> String {
+    let d = c.mount_correction_b.map(f64::to_degrees);
+    let s = c.sigma_mount.map(f64::to_degrees);
+    let dl = c.estimated.lever_b - c.configured.lever_b;
+    format!(
+        "  camera–IMU estimate: mount correction roll {:+.4}° ± {:.4} pitch {:+.4}° ± {:.4} yaw {:+.4}° ± {:.4} (body axes) · lever change [{:+.3}, {:+.3}, {:+.3}] m ± [{:.3}, {:.3}, {:.3}] · time offset {:+.2} ms ± {:.2} (configured {:+.2} ms)\n",
+        d.x,
+        s.x,
+        d.y,
+        s.y,
+        d.z,
+        s.z,
+        dl.x,
+        dl.y,
+        dl.z,
+        c.sigma_lever.x,
+        c.sigma_lever.y,
+        c.sigma_lever.z,
+        c.estimated.time_offset * 1e3,
+        c.sigma_time_offset * 1e3,
+        c.configured.time_offset * 1e3
+    )
 }
 
 /// The accuracy lines of a replay against a capture's truth.

@@ -232,7 +232,11 @@ pub fn evaluate(data: &Path, config: &Config, work: &Path) -> Result<EurocReport
             start: Some(t_first),
             end: Some(t_last),
             vo,
-            camera: Some(CameraExtrinsics { c_bc, lever_b }),
+            camera: Some(CameraExtrinsics {
+                c_bc,
+                lever_b,
+                time_offset: 0.0,
+            }),
             no_nhc: true,
             ..Default::default()
         };

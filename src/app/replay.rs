@@ -63,14 +63,20 @@ pub struct ReplayOptions {
     pub vo: Vec<RelativePose>,
     /// DMI distance per tick [m] (overrides the configuration).
     pub dmi_m_per_tick: Option<f64>,
-    /// Camera mounting (overrides the configuration).
+    /// Camera mounting (overrides the configuration's rotation and lever arm; the time
+    /// offset is `camera_time_offset` or `vision_aiding.time_offset_s`).
     pub camera: Option<crate::filter::measurements::CameraExtrinsics>,
+    /// Camera time offset [s] (overrides `vision_aiding.time_offset_s`).
+    pub camera_time_offset: Option<f64>,
+    /// Refine the camera–IMU calibration online (sets
+    /// `vision_aiding.estimate_extrinsics`).
+    pub estimate_camera_imu: bool,
     /// Turn the non-holonomic constraint off.
     pub no_nhc: bool,
     /// Vision measurement model (overrides `vision_aiding.formulation`).
     pub vision_formulation: Option<crate::config::VisionFormulation>,
     /// Rauch–Tung–Striebel smoothing: the sink gets the smoothed solutions, after the
-    /// forward pass (which is kept in memory: about 0.4 MB per second of run).
+    /// forward pass (which is kept in memory: about 0.6 MB per second of run).
     pub smooth: bool,
 }
 
@@ -82,6 +88,47 @@ pub struct ReplayReport {
     pub gnss_in_outages: u64,
     pub late_measurements: usize,
     pub first_solution_t: Option<f64>,
+    /// The camera–IMU calibration at the end, when it was estimated online.
+    pub camera_estimate: Option<CameraEstimate>,
+}
+
+/// The online camera–IMU calibration at the end of a replay.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraEstimate {
+    pub configured: crate::filter::measurements::CameraExtrinsics,
+    pub estimated: crate::filter::measurements::CameraExtrinsics,
+    /// The mounting correction `Log(C_bc(est) C_bc(configured)ᵀ)` in body axes
+    /// (x forward: roll, y right: pitch, z down: yaw) [rad].
+    pub mount_correction_b: nalgebra::Vector3<f64>,
+    /// 1σ of the mounting rotation [rad, body axes], lever arm [m] and time offset [s].
+    pub sigma_mount: nalgebra::Vector3<f64>,
+    pub sigma_lever: nalgebra::Vector3<f64>,
+    pub sigma_time_offset: f64,
+}
+
+impl CameraEstimate {
+    fn of(
+        f: &crate::filter::NavFilter,
+        configured: crate::filter::measurements::CameraExtrinsics,
+    ) -> Option<Self> {
+        use crate::filter::layout::{CAM_ATT, CAM_DT, CAM_LEVER};
+        let estimated = *f.camera()?;
+        if !f.estimates_camera() {
+            return None;
+        }
+        let r = nalgebra::Rotation3::from_matrix_unchecked(
+            estimated.c_bc * configured.c_bc.transpose(),
+        );
+        let p = f.covariance().matrix();
+        Some(Self {
+            configured,
+            estimated,
+            mount_correction_b: r.scaled_axis(),
+            sigma_mount: f.covariance().sigma3(CAM_ATT),
+            sigma_lever: f.covariance().sigma3(CAM_LEVER),
+            sigma_time_offset: p[(CAM_DT, CAM_DT)].max(0.0).sqrt(),
+        })
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -129,6 +176,12 @@ pub fn replay(
     if let (Some(v), Some(c)) = (params.vision.as_mut(), opts.camera) {
         v.c_bc = Some(c.c_bc);
         v.lever_b = c.lever_b;
+    }
+    if let (Some(v), Some(dt)) = (params.vision.as_mut(), opts.camera_time_offset) {
+        v.time_offset = dt;
+    }
+    if let Some(v) = params.vision.as_mut() {
+        v.estimate_extrinsics |= opts.estimate_camera_imu;
     }
     if let (Some(v), Some(f)) = (params.vision.as_mut(), opts.vision_formulation) {
         v.formulation = f;
@@ -234,6 +287,16 @@ pub fn replay(
     }
     report.late_measurements = timeline.late;
     report.stats = nav.stats.clone();
+    if let (Some(f), Some(v)) = (nav.filter(), params.vision.as_ref())
+        && let Some(c_bc) = v.c_bc
+    {
+        let configured = crate::filter::measurements::CameraExtrinsics {
+            c_bc,
+            lever_b: v.lever_b,
+            time_offset: v.time_offset,
+        };
+        report.camera_estimate = CameraEstimate::of(f, configured);
+    }
     if opts.smooth {
         let log = nav.filter().and_then(|f| f.smoother_log());
         match log {
@@ -286,6 +349,7 @@ fn smooth_solutions(
                 imu: Default::default(),
                 dmi_scale: 0.0,
                 clone: None,
+                camera: None,
             };
             let mut s = *sol;
             s.nav = nominal.corrected(&d).nav;

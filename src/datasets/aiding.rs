@@ -109,6 +109,8 @@ impl CameraImuCalibration {
                 r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
             ),
             lever_b: Vector3::from(self.lever_body_m),
+            // The file holds the mounting only; the time offset is configured.
+            time_offset: 0.0,
         }
     }
 }

@@ -9,6 +9,13 @@
 //! * `SG`, `SA` — gyro and accelerometer scale-factor estimate errors [–];
 //! * `DMI_SCALE` — DMI scale-factor estimate error [–]: the distance is
 //!   `ticks · m_per_tick · (1 + k)`, and this is `k̂ − k`;
+//! * `CAM_ATT`, `CAM_LEVER`, `CAM_DT` — camera–IMU calibration errors, estimated
+//!   online when `vision_aiding.estimate_extrinsics` is set (otherwise their variance
+//!   is negligible and no measurement touches them): the mounting rotation error ψ in
+//!   body axes, defined by `C_bc(est) = Exp(−ψ) · C_bc(true)` like `ATT` (so the
+//!   correction is `C_bc ← Exp(ψ) · C_bc`); the lever-arm error `l̂ − l` [m, body];
+//!   the time-offset error `t̂_d − t_d` [s], where a camera timestamp `t` was exposed
+//!   at IMU time `t + t_d`;
 //! * `CLONE_POS`, `CLONE_ATT` — a stochastic clone (Roumeliotis & Burdick 2002) of the
 //!   position and attitude errors at the last camera frame epoch, in the same
 //!   conventions as `POS` and `ATT`: relative-pose measurements between two frames are
@@ -20,12 +27,16 @@
 //! path covers them.
 
 /// Number of error states.
-pub const N: usize = 28;
+pub const N: usize = 35;
 /// End of the strapdown error model (navigation and IMU-error states).
 pub const NAV_IMU: usize = 21;
 pub const DMI_SCALE: usize = 21;
-pub const CLONE_POS: usize = 22;
-pub const CLONE_ATT: usize = 25;
+pub const CAM_ATT: usize = 22;
+pub const CAM_LEVER: usize = 25;
+pub const CAM_DT: usize = 28;
+/// The clone is the last block (the covariance check treats it on its own).
+pub const CLONE_POS: usize = 29;
+pub const CLONE_ATT: usize = 32;
 pub const POS: usize = 0;
 pub const VEL: usize = 3;
 pub const ATT: usize = 6;

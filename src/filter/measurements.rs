@@ -4,7 +4,9 @@
 
 use super::PoseClone;
 use super::covariance::Measurement;
-use super::layout::{ATT, BG, CLONE_ATT, CLONE_POS, DMI_SCALE, N, POS, VEL};
+use super::layout::{
+    ATT, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, N, POS, VEL,
+};
 use crate::attitude::skew;
 use crate::earth;
 use crate::ins::NavState;
@@ -176,12 +178,14 @@ pub struct RelativePose {
     pub t_c0: Option<Vector3<f64>>,
 }
 
-/// The camera's mounting: `c_bc` maps camera coordinates (x right, y down, z forward)
-/// into body coordinates; `lever_b` is the optical centre in the body frame [m].
+/// The camera's mounting and timing: `c_bc` maps camera coordinates (x right, y down,
+/// z forward) into body coordinates; `lever_b` is the optical centre in the body frame
+/// [m]; a frame stamped `t` was exposed at IMU time `t + time_offset` [s].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraExtrinsics {
     pub c_bc: Matrix3<f64>,
     pub lever_b: Vector3<f64>,
+    pub time_offset: f64,
 }
 
 /// Noise and use limits of a relative-pose measurement.
@@ -195,25 +199,41 @@ pub struct VisionNoise {
     pub min_baseline: f64,
 }
 
-/// The nominal geometry of two frame epochs: `c0`, `c1` are `C_nb` at the clone and
-/// now, `c_c0n` maps navigation into camera-0 coordinates, `d_n` is the camera-centre
-/// displacement from frame 0 to frame 1 (NED at frame 0) [m].
+/// The nominal geometry of two frame exposures. Each epoch's pose (the clone, or the
+/// current state) is carried across the time offset τ to first order:
+/// `C_k' = C_k Exp(ω_k τ)`, `r_k' = r_k + v_k τ` (τ is milliseconds). `c0`, `c1` are
+/// `C_nb` at the two exposures, `c_c0n` maps navigation into camera-0 coordinates,
+/// `d_n` is the camera-centre displacement from frame 0 to frame 1 (NED at frame 0)
+/// [m], `v_c0`, `v_c1` the camera-centre velocities (NED) [m/s].
 struct FrameGeometry {
     c0: Matrix3<f64>,
     c1: Matrix3<f64>,
     c_c0n: Matrix3<f64>,
     d_n: Vector3<f64>,
+    v_c0: Vector3<f64>,
+    v_c1: Vector3<f64>,
+    w0: Vector3<f64>,
+    w1: Vector3<f64>,
 }
 
 impl FrameGeometry {
-    fn new(clone: &PoseClone, nav: &NavState, cam: &CameraExtrinsics) -> Self {
-        let c0 = clone.q_nb.to_rotation_matrix().into_inner();
-        let c1 = nav.q_nb.to_rotation_matrix().into_inner();
+    fn new(clone: &PoseClone, now: &PoseClone, cam: &CameraExtrinsics) -> Self {
+        let tau = cam.time_offset;
+        let shifted = |p: &PoseClone| {
+            p.q_nb.to_rotation_matrix().into_inner()
+                * nalgebra::Rotation3::new(p.w_ib_b * tau).into_inner()
+        };
+        let (c0, c1) = (shifted(clone), shifted(now));
+        let l = cam.lever_b;
         Self {
             c0,
             c1,
             c_c0n: cam.c_bc.transpose() * c0.transpose(),
-            d_n: nav.pos.ned_from(&clone.pos) + c1 * cam.lever_b - c0 * cam.lever_b,
+            d_n: now.pos.ned_from(&clone.pos) + (now.v_n - clone.v_n) * tau + c1 * l - c0 * l,
+            v_c0: clone.v_n + c0 * clone.w_ib_b.cross(&l),
+            v_c1: now.v_n + c1 * now.w_ib_b.cross(&l),
+            w0: clone.w_ib_b,
+            w1: now.w_ib_b,
         }
     }
 
@@ -221,17 +241,22 @@ impl FrameGeometry {
     fn r_c0_c1(&self, cam: &CameraExtrinsics) -> Matrix3<f64> {
         self.c_c0n * self.c1 * cam.c_bc
     }
+
+    /// `C_b0b1`: body-1 coordinates into body-0 coordinates.
+    fn c_b0b1(&self) -> Matrix3<f64> {
+        self.c0.transpose() * self.c1
+    }
 }
 
-/// The predicted relative pose between the clone (frame 0) and the current state
+/// The predicted relative pose between the clone (frame 0) and the current epoch
 /// (frame 1): `(R_c0_c1, d_c0)` with `d_c0` the camera-centre displacement in camera-0
 /// coordinates [m].
 pub fn predicted_relative_pose(
     clone: &PoseClone,
-    nav: &NavState,
+    now: &PoseClone,
     cam: &CameraExtrinsics,
 ) -> (Matrix3<f64>, Vector3<f64>) {
-    let g = FrameGeometry::new(clone, nav, cam);
+    let g = FrameGeometry::new(clone, now, cam);
     (g.r_c0_c1(cam), g.c_c0n * g.d_n)
 }
 
@@ -249,23 +274,34 @@ pub fn predicted_relative_pose(
 /// the plane perpendicular to the measured direction: two angles [rad], zero when the
 /// directions agree, and no scale is needed.
 ///
+/// Camera–IMU states (with `estimate_camera`; see [`super::layout`] for their
+/// conventions), with `C_b0b1 = C₀ᵀC₁`, `d_b0 = C₀ᵀ d_n`, `C_cb = C_bcᵀ`:
+/// * mount ψ: `R̂ = C_cb Exp(ψ) C_b0b1 Exp(−ψ) C_bc = Exp(C_cb (I − C_b0b1) ψ) R` and
+///   `d̂_c0 = C_cb Exp(ψ) d_b0 = d_c0 − C_cb [d_b0×] ψ`;
+/// * lever δl: `δd_n = (C₁ − C₀) δl`;
+/// * time offset: `∂R/∂τ = [C_cb (C_b0b1 ω₁ − ω₀)]× R` (each attitude carried by its own
+///   rate) and `∂d_c0/∂τ = C_cb (d_b0 × ω₀) + C_c0n (v_c1 − v_c0)`. The residual
+///   compares the prediction at τ̂ with the measurement at the true τ, so these are the
+///   columns of `δτ = τ̂ − τ`.
+///
 /// Returns the 5-row measurement (or `None` when only the rotation applies; then use
 /// [`vision_rotation`]).
 pub fn vision_relative_pose(
     clone: &PoseClone,
-    nav: &NavState,
+    now: &PoseClone,
     cam: &CameraExtrinsics,
     rel: &RelativePose,
     noise: &VisionNoise,
+    estimate_camera: bool,
 ) -> Option<Measurement<5>> {
     let t_meas = rel.t_c0.filter(|t| t.norm() > 0.5)?.normalize();
-    let g = FrameGeometry::new(clone, nav, cam);
+    let g = FrameGeometry::new(clone, now, cam);
     let d_c0 = g.c_c0n * g.d_n;
     let dist = d_c0.norm();
     if !dist.is_finite() || dist < noise.min_baseline.max(1e-6) {
         return None;
     }
-    let rot = rotation_rows(&g, cam, rel, noise.rotation_sigma);
+    let rot = rotation_rows(&g, cam, rel, noise.rotation_sigma, estimate_camera);
     let u = d_c0 / dist;
     // Basis of the tangent plane at the measured direction.
     let seed = if t_meas.x.abs() < 0.9 {
@@ -275,19 +311,35 @@ pub fn vision_relative_pose(
     };
     let b1 = t_meas.cross(&seed).normalize();
     let b2 = t_meas.cross(&b1);
-    let j = (Matrix3::identity() - u * u.transpose()) / dist * g.c_c0n;
+    let unit = (Matrix3::identity() - u * u.transpose()) / dist;
+    let j = unit * g.c_c0n;
     let l0 = g.c0 * cam.lever_b;
     let l1 = g.c1 * cam.lever_b;
-    let blocks: [(usize, Matrix3<f64>); 4] = [
+    let tau = cam.time_offset;
+    let mut blocks: [(usize, Matrix3<f64>); 8] = [
         (POS, j),
+        (VEL, j * tau),
         (ATT, j * skew(&l1)),
         (CLONE_POS, -j),
         (CLONE_ATT, -j * (skew(&l0) + skew(&g.d_n))),
+        (CAM_ATT, Matrix3::zeros()),
+        (CAM_LEVER, Matrix3::zeros()),
+        (CAM_DT, Matrix3::zeros()),
     ];
+    if estimate_camera {
+        let c_cb = cam.c_bc.transpose();
+        let d_b0 = g.c0.transpose() * g.d_n;
+        blocks[5].1 = -unit * c_cb * skew(&d_b0);
+        blocks[6].1 = j * (g.c1 - g.c0);
+        let dd_dtau = c_cb * d_b0.cross(&g.w0) + g.c_c0n * (g.v_c1 - g.v_c0);
+        blocks[7].1 = Matrix3::from_columns(&[unit * dd_dtau, Vector3::zeros(), Vector3::zeros()]);
+    }
     let mut h = SMatrix::<f64, 5, N>::zeros();
     h.fixed_rows_mut::<3>(0).copy_from(&rot.h);
     for (off, blk) in blocks {
-        for c in 0..3 {
+        // CAM_DT is a single state: only its first column is used.
+        let cols = if off == CAM_DT { 1 } else { 3 };
+        for c in 0..cols {
             let col = blk.column(c);
             h[(3, off + c)] = b1.dot(&col);
             h[(4, off + c)] = b2.dot(&col);
@@ -316,12 +368,19 @@ fn rotation_log(r: &Matrix3<f64>) -> Vector3<f64> {
 /// too short a baseline).
 pub fn vision_rotation(
     clone: &PoseClone,
-    nav: &NavState,
+    now: &PoseClone,
     cam: &CameraExtrinsics,
     rel: &RelativePose,
     rot_sigma: f64,
+    estimate_camera: bool,
 ) -> Measurement<3> {
-    rotation_rows(&FrameGeometry::new(clone, nav, cam), cam, rel, rot_sigma)
+    rotation_rows(
+        &FrameGeometry::new(clone, now, cam),
+        cam,
+        rel,
+        rot_sigma,
+        estimate_camera,
+    )
 }
 
 fn rotation_rows(
@@ -329,12 +388,21 @@ fn rotation_rows(
     cam: &CameraExtrinsics,
     rel: &RelativePose,
     rot_sigma: f64,
+    estimate_camera: bool,
 ) -> Measurement<3> {
     let r_meas = rel.q_c0_c1.to_rotation_matrix().into_inner();
     let dz = rotation_log(&(g.r_c0_c1(cam) * r_meas.transpose()));
     let mut h = SMatrix::<f64, 3, N>::zeros();
     h.fixed_view_mut::<3, 3>(0, ATT).copy_from(&(-g.c_c0n));
     h.fixed_view_mut::<3, 3>(0, CLONE_ATT).copy_from(&g.c_c0n);
+    if estimate_camera {
+        let c_cb = cam.c_bc.transpose();
+        let c_b0b1 = g.c_b0b1();
+        h.fixed_view_mut::<3, 3>(0, CAM_ATT)
+            .copy_from(&(c_cb * (Matrix3::identity() - c_b0b1)));
+        h.fixed_view_mut::<3, 1>(0, CAM_DT)
+            .copy_from(&(c_cb * (c_b0b1 * g.w1 - g.w0)));
+    }
     Measurement {
         dz,
         h,
@@ -355,7 +423,7 @@ fn rotation_rows(
 /// correlations are used.
 pub fn vision_seed(
     clone: &PoseClone,
-    nav: &NavState,
+    now: &PoseClone,
     cam: &CameraExtrinsics,
     rel: &RelativePose,
     noise: &VisionNoise,
@@ -363,7 +431,7 @@ pub fn vision_seed(
     let t_c0 = rel.t_c0.filter(|t| t.norm() > 0.5)?.normalize();
     let FrameGeometry {
         c0, c1, d_n: p_imu, ..
-    } = FrameGeometry::new(clone, nav, cam);
+    } = FrameGeometry::new(clone, now, cam);
     let dist = p_imu.norm();
     if !dist.is_finite() || dist < noise.min_baseline.max(1e-6) {
         return None;

@@ -17,7 +17,10 @@ pub use covariance::{Covariance, CovarianceFault, Measurement, UpdateResult};
 use crate::attitude::quat_from_rotvec;
 use crate::config::FilterParams;
 use crate::ins::{ImuSample, NavState, Strapdown};
-use layout::{ATT, BA, BG, CLONE_ATT, CLONE_POS, DMI_SCALE, POS, SA, SG, StateVector, VEL};
+use layout::{
+    ATT, BA, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, POS, SA, SG,
+    StateVector, VEL,
+};
 use nalgebra::Vector3;
 
 /// Estimates of the IMU's systematic errors, in the sensor model
@@ -59,13 +62,32 @@ pub struct NavSigma {
 }
 
 /// The nominal pose stored with the stochastic clone (the IMU's position and
-/// `q_nb`, body to navigation, at a camera frame epoch).
+/// `q_nb`, body to navigation, at a camera frame epoch), with the velocity and rate
+/// there that carry it across the camera time offset. Only `pos` and `q_nb` have
+/// error states (`CLONE_POS`, `CLONE_ATT`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoseClone {
     /// Time of the clone [s].
     pub t: f64,
     pub pos: crate::earth::Geodetic,
     pub q_nb: nalgebra::UnitQuaternion<f64>,
+    /// NED velocity [m/s].
+    pub v_n: Vector3<f64>,
+    /// Corrected angular rate ω_ib^b [rad/s].
+    pub w_ib_b: Vector3<f64>,
+}
+
+impl PoseClone {
+    /// The pose of `nav` with the rate `w_ib_b` (the current epoch of a relative pose).
+    pub fn of(nav: &NavState, w_ib_b: &Vector3<f64>) -> Self {
+        Self {
+            t: nav.t,
+            pos: nav.pos,
+            q_nb: nav.q_nb,
+            v_n: nav.v_n,
+            w_ib_b: *w_ib_b,
+        }
+    }
 }
 
 /// The INS side of a DMI span: the along-track distance of the wheel point since
@@ -91,6 +113,9 @@ pub struct NavFilter {
     dmi_scale: f64,
     /// Nominal pose of the clone states (`None` until the first clone).
     clone: Option<PoseClone>,
+    /// The camera–IMU calibration in use (configured, refined by the `CAM_*` states
+    /// when they are estimated); `None`: no camera mount known.
+    camera: Option<measurements::CameraExtrinsics>,
     /// The forward pass's log for RTS smoothing (offline replay only).
     log: Option<Box<smoother::SmootherLog>>,
     /// The open DMI span, if any.
@@ -109,7 +134,15 @@ impl NavFilter {
         cov: Covariance,
         params: FilterParams,
     ) -> Self {
+        let camera = params.vision.as_ref().and_then(|v| {
+            v.c_bc.map(|c_bc| measurements::CameraExtrinsics {
+                c_bc,
+                lever_b: v.lever_b,
+                time_offset: v.time_offset,
+            })
+        });
         Self {
+            camera,
             ins: Strapdown::new(nav),
             imu_errors,
             cov,
@@ -155,6 +188,15 @@ impl NavFilter {
             s.fixed_rows_mut::<3>(off).copy_from(v);
         }
         s[DMI_SCALE] = params.dmi.as_ref().map_or(1e-9, |d| d.scale_sigma);
+        // Camera–IMU states: negligible (and never observed) unless estimated.
+        let (s_mount, s_lever, s_dt) = params
+            .vision
+            .as_ref()
+            .filter(|v| v.estimate_extrinsics)
+            .map_or((1e-9, 1e-9, 1e-9), |v| v.extrinsics_sigma);
+        s.fixed_rows_mut::<3>(CAM_ATT).fill(s_mount);
+        s.fixed_rows_mut::<3>(CAM_LEVER).fill(s_lever);
+        s[CAM_DT] = s_dt;
         // The clone starts as a copy of the initial position and attitude (re-cloned
         // at the first camera frame).
         s.fixed_rows_mut::<3>(CLONE_POS).copy_from(pos);
@@ -181,6 +223,7 @@ impl NavFilter {
             imu: self.imu_errors,
             dmi_scale: self.dmi_scale,
             clone: self.clone,
+            camera: self.camera,
         }
     }
 
@@ -227,15 +270,30 @@ impl NavFilter {
         self.clone.as_ref()
     }
 
+    /// The camera–IMU calibration in use (see [`measurements::CameraExtrinsics`]).
+    pub fn camera(&self) -> Option<&measurements::CameraExtrinsics> {
+        self.camera.as_ref()
+    }
+
+    /// True when the camera–IMU calibration is refined online (`CAM_*` states).
+    pub fn estimates_camera(&self) -> bool {
+        self.camera.is_some()
+            && self
+                .params
+                .vision
+                .as_ref()
+                .is_some_and(|v| v.estimate_extrinsics)
+    }
+
+    /// The current epoch as the second frame of a relative pose.
+    pub fn current_pose(&self) -> PoseClone {
+        PoseClone::of(self.ins.nav(), &self.last_w_ib_b)
+    }
+
     /// Clones the current position and attitude (nominal and covariance) for a
     /// relative-pose measurement that will refer to this epoch.
     pub fn clone_pose(&mut self) {
-        let nav = self.ins.nav();
-        self.clone = Some(PoseClone {
-            t: nav.t,
-            pos: nav.pos,
-            q_nb: nav.q_nb,
-        });
+        self.clone = Some(self.current_pose());
         self.cov.clone_block(POS, CLONE_POS);
         self.cov.clone_block(ATT, CLONE_ATT);
         if let Some(log) = self.log.as_mut() {
@@ -364,6 +422,17 @@ impl NavFilter {
         self.imu_errors.s_a -= dx.fixed_rows::<3>(SA);
         self.dmi_scale -= dx[DMI_SCALE];
         self.cov.reset_attitude(&dphi);
+        if let Some(cam) = self.camera.as_mut() {
+            // Exactly zero unless the camera states are estimated (no measurement
+            // and no correlation reaches them otherwise).
+            let psi: Vector3<f64> = dx.fixed_rows::<3>(CAM_ATT).into_owned();
+            if psi != Vector3::zeros() {
+                cam.c_bc = quat_from_rotvec(&psi).to_rotation_matrix().into_inner() * cam.c_bc;
+                self.cov.reset_attitude_at(CAM_ATT, &psi);
+            }
+            cam.lever_b -= dx.fixed_rows::<3>(CAM_LEVER);
+            cam.time_offset -= dx[CAM_DT];
+        }
         if let Some(c) = self.clone.as_mut() {
             c.pos = c.pos.offset_ned(&(-dx.fixed_rows::<3>(CLONE_POS)));
             let dphi_c: Vector3<f64> = dx.fixed_rows::<3>(CLONE_ATT).into_owned();

@@ -11,11 +11,12 @@
 //! frame epoch) is part of the state, so relative-pose updates are smoothed exactly;
 //! the clone's copy is a row operation on Φ.
 //!
-//! Memory: three 28×28 matrices and two nominal states per logged epoch, about 19 kB;
-//! at the default 10 Hz NHC, 5 Hz DMI and 3 Hz camera ≈ 0.4 MB per second of run.
+//! Memory: three 35×35 matrices and two nominal states per logged epoch, about 30 kB;
+//! at the default 10 Hz NHC, 5 Hz DMI and 3 Hz camera ≈ 0.6 MB per second of run.
 
 use super::layout::{
-    ATT, BA, BG, CLONE_ATT, CLONE_POS, DMI_SCALE, POS, SA, SG, StateMatrix, StateVector, VEL,
+    ATT, BA, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, POS, SA, SG,
+    StateMatrix, StateVector, VEL,
 };
 use super::{ImuErrors, PoseClone};
 use crate::attitude::{quat_from_rotvec, rotvec_from_quat};
@@ -29,6 +30,7 @@ pub struct Nominal {
     pub imu: ImuErrors,
     pub dmi_scale: f64,
     pub clone: Option<PoseClone>,
+    pub camera: Option<super::measurements::CameraExtrinsics>,
 }
 
 impl Nominal {
@@ -49,6 +51,12 @@ impl Nominal {
             c.pos = c.pos.offset_ned(&(-dx.fixed_rows::<3>(CLONE_POS)));
             let dphi_c: Vector3<f64> = dx.fixed_rows::<3>(CLONE_ATT).into_owned();
             c.q_nb = quat_from_rotvec(&dphi_c) * c.q_nb;
+        }
+        if let Some(c) = n.camera.as_mut() {
+            let psi: Vector3<f64> = dx.fixed_rows::<3>(CAM_ATT).into_owned();
+            c.c_bc = quat_from_rotvec(&psi).to_rotation_matrix().into_inner() * c.c_bc;
+            c.lever_b -= dx.fixed_rows::<3>(CAM_LEVER);
+            c.time_offset -= dx[CAM_DT];
         }
         n
     }
@@ -77,6 +85,16 @@ impl Nominal {
                 .copy_from(&a.pos.ned_from(&b.pos));
             e.fixed_rows_mut::<3>(CLONE_ATT)
                 .copy_from(&(-rotvec_from_quat(&(a.q_nb * b.q_nb.inverse()))));
+        }
+        if let (Some(a), Some(b)) = (&self.camera, &reference.camera) {
+            // C_bc(self) = Exp(−ψ) C_bc(reference).
+            let r = nalgebra::Rotation3::from_matrix_unchecked(a.c_bc * b.c_bc.transpose());
+            e.fixed_rows_mut::<3>(CAM_ATT).copy_from(
+                &(-rotvec_from_quat(&nalgebra::UnitQuaternion::from_rotation_matrix(&r))),
+            );
+            e.fixed_rows_mut::<3>(CAM_LEVER)
+                .copy_from(&(a.lever_b - b.lever_b));
+            e[CAM_DT] = a.time_offset - b.time_offset;
         }
         e
     }
@@ -307,8 +325,22 @@ mod tests {
     #[test]
     fn corrected_undoes_error_from() {
         let f = logged_run();
-        let a = f.nominal();
+        let mut a = f.nominal();
+        a.camera = Some(crate::filter::measurements::CameraExtrinsics {
+            c_bc: crate::sim::camera::CameraMount::from_table8(0.03, -0.01, 0.08, Vector3::zeros())
+                .c_bc,
+            lever_b: Vector3::new(1.6, 0.3, -1.2),
+            time_offset: 0.004,
+        });
         let mut b = a;
+        if let Some(c) = b.camera.as_mut() {
+            c.c_bc = quat_from_rotvec(&Vector3::new(2e-3, -1e-3, 4e-3))
+                .to_rotation_matrix()
+                .into_inner()
+                * c.c_bc;
+            c.lever_b += Vector3::new(0.02, -0.01, 0.03);
+            c.time_offset += 0.006;
+        }
         b.nav.pos = b.nav.pos.offset_ned(&Vector3::new(0.3, -0.2, 0.1));
         b.nav.v_n += Vector3::new(0.01, 0.02, -0.01);
         b.nav.q_nb = quat_from_rotvec(&Vector3::new(1e-4, -2e-4, 3e-4)) * b.nav.q_nb;
@@ -320,5 +352,9 @@ mod tests {
         assert!((back.nav.v_n - a.nav.v_n).norm() < 1e-12);
         assert!(back.nav.q_nb.angle_to(&a.nav.q_nb) < 1e-9);
         assert!((back.dmi_scale - a.dmi_scale).abs() < 1e-15);
+        let (cb, ca) = (back.camera.expect("camera"), a.camera.expect("camera"));
+        assert!((cb.c_bc - ca.c_bc).norm() < 1e-12, "{}", cb.c_bc - ca.c_bc);
+        assert!((cb.lever_b - ca.lever_b).norm() < 1e-15);
+        assert!((cb.time_offset - ca.time_offset).abs() < 1e-15);
     }
 }

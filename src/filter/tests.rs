@@ -242,7 +242,8 @@ fn chi2_gates_are_the_textbook_quantiles() {
 }
 
 /// The clone and current states of a vehicle that drove `d_n` with a turn between two
-/// camera frames, both perturbed by `dx` (all 28 states).
+/// camera frames, both perturbed by `dx` (all states; the clone's velocity and rate
+/// have no error states and stay as they are).
 fn perturbed_pair(
     clone_truth: &PoseClone,
     truth: &NavState,
@@ -250,14 +251,31 @@ fn perturbed_pair(
 ) -> (PoseClone, NavState, ImuErrors, f64) {
     let (nav, e) = perturb(truth, dx);
     let clone = PoseClone {
-        t: clone_truth.t,
         pos: clone_truth
             .pos
             .offset_ned(&dx.fixed_rows::<3>(CLONE_POS).into_owned()),
         q_nb: crate::attitude::quat_from_rotvec(&(-dx.fixed_rows::<3>(CLONE_ATT).into_owned()))
             * clone_truth.q_nb,
+        ..*clone_truth
     };
     (clone, nav, e, dx[DMI_SCALE])
+}
+
+/// The camera calibration that differs from `truth` by the error `dx`
+/// (`C_bc(est) = Exp(−ψ) C_bc`, lever and time offset estimated − true).
+fn perturbed_camera(
+    truth: &measurements::CameraExtrinsics,
+    dx: &StateVector,
+) -> measurements::CameraExtrinsics {
+    let psi: Vector3<f64> = dx.fixed_rows::<3>(CAM_ATT).into_owned();
+    measurements::CameraExtrinsics {
+        c_bc: crate::attitude::quat_from_rotvec(&(-psi))
+            .to_rotation_matrix()
+            .into_inner()
+            * truth.c_bc,
+        lever_b: truth.lever_b + dx.fixed_rows::<3>(CAM_LEVER),
+        time_offset: truth.time_offset + dx[CAM_DT],
+    }
 }
 
 /// Every column of `h` (all states, clones and the DMI scale included) against
@@ -271,6 +289,9 @@ fn check_full_jacobian<const M: usize>(
     for i in 0..N {
         let eps = match i {
             DMI_SCALE => 1e-5,
+            CAM_ATT..CAM_LEVER => 1e-5,
+            CAM_LEVER..CAM_DT => 1e-3,
+            CAM_DT => 1e-4,
             CLONE_POS..CLONE_ATT => 0.05,
             CLONE_ATT.. => 1e-5,
             _ => scales[i / 3],
@@ -310,21 +331,36 @@ fn camera() -> measurements::CameraExtrinsics {
     measurements::CameraExtrinsics {
         c_bc: mount.c_bc,
         lever_b: mount.lever_b,
+        time_offset: 0.0,
+    }
+}
+
+/// Frame 0 of the Jacobian tests: 0.33 s before `moving_state`, 7 m back along the
+/// track, heading 1.5° less, turning and pitching.
+fn clone_of_moving_state() -> PoseClone {
+    let truth = moving_state();
+    PoseClone {
+        t: -0.33,
+        pos: truth.pos.offset_ned(&Vector3::new(-4.0, 5.7, -0.1)),
+        q_nb: Euler::from_degrees(2.2, -3.1, 299.5).to_quaternion(),
+        v_n: Vector3::new(19.0, -12.5, 0.3),
+        w_ib_b: Vector3::new(0.01, -0.03, 0.08),
     }
 }
 
 #[test]
 fn vision_relative_pose_jacobian_matches_finite_differences() {
     let truth = moving_state();
-    // Frame 0: 0.33 s earlier, 7 m back along the track, heading 1.5° less.
-    let clone_truth = PoseClone {
-        t: -0.33,
-        pos: truth.pos.offset_ned(&Vector3::new(-4.0, 5.7, -0.1)),
-        q_nb: Euler::from_degrees(2.2, -3.1, 299.5).to_quaternion(),
+    let w1 = Vector3::new(-0.02, 0.015, 0.12);
+    let now_truth = PoseClone::of(&truth, &w1);
+    let clone_truth = clone_of_moving_state();
+    // A camera 12 ms late, so that the time-offset terms are exercised.
+    let cam = measurements::CameraExtrinsics {
+        time_offset: 0.012,
+        ..camera()
     };
-    let cam = camera();
     // A measurement 0.01° and 0.3° off the truth, so the residual is not zero.
-    let (r_true, d_true) = measurements::predicted_relative_pose(&clone_truth, &truth, &cam);
+    let (r_true, d_true) = measurements::predicted_relative_pose(&clone_truth, &now_truth, &cam);
     let q_meas = nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(1e-4, -2e-4, 1e-4))
         * nalgebra::UnitQuaternion::from_matrix(&r_true);
     let t_meas = (d_true.normalize() + Vector3::new(0.004, -0.003, 0.0)).normalize();
@@ -334,33 +370,95 @@ fn vision_relative_pose_jacobian_matches_finite_differences() {
         q_c0_c1: q_meas,
         t_c0: Some(t_meas),
     };
-    let m = measurements::vision_relative_pose(&clone_truth, &truth, &cam, &rel, &noise(1e-2, 0.5))
-        .expect("baseline is long enough");
+    let measure = |c: &PoseClone, n: &NavState, cam: &measurements::CameraExtrinsics, est| {
+        measurements::vision_relative_pose(
+            c,
+            &PoseClone::of(n, &w1),
+            cam,
+            &rel,
+            &noise(1e-2, 0.5),
+            est,
+        )
+        .expect("baseline is long enough")
+    };
+    let m = measure(&clone_truth, &truth, &cam, true);
     check_full_jacobian(
         "vision relative pose",
         |dx| {
             let (c, n, _, _) = perturbed_pair(&clone_truth, &truth, dx);
-            measurements::vision_relative_pose(&c, &n, &cam, &rel, &noise(1e-2, 0.5))
-                .expect("baseline")
-                .dz
+            measure(&c, &n, &perturbed_camera(&cam, dx), true).dz
         },
         &m.h,
     );
+    // Without the camera states: the same model, their columns empty.
+    let fixed = measure(&clone_truth, &truth, &cam, false);
+    assert_eq!(fixed.dz, m.dz);
+    for i in 0..N {
+        if (CAM_ATT..CLONE_POS).contains(&i) {
+            assert!(fixed.h.column(i).iter().all(|v| *v == 0.0), "column {i}");
+        } else {
+            assert_eq!(fixed.h.column(i), m.h.column(i), "column {i}");
+        }
+    }
+    // The rotation-only model is the first three rows.
+    let rot = measurements::vision_rotation(&clone_truth, &now_truth, &cam, &rel, 1e-4, true);
+    assert_eq!(rot.h, m.h.fixed_rows::<3>(0).into_owned());
     // Perfect measurement: zero residual.
     let exact = measurements::RelativePose {
         q_c0_c1: nalgebra::UnitQuaternion::from_matrix(&r_true),
         t_c0: Some(d_true.normalize()),
         ..rel
     };
-    let m =
-        measurements::vision_relative_pose(&clone_truth, &truth, &cam, &exact, &noise(1e-2, 0.5))
-            .expect("baseline");
+    let m = measurements::vision_relative_pose(
+        &clone_truth,
+        &now_truth,
+        &cam,
+        &exact,
+        &noise(1e-2, 0.5),
+        true,
+    )
+    .expect("baseline");
     assert!(m.dz.norm() < 1e-12, "{}", m.dz);
     // Too short a baseline: no direction update.
     assert!(
-        measurements::vision_relative_pose(&clone_truth, &truth, &cam, &rel, &noise(1e-2, 100.0))
-            .is_none()
+        measurements::vision_relative_pose(
+            &clone_truth,
+            &now_truth,
+            &cam,
+            &rel,
+            &noise(1e-2, 100.0),
+            true
+        )
+        .is_none()
     );
+}
+
+#[test]
+fn the_time_offset_carries_each_pose_along_its_own_motion() {
+    // The relative pose predicted with a time offset τ is, to first order in τ, the
+    // one between the poses the vehicle actually had τ later at both epochs.
+    let truth = moving_state();
+    let w1 = Vector3::new(-0.02, 0.015, 0.12);
+    let clone = clone_of_moving_state();
+    let tau = 0.004;
+    let later = |p: &PoseClone| PoseClone {
+        pos: p.pos.offset_ned(&(p.v_n * tau)),
+        q_nb: p.q_nb * nalgebra::UnitQuaternion::from_scaled_axis(p.w_ib_b * tau),
+        ..*p
+    };
+    let now = PoseClone::of(&truth, &w1);
+    let cam = camera();
+    let shifted = measurements::CameraExtrinsics {
+        time_offset: tau,
+        ..cam
+    };
+    let (r_a, d_a) = measurements::predicted_relative_pose(&clone, &now, &shifted);
+    let (r_b, d_b) = measurements::predicted_relative_pose(&later(&clone), &later(&now), &cam);
+    assert!((r_a - r_b).norm() < 1e-12, "{}", r_a - r_b);
+    assert!((d_a - d_b).norm() < 1e-7, "{}", d_a - d_b);
+    // And it matters: 4 ms at these rates moves the prediction measurably.
+    let (r_0, _) = measurements::predicted_relative_pose(&clone, &now, &cam);
+    assert!((r_a - r_0).norm() > 1e-4);
 }
 
 #[test]
@@ -382,15 +480,7 @@ fn dmi_distance_jacobian_matches_finite_differences() {
     check_full_jacobian(
         "dmi distance",
         |dx| {
-            let (_, n, e, k_err) = perturbed_pair(
-                &PoseClone {
-                    t: 0.0,
-                    pos: truth.pos,
-                    q_nb: truth.q_nb,
-                },
-                &truth,
-                dx,
-            );
+            let (_, n, e, k_err) = perturbed_pair(&PoseClone::of(&truth, &w_b), &truth, dx);
             // The INS distance over the span from the (perturbed) forward speed; the
             // DMI's own estimate of k is the truth (0.001) plus its error.
             let ins = dt * measurements::dmi_forward_speed(&n, &(w_b - e.b_g), &lever);
@@ -417,11 +507,13 @@ proptest::proptest! {
             t: -0.3,
             pos: truth.pos.offset_ned(&Vector3::new(north, east, down)),
             q_nb: Euler::new(roll0, pitch0, yaw0).to_quaternion(),
+            v_n: truth.v_n,
+            w_ib_b: Vector3::new(0.0, 0.01, droll),
         };
-        let nav = NavState {
+        let nav = PoseClone::of(&NavState {
             q_nb: Euler::new(roll0 + droll, pitch0 + dpitch, yaw0 + dyaw).to_quaternion(),
             ..truth
-        };
+        }, &Vector3::new(dpitch, 0.0, dyaw));
         let cam = camera();
         let (r, d) = measurements::predicted_relative_pose(&clone, &nav, &cam);
         proptest::prop_assume!(d.norm() > 1.0);
@@ -431,7 +523,7 @@ proptest::proptest! {
             q_c0_c1: nalgebra::UnitQuaternion::from_matrix(&r),
             t_c0: Some(d.normalize()),
         };
-        let m = measurements::vision_relative_pose(&clone, &nav, &cam, &rel, &noise(1e-3, 0.5))
+        let m = measurements::vision_relative_pose(&clone, &nav, &cam, &rel, &noise(1e-3, 0.5), true)
             .expect("baseline");
         proptest::prop_assert!(m.dz.norm() < 1e-9, "{}", m.dz);
         // Tilt the measured direction by `tilt` rad about an axis ⟂ to it.
@@ -439,7 +531,7 @@ proptest::proptest! {
         let tilted = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), tilt)
             * d.normalize();
         let rel2 = measurements::RelativePose { t_c0: Some(tilted), ..rel };
-        let m2 = measurements::vision_relative_pose(&clone, &nav, &cam, &rel2, &noise(1e-3, 0.5))
+        let m2 = measurements::vision_relative_pose(&clone, &nav, &cam, &rel2, &noise(1e-3, 0.5), true)
             .expect("baseline");
         let angle = (m2.dz[3].powi(2) + m2.dz[4].powi(2)).sqrt();
         proptest::prop_assert!((angle - tilt.abs()).abs() < 1e-6 + 1e-3 * tilt.abs(), "{angle} vs {tilt}");

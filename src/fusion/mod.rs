@@ -123,7 +123,6 @@ struct AidingState {
     vision_gate5: f64,
     vision_gate3: f64,
     vision_gate6: f64,
-    camera: Option<measurements::CameraExtrinsics>,
 }
 
 /// IMU samples between covariance health checks.
@@ -253,12 +252,6 @@ impl Navigator {
             vision_gate5: measurements::chi2_gate(5, vp),
             vision_gate3: measurements::chi2_gate(3, vp),
             vision_gate6: measurements::chi2_gate(6, vp),
-            camera: params.vision.as_ref().and_then(|v| {
-                v.c_bc.map(|c_bc| measurements::CameraExtrinsics {
-                    c_bc,
-                    lever_b: v.lever_b,
-                })
-            }),
         };
         Self {
             params,
@@ -649,11 +642,11 @@ impl Navigator {
 
     /// A relative pose between the cloned frame epoch `rel.t0` and now (`rel.t1`).
     pub fn push_relative_pose(&mut self, rel: &measurements::RelativePose) {
-        let (Some(v), Some(cam), Some(filter)) = (
-            &self.params.vision,
-            self.aiding.camera,
-            self.filter.as_mut(),
-        ) else {
+        let (Some(v), Some(filter)) = (&self.params.vision, self.filter.as_mut()) else {
+            self.stats.vision_skipped += 1;
+            return;
+        };
+        let Some(cam) = filter.camera().copied() else {
             self.stats.vision_skipped += 1;
             return;
         };
@@ -665,23 +658,25 @@ impl Navigator {
             self.stats.vision_skipped += 1;
             return;
         };
-        let nav = *filter.nav();
+        let now = filter.current_pose();
+        let est = filter.estimates_camera();
         let noise = measurements::VisionNoise {
             rotation_sigma: v.rotation_sigma,
             direction_sigma: v.direction_sigma,
             min_baseline: v.min_baseline,
         };
         let (full, res) = if v.formulation == crate::config::VisionFormulation::Seed {
-            let Some(m) = measurements::vision_seed(&clone, &nav, &cam, rel, &noise) else {
+            let Some(m) = measurements::vision_seed(&clone, &now, &cam, rel, &noise) else {
                 self.stats.vision_skipped += 1;
                 return;
             };
             (true, filter.apply(&m, Some(self.aiding.vision_gate6)))
-        } else if let Some(m) = measurements::vision_relative_pose(&clone, &nav, &cam, rel, &noise)
+        } else if let Some(m) =
+            measurements::vision_relative_pose(&clone, &now, &cam, rel, &noise, est)
         {
             (true, filter.apply(&m, Some(self.aiding.vision_gate5)))
         } else {
-            let m = measurements::vision_rotation(&clone, &nav, &cam, rel, v.rotation_sigma);
+            let m = measurements::vision_rotation(&clone, &now, &cam, rel, v.rotation_sigma, est);
             (false, filter.apply(&m, Some(self.aiding.vision_gate3)))
         };
         match res {
