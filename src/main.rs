@@ -249,10 +249,13 @@ struct ReplayArgs {
     #[arg(long, value_enum)]
     vision_formulation: Option<VisionFormulationArg>,
     /// Refine the camera–IMU mount rotation, lever arm and time offset online, as
-    /// filter states (`vision_aiding.estimate_extrinsics`); the estimates are printed
-    /// at the end.
-    #[arg(long)]
+    /// filter states (default: `vision_aiding.estimate_extrinsics`, on); the estimates
+    /// are printed at the end.
+    #[arg(long, conflicts_with = "fixed_camera_imu")]
     estimate_camera_imu: bool,
+    /// Hold the camera–IMU calibration fixed (no online refinement).
+    #[arg(long)]
+    fixed_camera_imu: bool,
     /// Camera time offset [s]: a frame stamped t was exposed at IMU time t + this
     /// (default `vision_aiding.time_offset_s`).
     #[arg(long, allow_hyphen_values = true)]
@@ -309,7 +312,11 @@ fn replay_aiding(a: &ReplayArgs, opts: &mut ReplayOptions) -> Result<()> {
         }
         opts.camera_time_offset = Some(dt);
     }
-    opts.estimate_camera_imu = a.estimate_camera_imu;
+    opts.estimate_camera_imu = match (a.estimate_camera_imu, a.fixed_camera_imu) {
+        (true, _) => Some(true),
+        (_, true) => Some(false),
+        _ => None,
+    };
     Ok(())
 }
 
@@ -747,12 +754,13 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
         || a.no_nhc
         || a.vision_formulation.is_some()
         || a.estimate_camera_imu
+        || a.fixed_camera_imu
         || a.camera_time_offset.is_some()
         || a.smooth;
     if !a.direct {
         if direct_only {
             bail!(
-                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc, --vision-formulation, --estimate-camera-imu, --camera-time-offset) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
+                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc, --vision-formulation, --estimate-camera-imu, --fixed-camera-imu, --camera-time-offset) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
             );
         }
         return cmd_replay_capture_bus(file, a, cfg);

@@ -161,7 +161,7 @@ fn mounting_lever_arm_and_time_offset_are_refined_online() {
         let mut opts = ReplayOptions {
             vo: vo.clone(),
             camera: Some(wrong),
-            estimate_camera_imu: estimate,
+            estimate_camera_imu: Some(estimate),
             ..Default::default()
         };
         capture_aiding(&d, &mut opts, true);

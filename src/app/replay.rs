@@ -68,9 +68,9 @@ pub struct ReplayOptions {
     pub camera: Option<crate::filter::measurements::CameraExtrinsics>,
     /// Camera time offset [s] (overrides `vision_aiding.time_offset_s`).
     pub camera_time_offset: Option<f64>,
-    /// Refine the camera–IMU calibration online (sets
+    /// Refine the camera–IMU calibration online or hold it fixed (overrides
     /// `vision_aiding.estimate_extrinsics`).
-    pub estimate_camera_imu: bool,
+    pub estimate_camera_imu: Option<bool>,
     /// Turn the non-holonomic constraint off.
     pub no_nhc: bool,
     /// Vision measurement model (overrides `vision_aiding.formulation`).
@@ -180,8 +180,8 @@ pub fn replay(
     if let (Some(v), Some(dt)) = (params.vision.as_mut(), opts.camera_time_offset) {
         v.time_offset = dt;
     }
-    if let Some(v) = params.vision.as_mut() {
-        v.estimate_extrinsics |= opts.estimate_camera_imu;
+    if let (Some(v), Some(e)) = (params.vision.as_mut(), opts.estimate_camera_imu) {
+        v.estimate_extrinsics = e;
     }
     if let (Some(v), Some(f)) = (params.vision.as_mut(), opts.vision_formulation) {
         v.formulation = f;
