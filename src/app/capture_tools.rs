@@ -304,6 +304,28 @@ pub fn describe_capture(path: &Path, d: &Decoded) -> String {
         d.truth.len(),
         d.truth_tapes.len()
     );
+    if d.devices_from_capture {
+        let c = &d.devices.camera;
+        let m = c.mount();
+        let r = m.c_bc;
+        let _ = writeln!(
+            t,
+            "  camera mount (device record): roll {:.4}° pitch {:.4}° yaw {:.4}° (Table 8) · lever {:?} m · R_body_cam [[{}, {}, {}], [{}, {}, {}], [{}, {}, {}]]",
+            c.mount_rpy_rad[0].to_degrees(),
+            c.mount_rpy_rad[1].to_degrees(),
+            c.mount_rpy_rad[2].to_degrees(),
+            m.lever_b.as_slice(),
+            r[(0, 0)],
+            r[(0, 1)],
+            r[(0, 2)],
+            r[(1, 0)],
+            r[(1, 1)],
+            r[(1, 2)],
+            r[(2, 0)],
+            r[(2, 1)],
+            r[(2, 2)]
+        );
+    }
     t
 }
 
