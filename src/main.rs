@@ -348,6 +348,11 @@ struct SimulateArgs {
     /// many after it (much faster for batch runs; the default renders every frame).
     #[arg(long, requires = "scenario", value_name = "SECONDS")]
     camera_around_outages: Option<f64>,
+    /// Render camera frames only within this many seconds of each tape-mark crossing
+    /// (with --camera-around-outages: near either), e.g. a full-length run for
+    /// `calibrate camera-imu` at a fraction of the rendering time.
+    #[arg(long, requires = "scenario", value_name = "SECONDS")]
+    camera_around_tapes: Option<f64>,
     #[arg(long, default_value_t = 200.0)]
     imu_rate: f64,
     /// Output: FILE.mcap with --scenario, a folder with --route.
@@ -850,6 +855,7 @@ fn cmd_simulate_capture(path: &Path, a: &SimulateArgs) -> Result<()> {
         no_camera: a.no_camera,
         acceptance_outage_s: a.acceptance_outages,
         camera_around_outages_s: a.camera_around_outages,
+        camera_around_tapes_s: a.camera_around_tapes,
         progress: true,
     };
     let r = simulate_capture(&scenario, &opts, &a.out)?;

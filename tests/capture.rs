@@ -341,3 +341,40 @@ fn camera_frames_can_be_limited_to_the_outages() {
         wider.len()
     );
 }
+
+/// `--camera-around-tapes`: frames only near the tape-mark crossings, so a full-length
+/// run can be calibrated (`calibrate camera-imu`) without rendering all of it.
+#[test]
+fn camera_frames_can_be_limited_to_the_tape_marks() {
+    let sc = scenario("seed-sr26");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tapes.mcap");
+    let margin = 0.5;
+    let opts = CaptureSimOptions {
+        duration_s: Some(80.0),
+        camera_around_tapes_s: Some(margin),
+        ..Default::default()
+    };
+    simulate_capture(&sc, &opts, &path).unwrap();
+    let d = decode(&path).unwrap();
+    let leap = d.devices.gps.leap_seconds;
+    let events: Vec<f64> = d
+        .events
+        .iter()
+        .map(|e| georef::gpstime::GpsTime::from_unix_ns(e.t_unix_ns, leap).sow)
+        .collect();
+    assert!(events.len() >= 3, "{} tape events", events.len());
+    assert!(d.frames.len() >= 3, "{} frames", d.frames.len());
+    // Event times are the crossing plus the bus latency (ms); frame times are
+    // mid-exposure (1 ms after the trigger).
+    for f in &d.frames {
+        assert!(
+            events.iter().any(|t| (f.t - t).abs() <= margin + 0.02),
+            "frame at {} s is not near a tape event {events:?}",
+            f.t
+        );
+    }
+    // The camera runs from the start of the run (3 frames/s): without the limit the
+    // first frame would come long before the first mark.
+    assert!(d.frames[0].t > d.truth[0].t + 30.0);
+}

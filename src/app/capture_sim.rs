@@ -42,6 +42,10 @@ pub struct CaptureSimOptions {
     /// as many after it (batch acceptance runs: the frames that matter, a fraction of
     /// the rendering time); `None` renders the whole run.
     pub camera_around_outages_s: Option<f64>,
+    /// Renders camera frames only from this many seconds before each tape mark's
+    /// crossing to as many after it (camera–IMU calibration from a full-length run);
+    /// with `camera_around_outages_s` both sets of windows are kept.
+    pub camera_around_tapes_s: Option<f64>,
     /// Show a progress bar on a terminal.
     pub progress: bool,
 }
@@ -215,8 +219,16 @@ pub fn simulate_capture(
     let camera_on = scenario.camera.enabled && !opts.no_camera;
     let (triggers, missed) = if camera_on {
         let (mut triggers, missed) = camera_triggers(&traj, &scenario.camera);
-        if let Some(m) = opts.camera_around_outages_s {
-            triggers.retain(|t| outages.iter().any(|(a, b)| a - m <= *t && *t <= b + m));
+        if opts.camera_around_outages_s.is_some() || opts.camera_around_tapes_s.is_some() {
+            let near_outage = |t: f64| {
+                opts.camera_around_outages_s
+                    .is_some_and(|m| outages.iter().any(|(a, b)| a - m <= t && t <= b + m))
+            };
+            let near_tape = |t: f64| {
+                opts.camera_around_tapes_s
+                    .is_some_and(|m| tapes.marks.iter().any(|k| (k.t_cross_sow - t).abs() <= m))
+            };
+            triggers.retain(|t| near_outage(*t) || near_tape(*t));
         }
         (triggers, missed)
     } else {
