@@ -105,6 +105,12 @@ impl VisionLocalKf {
         &self.p
     }
 
+    /// The noise parameters in force; a caller may change them between steps (the
+    /// measurement noise of a rate depends on the frame interval).
+    pub fn params_mut(&mut self) -> &mut LocalKfParams {
+        &mut self.params
+    }
+
     /// Propagates by `dt` [s] with an optional angular rate `ω` [rad/s] of the frame
     /// the quaternion describes (`None`: constant orientation, `Φ_q = I`).
     pub fn predict(&mut self, dt: f64, rate: Option<Vector3<f64>>) {
