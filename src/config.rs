@@ -121,6 +121,17 @@ pub enum VisionFormulation {
     Seed,
 }
 
+/// How the relative poses reach the master filter: `Centralised` (ours: every
+/// `rel.csv` row straight into the INS filter) or `Decentralised` (the seed's: through
+/// the vision-only local filter first, [`crate::vision::local_filter`]).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum VisionArchitecture {
+    #[default]
+    Centralised,
+    Decentralised,
+}
+
 impl Default for VisionAidingConfig {
     fn default() -> Self {
         Self {

@@ -248,6 +248,18 @@ struct ReplayArgs {
     /// 6-17 … 6-20, for comparison).
     #[arg(long, value_enum)]
     vision_formulation: Option<VisionFormulationArg>,
+    /// How the relative poses reach the INS filter: `centralised` (every row
+    /// straight in) or `decentralised` (the seed's: through a vision-only local
+    /// Kalman filter first, whose long-run covariance sets the noise).
+    #[arg(long, value_enum, default_value = "centralised")]
+    vision_architecture: VisionArchitectureArg,
+    /// Decentralised: window of the seed's moving median before the local filter
+    /// (1: off).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    vision_median: u16,
+    /// Decentralised: window of the seed's moving average after the median (1: off).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    vision_average: u16,
     /// Rauch–Tung–Striebel smoothing of the whole run: the solution file holds the
     /// smoothed trajectory (the office product).
     #[arg(long)]
@@ -260,6 +272,14 @@ enum VisionFormulationArg {
     Clone,
     /// The seed's unit vectors in the e-frame and orientation residual (Eqs. 6-17 … 6-20).
     Seed,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum VisionArchitectureArg {
+    /// Every relative pose straight into the INS filter (ours).
+    Centralised,
+    /// Through the vision-only local filter first (the seed's §5).
+    Decentralised,
 }
 
 /// The aiding inputs of `georef replay` (relative poses, DMI, camera mounting).
@@ -293,6 +313,12 @@ fn replay_aiding(a: &ReplayArgs, opts: &mut ReplayOptions) -> Result<()> {
         VisionFormulationArg::Clone => georef::config::VisionFormulation::Clone,
         VisionFormulationArg::Seed => georef::config::VisionFormulation::Seed,
     });
+    opts.vision_architecture = match a.vision_architecture {
+        VisionArchitectureArg::Centralised => georef::config::VisionArchitecture::Centralised,
+        VisionArchitectureArg::Decentralised => georef::config::VisionArchitecture::Decentralised,
+    };
+    opts.vision_local.median_window = a.vision_median.into();
+    opts.vision_local.average_window = a.vision_average.into();
     opts.smooth = a.smooth;
     Ok(())
 }
@@ -730,11 +756,14 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
         || a.camera_imu.is_some()
         || a.no_nhc
         || a.vision_formulation.is_some()
+        || a.vision_architecture != VisionArchitectureArg::Centralised
+        || a.vision_median != 1
+        || a.vision_average != 1
         || a.smooth;
     if !a.direct {
         if direct_only {
             bail!(
-                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc, --vision-formulation) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
+                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc, --vision-formulation, --vision-architecture, --vision-median, --vision-average) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
             );
         }
         return cmd_replay_capture_bus(file, a, cfg);

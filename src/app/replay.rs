@@ -69,6 +69,10 @@ pub struct ReplayOptions {
     pub no_nhc: bool,
     /// Vision measurement model (overrides `vision_aiding.formulation`).
     pub vision_formulation: Option<crate::config::VisionFormulation>,
+    /// Centralised (default) or through the vision-only local filter.
+    pub vision_architecture: crate::config::VisionArchitecture,
+    /// The local filter's settings (decentralised only).
+    pub vision_local: crate::vision::local_filter::LocalFilterParams,
     /// Rauch–Tung–Striebel smoothing: the sink gets the smoothed solutions, after the
     /// forward pass (which is kept in memory: about 0.4 MB per second of run).
     pub smooth: bool,
@@ -82,6 +86,23 @@ pub struct ReplayReport {
     pub gnss_in_outages: u64,
     pub late_measurements: usize,
     pub first_solution_t: Option<f64>,
+    /// The decentralised pre-stage's summary (its per-row output is not kept).
+    pub vision_prestage: Option<PrestageSummary>,
+}
+
+/// What the vision-only local filter handed to the master.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PrestageSummary {
+    pub rows: usize,
+    pub starts: usize,
+    pub passed_through: usize,
+    pub rejected: usize,
+    /// The master's rotation and direction 1σ [rad] (median over the rows) and the
+    /// 10th–90th percentiles of the rows'.
+    pub rotation_sigma: f64,
+    pub direction_sigma: f64,
+    pub rotation_sigma_p10_p90: (f64, f64),
+    pub direction_sigma_p10_p90: (f64, f64),
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -147,8 +168,48 @@ pub fn replay(
             _ => {}
         }
     }
-    let params = &params;
     let mut report = ReplayReport::default();
+    let prestaged;
+    let vo: &[RelativePose] = match (params.vision.as_mut(), opts.vision_architecture) {
+        (Some(v), crate::config::VisionArchitecture::Decentralised) if !opts.vo.is_empty() => {
+            let d = crate::vision::local_filter::decentralise(
+                &opts.vo,
+                v.rotation_sigma,
+                v.direction_sigma,
+                &opts.vision_local,
+            );
+            // The master takes the local filter's long-run σ in place of the raw ones.
+            v.rotation_sigma = d.rotation_sigma;
+            v.direction_sigma = d.direction_sigma;
+            report.vision_prestage = Some(PrestageSummary {
+                rows: d.poses.len(),
+                starts: d.starts,
+                passed_through: d.passed_through,
+                rejected: d.rejected,
+                rotation_sigma: d.rotation_sigma,
+                direction_sigma: d.direction_sigma,
+                rotation_sigma_p10_p90: d.rotation_sigma_p10_p90,
+                direction_sigma_p10_p90: d.direction_sigma_p10_p90,
+            });
+            tracing::info!(
+                rows = d.poses.len(),
+                starts = d.starts,
+                passed_through = d.passed_through,
+                rejected = d.rejected,
+                "vision-only local filter: master σ rotation {:.4}° (rows 10–90 %: {:.4}–{:.4}°), direction {:.3}° ({:.3}–{:.3}°)",
+                d.rotation_sigma.to_degrees(),
+                d.rotation_sigma_p10_p90.0.to_degrees(),
+                d.rotation_sigma_p10_p90.1.to_degrees(),
+                d.direction_sigma.to_degrees(),
+                d.direction_sigma_p10_p90.0.to_degrees(),
+                d.direction_sigma_p10_p90.1.to_degrees(),
+            );
+            prestaged = d.relative_poses();
+            &prestaged
+        }
+        _ => &opts.vo,
+    };
+    let params = &params;
     let in_outage = |t: f64| opts.outages.iter().any(|(a, b)| t >= *a && t <= *b);
     // Fixes before the first IMU interval are not "late", just outside the span.
     let t_first = imu[0].t - imu[0].dt;
@@ -159,7 +220,7 @@ pub fn replay(
         .map(Aiding::Gnss)
         .chain(opts.dmi.iter().copied().map(Aiding::Dmi))
         .collect();
-    for rel in &opts.vo {
+    for rel in vo {
         aiding.push(Aiding::CameraEpoch(rel.t0));
         aiding.push(Aiding::Vision(*rel));
     }

@@ -79,6 +79,9 @@ pub struct LocalFilterParams {
     /// A row that does not start where the previous one ended, or comes later than
     /// this after it [s], restarts the local filter.
     pub max_gap_s: f64,
+    /// Probability of the local filter's χ² innovation gate (7 dof; 1: off). A row
+    /// it refuses is not handed to the master; three in a row restart the filter.
+    pub gate_probability: f64,
 }
 
 impl Default for LocalFilterParams {
@@ -92,6 +95,7 @@ impl Default for LocalFilterParams {
             // ~1 mrad/s per second.
             direction_rate_psd: 1e-6,
             max_gap_s: 2.0,
+            gate_probability: 0.9999,
         }
     }
 }
@@ -105,9 +109,18 @@ pub struct FilteredPose {
     pub cov: Matrix5,
     /// Long-run covariance of the output errors (module doc): what the master uses.
     pub cov_long_run: Matrix5,
-    /// False: passed through unchanged (no direction measured, or no interval), with
-    /// the raw noise as covariance.
-    pub filtered: bool,
+    pub kind: RowKind,
+}
+
+/// What the local filter did with a row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RowKind {
+    Filtered,
+    /// Passed through unchanged (no direction measured, or no interval), with the raw
+    /// noise as covariance.
+    PassedThrough,
+    /// Refused by the local filter's innovation gate: not handed to the master.
+    Rejected,
 }
 
 /// Output of [`decentralise`].
@@ -122,6 +135,8 @@ pub struct Decentralised {
     pub starts: usize,
     /// Rows passed through without filtering.
     pub passed_through: usize,
+    /// Rows refused by the local gate.
+    pub rejected: usize,
     /// 10th and 90th percentiles of the per-row rotation and direction σ [rad].
     pub rotation_sigma_p10_p90: (f64, f64),
     pub direction_sigma_p10_p90: (f64, f64),
@@ -130,7 +145,11 @@ pub struct Decentralised {
 impl Decentralised {
     /// The rows the master receives.
     pub fn relative_poses(&self) -> Vec<RelativePose> {
-        self.poses.iter().map(|p| p.rel).collect()
+        self.poses
+            .iter()
+            .filter(|p| p.kind != RowKind::Rejected)
+            .map(|p| p.rel)
+            .collect()
     }
 }
 
@@ -218,6 +237,30 @@ fn long_run(p_prior: &Mat10, p_post: &Mat10, dt: f64, r: &SMatrix<f64, 7, 7>) ->
     Some(0.5 * (sigma + sigma.transpose()))
 }
 
+/// NIS of the measurement `Y = [T, q]` against the predicted state (the quaternion
+/// sign-aligned as the update does).
+fn innovation_nis(
+    kf: &VisionLocalKf,
+    t: &Vector3<f64>,
+    q: &UnitQuaternion<f64>,
+    r: &SMatrix<f64, 7, 7>,
+) -> f64 {
+    let x = state_of(kf);
+    let c = q.coords;
+    let mut qm = nalgebra::Vector4::new(c.w, c.x, c.y, c.z);
+    if qm.dot(&x.fixed_rows::<4>(6)) < 0.0 {
+        qm = -qm;
+    }
+    let mut y = SVector::<f64, 7>::zeros();
+    y.fixed_rows_mut::<3>(0).copy_from(t);
+    y.fixed_rows_mut::<4>(3).copy_from(&qm);
+    let h = local_h();
+    let nu = y - h * x;
+    let s = h * kf.covariance() * h.transpose() + r;
+    s.try_inverse()
+        .map_or(f64::INFINITY, |si| (nu.transpose() * si * nu)[0])
+}
+
 /// Largest standard deviation of a symmetric block.
 fn max_sigma(m: nalgebra::DMatrix<f64>) -> f64 {
     SymmetricEigen::new(m).eigenvalues.max().max(0.0).sqrt()
@@ -239,6 +282,8 @@ struct Chain {
     t_mid: f64,
     /// End of the last row [s].
     t1: f64,
+    /// Rows refused in a row.
+    refused: u32,
 }
 
 /// Runs `rows` (sorted by time) through the vision-only local filter. `rotation_sigma`
@@ -263,7 +308,12 @@ pub fn decentralise(
     let r_t = direction_sigma.powi(2);
     let mut chain: Option<Chain> = None;
     let mut poses = Vec::with_capacity(rows.len());
-    let (mut starts, mut passed_through) = (0, 0);
+    let (mut starts, mut passed_through, mut rejected) = (0, 0, 0);
+    let gate = if params.gate_probability < 1.0 {
+        crate::filter::measurements::chi2_gate(7, params.gate_probability)
+    } else {
+        f64::INFINITY
+    };
     for rel in rows {
         let dt = rel.t1 - rel.t0;
         let dir = rel.t_c0.filter(|t| t.norm() > 0.5);
@@ -278,7 +328,7 @@ pub fn decentralise(
                 rel: *rel,
                 cov: raw_cov,
                 cov_long_run: raw_cov,
-                filtered: false,
+                kind: RowKind::PassedThrough,
             });
             continue;
         };
@@ -286,9 +336,9 @@ pub fn decentralise(
         let w = phi / dt;
         let d = UnitQuaternion::from_scaled_axis(-0.5 * phi) * u.normalize();
         let t_mid = 0.5 * (rel.t0 + rel.t1);
-        let continues = chain
-            .as_ref()
-            .is_some_and(|c| (rel.t0 - c.t1).abs() < 1e-3 && t_mid - c.t_mid < params.max_gap_s);
+        let continues = chain.as_ref().is_some_and(|c| {
+            (rel.t0 - c.t1).abs() < 1e-3 && t_mid - c.t_mid < params.max_gap_s && c.refused < 3
+        });
         // ω's measurement noise: σ/Δt per axis; the quaternion's vector part is ω/2.
         let r_q = (rotation_sigma / (2.0 * dt)).powi(2);
         let kf_params = LocalKfParams {
@@ -323,6 +373,7 @@ pub fn decentralise(
                     mma,
                     t_mid,
                     t1: rel.t1,
+                    refused: 0,
                 });
                 (&c.kf, p)
             }
@@ -334,10 +385,24 @@ pub fn decentralise(
                 *c.kf.params_mut() = kf_params;
                 c.kf.predict(step, None);
                 let p_prior = *c.kf.covariance();
-                c.kf.update(&dm, &qm);
-                let p_post = *c.kf.covariance();
                 c.t_mid = t_mid;
                 c.t1 = rel.t1;
+                if innovation_nis(&c.kf, &dm, &qm, &r7) > gate {
+                    // The constant-motion prediction and this row disagree beyond
+                    // the noise: a wrong match set, most likely.
+                    c.refused += 1;
+                    rejected += 1;
+                    poses.push(FilteredPose {
+                        rel: *rel,
+                        cov: raw_cov,
+                        cov_long_run: raw_cov,
+                        kind: RowKind::Rejected,
+                    });
+                    continue;
+                }
+                c.refused = 0;
+                c.kf.update(&dm, &qm);
+                let p_post = *c.kf.covariance();
                 let lr = long_run(&p_prior, &p_post, step, &r7).unwrap_or(p_post);
                 (&c.kf, lr)
             }
@@ -359,12 +424,12 @@ pub fn decentralise(
             },
             cov: 0.5 * (cov + cov.transpose()),
             cov_long_run: 0.5 * (cov_lr + cov_lr.transpose()),
-            filtered: true,
+            kind: RowKind::Filtered,
         });
     }
     let mut rot: Vec<f64> = Vec::new();
     let mut dir: Vec<f64> = Vec::new();
-    for p in poses.iter().filter(|p| p.filtered) {
+    for p in poses.iter().filter(|p| p.kind == RowKind::Filtered) {
         rot.push(max_sigma(p.cov_long_run.view((0, 0), (3, 3)).into_owned()));
         dir.push(max_sigma(p.cov_long_run.view((3, 3), (2, 2)).into_owned()));
     }
@@ -379,6 +444,7 @@ pub fn decentralise(
         poses,
         starts,
         passed_through,
+        rejected,
     }
 }
 
@@ -530,9 +596,11 @@ mod tests {
             .collect();
         // Each output against its own covariance: mean NEES of χ²₅ is 5.
         let skip = 20;
+        assert!(out.rejected < 5, "{}", out.rejected);
         let nees: Vec<f64> = out.poses[skip..]
             .iter()
             .zip(&errs[skip..])
+            .filter(|(o, _)| o.kind == RowKind::Filtered)
             .map(|(o, e)| (e.transpose() * o.cov.try_inverse().expect("pd") * e)[0])
             .collect();
         let mean = nees.iter().sum::<f64>() / nees.len() as f64;
@@ -579,7 +647,7 @@ mod tests {
     }
 
     #[test]
-    fn the_median_stage_rejects_an_outlier() {
+    fn the_median_stage_or_the_gate_reject_an_outlier() {
         let mut rows = simulate(200, 0.0, 0.0, 3);
         // A wrong match set: the direction 5° and the rotation 1° off.
         let bad = 120;
@@ -590,21 +658,28 @@ mod tests {
             * rows[bad].meas.q_c0_c1;
         let worst = |p: &LocalFilterParams| {
             let out = decentralise(&meas(&rows), ROT_SIGMA, DIR_SIGMA, p);
-            out.poses[bad..bad + 10]
+            let worst = out.poses[bad..bad + 10]
                 .iter()
                 .zip(&rows[bad..])
+                .filter(|(o, _)| o.kind != RowKind::Rejected)
                 .map(|(o, r)| error(&o.rel, &r.truth))
                 .fold((0.0f64, 0.0f64), |(a, b), e| {
                     (
                         a.max(e.fixed_rows::<3>(0).norm()),
                         b.max(e.fixed_rows::<2>(3).norm()),
                     )
-                })
+                });
+            (worst, out.poses[bad].kind, out.rejected)
         };
-        let (rot_plain, dir_plain) = worst(&LocalFilterParams::default());
-        let (rot_med, dir_med) = worst(&LocalFilterParams {
-            median_window: 5,
+        let no_gate = LocalFilterParams {
+            gate_probability: 1.0,
             ..Default::default()
+        };
+        let ((rot_plain, dir_plain), kind, _) = worst(&no_gate);
+        assert_eq!(kind, RowKind::Filtered);
+        let ((rot_med, dir_med), _, _) = worst(&LocalFilterParams {
+            median_window: 5,
+            ..no_gate
         });
         // Without the median the spike leaks into the output …
         // (measured: 1.3° and 1.0°).
@@ -613,6 +688,10 @@ mod tests {
         // (measured: 0.36°, the filtered noise; the raw is 0.7° RMS)
         assert!(dir_med < 0.6f64.to_radians(), "{}", dir_med.to_degrees());
         assert!(rot_med < 0.05f64.to_radians(), "{}", rot_med.to_degrees());
+        // The local filter's innovation gate refuses that one row instead.
+        let ((rot_g, dir_g), kind, rejected) = worst(&LocalFilterParams::default());
+        assert_eq!((kind, rejected), (RowKind::Rejected, 1));
+        assert!(dir_g < 0.6f64.to_radians() && rot_g < 0.05f64.to_radians());
     }
 
     #[test]
@@ -627,9 +706,10 @@ mod tests {
         }
         let out = decentralise(&raw, ROT_SIGMA, DIR_SIGMA, &LocalFilterParams::default());
         assert_eq!(out.starts, 2);
-        assert_eq!(out.passed_through, 1);
+        assert_eq!((out.passed_through, out.rejected), (1, 0));
         assert_eq!(out.poses[10].rel, raw[10]);
-        assert!(!out.poses[10].filtered && out.poses[11].filtered);
+        assert_eq!(out.poses[10].kind, RowKind::PassedThrough);
+        assert_eq!(out.poses[11].kind, RowKind::Filtered);
         // A restart takes the first row as it is.
         let r0 = out.poses[30].rel;
         assert!(r0.q_c0_c1.angle_to(&raw[30].q_c0_c1) < 1e-9);
