@@ -16,7 +16,9 @@
 //!
 //! The filtered values are mapped back with the row's own `Δt`. Optionally the seed's
 //! causal moving median (outliers) and moving average (§7) run on `[ω, T]` before the
-//! local filter.
+//! local filter. A χ² gate on the local innovation (not in the seed) keeps a wrong
+//! match set out of the local state, where it would be smeared over the following
+//! rows; a refused row is not handed to the master.
 //!
 //! **Covariance for the master.** Each output carries two 5×5 covariances of the
 //! master's residual (rotation vector of `R_c0c1` in camera-0 axes, then two angles of
@@ -47,7 +49,11 @@
 //! of covariance `Σ` — what they truly hold over spans longer than the correlation
 //! time — while the high-frequency noise is still filtered out. For unit-DC-gain
 //! filters the measurement-noise part of `Σ` is the raw noise itself, so the local
-//! filter cannot add information; it adds the lag of its constant model.
+//! filter cannot add information; it adds the lag of its constant model. Measured on
+//! the acceptance captures (`georef vo` rows: heavy-tailed errors, median direction
+//! error 0.06°, 95th percentile 0.2–2°), the master's own gate against the INS
+//! prediction rejects outliers better than this constant-motion model, so the
+//! centralised architecture stays the default.
 //!
 //! The master takes one rotation and one direction σ for all rows
 //! (`VisionAidingParams`), so [`Decentralised::rotation_sigma`] and
