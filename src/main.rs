@@ -260,6 +260,18 @@ struct ReplayArgs {
     /// (default `vision_aiding.time_offset_s`).
     #[arg(long, allow_hyphen_values = true)]
     camera_time_offset: Option<f64>,
+    /// How the relative poses reach the INS filter: `centralised` (every row
+    /// straight in) or `decentralised` (the seed's: through a vision-only local
+    /// Kalman filter first, whose long-run covariance sets the noise).
+    #[arg(long, value_enum, default_value = "centralised")]
+    vision_architecture: VisionArchitectureArg,
+    /// Decentralised: window of the seed's moving median before the local filter
+    /// (1: off).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    vision_median: u16,
+    /// Decentralised: window of the seed's moving average after the median (1: off).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    vision_average: u16,
     /// Rauch–Tung–Striebel smoothing of the whole run: the solution file holds the
     /// smoothed trajectory (the office product).
     #[arg(long)]
@@ -272,6 +284,14 @@ enum VisionFormulationArg {
     Clone,
     /// The seed's unit vectors in the e-frame and orientation residual (Eqs. 6-17 … 6-20).
     Seed,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum VisionArchitectureArg {
+    /// Every relative pose straight into the INS filter (ours).
+    Centralised,
+    /// Through the vision-only local filter first (the seed's §5).
+    Decentralised,
 }
 
 /// The aiding inputs of `georef replay` (relative poses, DMI, camera mounting).
@@ -305,6 +325,12 @@ fn replay_aiding(a: &ReplayArgs, opts: &mut ReplayOptions) -> Result<()> {
         VisionFormulationArg::Clone => georef::config::VisionFormulation::Clone,
         VisionFormulationArg::Seed => georef::config::VisionFormulation::Seed,
     });
+    opts.vision_architecture = match a.vision_architecture {
+        VisionArchitectureArg::Centralised => georef::config::VisionArchitecture::Centralised,
+        VisionArchitectureArg::Decentralised => georef::config::VisionArchitecture::Decentralised,
+    };
+    opts.vision_local.median_window = a.vision_median.into();
+    opts.vision_local.average_window = a.vision_average.into();
     opts.smooth = a.smooth;
     if let Some(dt) = a.camera_time_offset {
         if !dt.is_finite() {
@@ -761,11 +787,14 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
         || a.estimate_camera_imu
         || a.fixed_camera_imu
         || a.camera_time_offset.is_some()
+        || a.vision_architecture != VisionArchitectureArg::Centralised
+        || a.vision_median != 1
+        || a.vision_average != 1
         || a.smooth;
     if !a.direct {
         if direct_only {
             bail!(
-                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc, --vision-formulation, --estimate-camera-imu, --fixed-camera-imu, --camera-time-offset) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
+                "--outage, --start, --end, --out-rate and the aiding options (--vo, --dmi, --dmi-scale, --no-dmi, --camera-imu, --no-nhc, --vision-formulation, --estimate-camera-imu, --fixed-camera-imu, --camera-time-offset, --vision-architecture, --vision-median, --vision-average) and --smooth need --direct (the daemon path replays the whole capture as recorded)"
             );
         }
         return cmd_replay_capture_bus(file, a, cfg);
