@@ -49,6 +49,8 @@ pub enum Topic {
     Dmi,
     Event,
     Frame,
+    /// Relative poses from the VO worker.
+    RelPose,
     Nav,
     Health,
     /// Raw device bytes, for the recorder.
@@ -67,6 +69,7 @@ impl Topic {
             Topic::Dmi => "dmi",
             Topic::Event => "event",
             Topic::Frame => "frame",
+            Topic::RelPose => "relpose",
             Topic::Nav => "nav",
             Topic::Health => "health",
             Topic::Raw => "raw",

@@ -115,6 +115,94 @@ pub struct DmiMsg {
     pub _pad: [u8; 6],
 }
 
+/// Status words of [`RelPoseMsg::status`] (`vision::motion::MotionStatus`).
+pub mod rel_status {
+    pub const OK: u32 = 0;
+    /// The rotation only: too little parallax for a direction.
+    pub const NO_TRANSLATION: u32 = 1;
+    /// A planar scene: the pose may be the wrong one of two (not used).
+    pub const PLANAR: u32 = 2;
+    pub const TOO_FEW_INLIERS: u32 = 3;
+
+    pub fn of(s: &str) -> u32 {
+        match s {
+            "ok" => OK,
+            "no translation" => NO_TRANSLATION,
+            "planar" => PLANAR,
+            _ => TOO_FEW_INLIERS,
+        }
+    }
+
+    pub fn name(s: u32) -> &'static str {
+        match s {
+            OK => "ok",
+            NO_TRANSLATION => "no translation",
+            PLANAR => "planar",
+            _ => "too few inliers",
+        }
+    }
+}
+
+/// A relative camera pose between two frames (`georef/relpose`, from the VO worker).
+/// It carries its own frame epochs: the fusion core clones the pose at `t0` when the
+/// pose arrives (by rolling back), exactly where the offline replay clones.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct RelPoseMsg {
+    pub seq: u64,
+    /// When the pose became known on the host [ns since the Unix epoch]: in a replay,
+    /// the arrival of the frame that completed it (see `daemon::vo_worker`).
+    pub arrival_ns: i64,
+    pub read_mono_ns: u64,
+    /// Exposure times of the two frames [GPS s of week].
+    pub t0: f64,
+    pub t1: f64,
+    /// `q_c0_c1` (w, x, y, z): rotates camera-1 coordinates into camera-0 coordinates.
+    pub q_c0_c1: [f64; 4],
+    /// Unit direction of camera 1's centre in camera-0 coordinates.
+    pub t_c0: [f64; 3],
+    /// Covariance of the rotation error [rad², camera-0 axes], row-major.
+    pub rot_cov: [f64; 9],
+    pub inliers: u32,
+    /// One of [`rel_status`].
+    pub status: u32,
+    /// The frames' `seq` on `georef/frame`.
+    pub frame0: u64,
+    pub frame1: u64,
+}
+
+impl RelPoseMsg {
+    /// The measurement the navigator takes: `None` for a status that carries nothing
+    /// trustworthy (planar, too few inliers), as `rel.csv` readers skip those rows;
+    /// the direction only with status ok.
+    pub fn relative_pose(&self) -> Option<crate::filter::measurements::RelativePose> {
+        let [w, x, y, z] = self.q_c0_c1;
+        let q = nalgebra::Quaternion::new(w, x, y, z);
+        let finite = q
+            .coords
+            .iter()
+            .chain(self.t_c0.iter())
+            .all(|v| v.is_finite())
+            && self.t0.is_finite()
+            && self.t1.is_finite()
+            && self.t1 > self.t0;
+        if !finite || q.norm() < 0.5 {
+            return None;
+        }
+        let t_c0 = match self.status {
+            rel_status::OK => Some(Vector3::from(self.t_c0).normalize()),
+            rel_status::NO_TRANSLATION => None,
+            _ => return None,
+        };
+        Some(crate::filter::measurements::RelativePose {
+            t0: self.t0,
+            t1: self.t1,
+            q_c0_c1: nalgebra::UnitQuaternion::new_normalize(q),
+            t_c0,
+        })
+    }
+}
+
 /// One tape-mark event (`georef/event`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]

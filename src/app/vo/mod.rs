@@ -454,51 +454,67 @@ impl Default for VoSettings {
     }
 }
 
-/// Tracks every frame and estimates each consecutive pair.
+/// Tracks every frame and estimates each consecutive pair (a loop over
+/// [`VoStream`]).
 pub fn estimate(
     frames: impl Iterator<Item = Result<RawFrame>>,
     camera: &CameraModel,
     s: &VoSettings,
 ) -> Result<Vec<RelRow>> {
-    let lookahead = s.min_track_len.saturating_sub(1);
-    let bin = crate::vision::config::resolve_bin(s.bin, camera.width, camera.height);
-    let mut tracker: Option<Tracker> = None;
-    // Tracker pixel → sensor pixel: scale, offset (see `TrackerImage`).
-    let mut to_sensor = (1.0, 0.0);
-    let mut seen: Vec<(usize, f64)> = Vec::new();
+    let mut vo = VoStream::new(camera, s);
     let mut rows = Vec::new();
-    let pair =
-        |tracker: &Tracker, to_sensor: (f64, f64), seen: &[(usize, f64)], k: usize| -> RelRow {
-            let ((i0, t0), (i1, t1)) = (seen[k], seen[k + 1]);
-            let (pa, pb, _) = tracker.correspondences(k as u64, k as u64 + 1, s.min_track_len);
-            // Ideal (undistorted) normalized coordinates: the epipolar geometry holds
-            // for those, not for the distorted ones the pixels give directly.
-            let norm = |p: &Vector2<f64>| {
-                let sensor = p * to_sensor.0 + Vector2::repeat(to_sensor.1);
-                camera.undistort(camera.pixel_to_normalized(sensor))
-            };
-            let x0: Vec<Vector2<f64>> = pa.iter().map(norm).collect();
-            let x1: Vec<Vector2<f64>> = pb.iter().map(norm).collect();
-            let mut opts = s.motion.clone();
-            opts.rotation_sigma_floor = s.rotation_floor_px / camera.fx;
-            if let Some(g) = &s.gyro {
-                opts.rotation_prior = g.prior(t0, t1);
-            }
-            let m = estimate_motion(&x0, &x1, &opts);
-            RelRow {
-                frame0: i0,
-                frame1: i1,
-                t0,
-                t1,
-                q_c0_c1: m.q_c0_c1,
-                t_c0: m.t_c0.into_inner(),
-                inliers: m.n_inliers,
-                status: m.status.to_string(),
-                rot_cov: m.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
-            }
-        };
-    for (k, f) in frames.enumerate() {
-        let f = f?;
+    for f in frames {
+        rows.extend(vo.push(&f?)?);
+    }
+    rows.extend(vo.finish());
+    Ok(rows)
+}
+
+/// Visual odometry one frame at a time: [`VoStream::push`] tracks a frame and returns
+/// the pair (j, j+1) once `min_track_len − 1` frames after j+1 are in (tracks must be
+/// seen in that many frames), so a pair comes out that many frames after its `t1`;
+/// [`VoStream::finish`] gives the last pairs with the lookahead there is. The daemon's
+/// VO worker runs it on the frames of the bus; [`estimate`] on a data set's.
+#[allow(missing_debug_implementations)] // holds the tracker
+pub struct VoStream<'a> {
+    camera: &'a CameraModel,
+    s: &'a VoSettings,
+    lookahead: usize,
+    bin: usize,
+    tracker: Option<Tracker>,
+    /// Tracker pixel → sensor pixel: scale, offset (see `TrackerImage`).
+    to_sensor: (f64, f64),
+    /// (data-set index, time) of the frames from sequence number `seen_base` on.
+    seen: std::collections::VecDeque<(usize, f64)>,
+    seen_base: usize,
+    /// Frames pushed.
+    count: usize,
+}
+
+impl<'a> VoStream<'a> {
+    pub fn new(camera: &'a CameraModel, s: &'a VoSettings) -> Self {
+        Self {
+            camera,
+            s,
+            lookahead: s.min_track_len.saturating_sub(1),
+            bin: crate::vision::config::resolve_bin(s.bin, camera.width, camera.height),
+            tracker: None,
+            to_sensor: (1.0, 0.0),
+            seen: std::collections::VecDeque::new(),
+            seen_base: 0,
+            count: 0,
+        }
+    }
+
+    /// Frames pushed so far.
+    pub fn frames(&self) -> usize {
+        self.count
+    }
+
+    /// Tracks `f`; returns the pair that became due with it, if any.
+    pub fn push(&mut self, f: &RawFrame) -> Result<Option<RelRow>> {
+        let bin = self.bin;
+        let camera = self.camera;
         let img = f.image.to_tracker_image(bin)?;
         let sensor = (img.width * bin, img.height * bin);
         if sensor.0.abs_diff(camera.width) >= bin || sensor.1.abs_diff(camera.height) >= bin {
@@ -512,29 +528,76 @@ pub fn estimate(
                 camera.height
             );
         }
-        let t = tracker.get_or_insert_with(|| {
+        let s = self.s;
+        let t = self.tracker.get_or_insert_with(|| {
             // The mask is given in sensor pixels: map it into the tracker's image.
             let mut c = s.tracker.clone();
             let m = |x: f64| (x - img.offset) / img.scale;
             c.mask = c.mask.iter().map(|r| r.mapped(m)).collect();
             Tracker::new(c)
         });
-        to_sensor = (img.scale, img.offset);
+        self.to_sensor = (img.scale, img.offset);
         t.process(&img.data, img.width, img.height);
-        seen.push((f.index, f.t));
+        self.seen.push_back((f.index, f.t));
+        let k = self.count;
+        self.count += 1;
+        // Only the frames of pairs still to come are kept.
+        while self.seen.len() > self.lookahead + 2 {
+            self.seen.pop_front();
+            self.seen_base += 1;
+        }
         // Pair (j, j+1) once `lookahead` frames after j+1 are in.
-        if k > lookahead {
-            rows.push(pair(t, to_sensor, &seen, k - lookahead - 1));
+        Ok((k > self.lookahead).then(|| self.pair(k - self.lookahead - 1)))
+    }
+
+    /// The pairs not yet given, with the lookahead there is.
+    pub fn finish(&mut self) -> Vec<RelRow> {
+        if self.tracker.is_none() {
+            return Vec::new();
+        }
+        let first_left = self.count.saturating_sub(self.lookahead + 1);
+        (first_left..self.count.saturating_sub(1))
+            .map(|j| self.pair(j))
+            .collect()
+    }
+
+    /// The pair of frames number `k` and `k + 1`.
+    fn pair(&self, k: usize) -> RelRow {
+        let (s, camera, to_sensor) = (self.s, self.camera, self.to_sensor);
+        let Some(tracker) = &self.tracker else {
+            unreachable!("pairs only after a frame")
+        };
+        let ((i0, t0), (i1, t1)) = (
+            self.seen[k - self.seen_base],
+            self.seen[k + 1 - self.seen_base],
+        );
+        let (pa, pb, _) = tracker.correspondences(k as u64, k as u64 + 1, s.min_track_len);
+        // Ideal (undistorted) normalized coordinates: the epipolar geometry holds
+        // for those, not for the distorted ones the pixels give directly.
+        let norm = |p: &Vector2<f64>| {
+            let sensor = p * to_sensor.0 + Vector2::repeat(to_sensor.1);
+            camera.undistort(camera.pixel_to_normalized(sensor))
+        };
+        let x0: Vec<Vector2<f64>> = pa.iter().map(norm).collect();
+        let x1: Vec<Vector2<f64>> = pb.iter().map(norm).collect();
+        let mut opts = s.motion.clone();
+        opts.rotation_sigma_floor = s.rotation_floor_px / camera.fx;
+        if let Some(g) = &s.gyro {
+            opts.rotation_prior = g.prior(t0, t1);
+        }
+        let m = estimate_motion(&x0, &x1, &opts);
+        RelRow {
+            frame0: i0,
+            frame1: i1,
+            t0,
+            t1,
+            q_c0_c1: m.q_c0_c1,
+            t_c0: m.t_c0.into_inner(),
+            inliers: m.n_inliers,
+            status: m.status.to_string(),
+            rot_cov: m.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
         }
     }
-    // The last pairs, with the lookahead there is.
-    if let Some(t) = &tracker {
-        let first_left = seen.len().saturating_sub(lookahead + 1);
-        for j in first_left..seen.len().saturating_sub(1) {
-            rows.push(pair(t, to_sensor, &seen, j));
-        }
-    }
-    Ok(rows)
 }
 
 pub fn write_rel(path: &Path, rows: &[RelRow]) -> Result<()> {

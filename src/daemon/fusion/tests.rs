@@ -197,7 +197,11 @@ fn fixes_older_than_the_history_are_dropped_and_counted() {
         .filter(|f| f.t < imu[imu.len() - 1].t)
         .collect();
     let msgs = messages(imu, &gnss, |_| 1.5);
-    let mut fusion = Fusion::new(params, FusionConfig::default());
+    let cfg = FusionConfig {
+        history_s: 1.0,
+        ..FusionConfig::default()
+    };
+    let mut fusion = Fusion::new(params, cfg);
     for (_, m) in &msgs {
         match m {
             Ok(i) => {
@@ -255,4 +259,306 @@ fn a_gap_in_the_imu_stream_is_bridged_and_counted() {
     }
     assert_eq!(fusion.stats.imu_missed, 10);
     assert_eq!(fusion.navigator().stats.imu_gaps, 1);
+}
+
+// ---- DMI, camera epochs and relative poses -------------------------------------
+
+use crate::bus::{DmiMsg, RelPoseMsg, rel_status};
+use crate::filter::measurements::RelativePose;
+use crate::fusion::DmiReading;
+use crate::gpstime::GpsTime;
+use nalgebra::{Matrix3, UnitQuaternion};
+
+const LEAP: i32 = crate::gpstime::LEAP_SECONDS_2017;
+const M_PER_TICK: f64 = 0.02;
+
+/// highway-a with a camera mount and DMI, its truth, IMU, GNSS.
+fn aided_run() -> (
+    Vec<crate::ins::NavState>,
+    Vec<ImuSample>,
+    Vec<GnssFix>,
+    FilterParams,
+) {
+    let route = Route::shipped("highway-a").unwrap().unwrap();
+    let sim = simulate(&route, &SimOptions::default()).unwrap();
+    let end = sim.imu[0].t + 150.0;
+    let imu: Vec<_> = sim.imu.iter().copied().filter(|s| s.t <= end).collect();
+    let gnss: Vec<_> = sim.gnss.iter().copied().filter(|f| f.t <= end).collect();
+    let mut cfg = installation_config(&sim);
+    cfg.dmi.m_per_tick = M_PER_TICK;
+    cfg.vision_aiding.mount_rpy_deg = Some([0.5, -1.0, -4.7]);
+    cfg.vision_aiding.lever_arm_m = [1.8, 0.0, -1.3];
+    (sim.truth, imu, gnss, cfg.params().unwrap())
+}
+
+/// The truth state nearest `t`.
+fn truth_at(truth: &[crate::ins::NavState], t: f64) -> crate::ins::NavState {
+    let i = truth.partition_point(|s| s.t < t).min(truth.len() - 1);
+    truth[i]
+}
+
+/// One aiding message as it arrives, with the time of validity it carries.
+#[derive(Debug, Clone, Copy)]
+enum Aid {
+    Dmi(DmiMsg),
+    Rel(RelPoseMsg),
+}
+
+impl Aid {
+    fn arrival(&self) -> i64 {
+        match self {
+            Aid::Dmi(m) => m.arrival_ns,
+            Aid::Rel(m) => m.arrival_ns,
+        }
+    }
+    /// Time of validity.
+    fn t(&self) -> f64 {
+        match self {
+            Aid::Dmi(m) => GpsTime::from_unix_ns(m.t_unix_ns, LEAP).sow,
+            Aid::Rel(m) => m.t1,
+        }
+    }
+}
+
+/// DMI readings at 50 Hz (from the truth's speed) arriving 4 ms after their latch;
+/// camera frames every 0.33 s inside `windows`, the relative pose of frames
+/// (j, j+1) arriving 60 ms after frame j+5 (the VO's lookahead of 4 frames); every
+/// 9th pair is unusable (too few inliers), so its frame gets no clone.
+fn aiding(
+    truth: &[crate::ins::NavState],
+    params: &FilterParams,
+    windows: &[(f64, f64)],
+) -> Vec<Aid> {
+    let mut out = Vec::new();
+    let (t_start, t_end) = (truth[0].t, truth[truth.len() - 1].t);
+    let mut dist = 0.0;
+    let mut prev_t = t_start;
+    let mut k = 0u64;
+    let mut next = t_start + 0.013;
+    for s in truth {
+        dist += s.v_n.norm() * (s.t - prev_t);
+        prev_t = s.t;
+        if s.t >= next && s.t < t_end - 1.0 {
+            let t_unix_ns = GpsTime {
+                week: 2390,
+                sow: s.t,
+            }
+            .to_unix_ns(LEAP);
+            out.push(Aid::Dmi(DmiMsg {
+                seq: k,
+                arrival_ns: ns(s.t + 0.004),
+                t_unix_ns,
+                ticks: (dist / M_PER_TICK).floor() as i64,
+                ..Default::default()
+            }));
+            k += 1;
+            next += 0.02;
+        }
+    }
+    let v = params.vision.as_ref().unwrap();
+    let c_bc: Matrix3<f64> = v.c_bc.unwrap();
+    let mut fseq = 0u64;
+    for &(a, b) in windows {
+        let frames: Vec<f64> = (0..)
+            .map(|j| a + 0.0071 + 0.33 * j as f64)
+            .take_while(|t| *t < b)
+            .collect();
+        for (j, &t) in frames.iter().enumerate() {
+            let frame = fseq + j as u64;
+            if j + 1 == frames.len() {
+                continue;
+            }
+            let (s0, s1) = (truth_at(truth, t), truth_at(truth, frames[j + 1]));
+            let c_nc0 = s0.q_nb.to_rotation_matrix().into_inner() * c_bc;
+            let c_nc1 = s1.q_nb.to_rotation_matrix().into_inner() * c_bc;
+            let r = UnitQuaternion::from_matrix(&(c_nc0.transpose() * c_nc1));
+            let p0 = s0.q_nb * v.lever_b;
+            let p1 = s1.pos.ned_from(&s0.pos) + s1.q_nb * v.lever_b;
+            let d = c_nc0.transpose() * (p1 - p0);
+            let status = if frame % 9 == 4 {
+                rel_status::TOO_FEW_INLIERS
+            } else if d.norm() < 0.5 {
+                rel_status::NO_TRANSLATION
+            } else {
+                rel_status::OK
+            };
+            let q = r.quaternion();
+            let done = frames.get(j + 5).copied().unwrap_or(b) + 0.06;
+            out.push(Aid::Rel(RelPoseMsg {
+                seq: frame,
+                arrival_ns: ns(done),
+                t0: t,
+                t1: frames[j + 1],
+                q_c0_c1: [q.w, q.i, q.j, q.k],
+                t_c0: if d.norm() > 0.0 {
+                    d.normalize().into()
+                } else {
+                    [0.0, 0.0, 1.0]
+                },
+                status,
+                frame0: frame,
+                frame1: frame + 1,
+                ..Default::default()
+            }));
+        }
+        fseq += frames.len() as u64;
+    }
+    out
+}
+
+/// The measurements the offline replay gets for the same aiding.
+fn offline_aiding(aid: &[Aid]) -> (Vec<DmiReading>, Vec<RelativePose>) {
+    let mut dmi = Vec::new();
+    let mut vo = Vec::new();
+    for a in aid {
+        match a {
+            Aid::Dmi(m) => dmi.push(DmiReading {
+                t: a.t(),
+                ticks: m.ticks,
+                fault: false,
+            }),
+            Aid::Rel(m) => vo.extend(m.relative_pose()),
+        }
+    }
+    dmi.sort_by(|a, b| a.t.total_cmp(&b.t));
+    vo.sort_by(|a, b| a.t1.total_cmp(&b.t1));
+    (dmi, vo)
+}
+
+#[test]
+fn late_dmi_and_relative_poses_out_of_order_reach_the_offline_state_bit_for_bit() {
+    let (truth, imu, gnss, params) = aided_run();
+    let t0 = imu[0].t;
+    // GNSS out for the second camera window, as in an outage.
+    let windows = [(t0 + 75.0, t0 + 88.0), (t0 + 100.0, t0 + 125.0)];
+    let gnss: Vec<_> = gnss
+        .into_iter()
+        .filter(|f| !(f.t > t0 + 98.0 && f.t < t0 + 126.0))
+        .collect();
+    let aid = aiding(&truth, &params, &windows);
+    let (dmi, vo) = offline_aiding(&aid);
+    let opts = ReplayOptions {
+        dmi,
+        vo,
+        ..Default::default()
+    };
+    let mut reference = Vec::new();
+    let offline_report = replay(&imu, &gnss, &params, &opts, |s| {
+        reference.push(*s);
+        Ok(())
+    })
+    .unwrap();
+    let st = &offline_report.stats;
+    assert!(st.vision_used > 40 && st.dmi_used > 200, "{st:?}");
+
+    // Arrival order: IMU and GNSS as in the tests above, the aiding as above.
+    let msgs = messages(&imu, &gnss, nmea_latency);
+    let mut order: Vec<(i64, usize)> = aid
+        .iter()
+        .enumerate()
+        .map(|(i, a)| (a.arrival(), i))
+        .collect();
+    order.sort();
+    // The loop drains whole queues before an IMU message, so the core sees aiding
+    // early (up to 40 IMU epochs before its arrival) and topics interleaved in any
+    // order: relative poses first, then DMI, here.
+    let mut fusion = Fusion::new(params.clone(), FusionConfig::default());
+    let mut out = Vec::new();
+    let mut next_aid = 0;
+    let imu_arrivals: Vec<i64> = msgs
+        .iter()
+        .filter_map(|(a, m)| m.is_ok().then_some(*a))
+        .collect();
+    let mut imu_k = 0;
+    for (_, m) in &msgs {
+        match m {
+            Ok(i) => {
+                // Everything arriving before the IMU message 40 epochs on.
+                let horizon = imu_arrivals[(imu_k + 40).min(imu_arrivals.len() - 1)];
+                let first = next_aid;
+                while next_aid < order.len() && order[next_aid].0 < horizon {
+                    next_aid += 1;
+                }
+                let mut batch: Vec<&Aid> = order[first..next_aid]
+                    .iter()
+                    .map(|(_, i)| &aid[*i])
+                    .collect();
+                batch.sort_by_key(|a| match a {
+                    Aid::Rel(_) => 0,
+                    Aid::Dmi(_) => 1,
+                });
+                for a in batch {
+                    match a {
+                        Aid::Dmi(m) => fusion.on_dmi(m),
+                        Aid::Rel(m) => fusion.on_relpose(m),
+                    }
+                }
+                imu_k += 1;
+                out.extend(fusion.on_imu(i));
+            }
+            Err(g) => fusion.on_gnss(g),
+        }
+    }
+    let fs = fusion.stats;
+    assert_eq!(
+        fs.late_dropped + fs.aiding_late_dropped + fs.history_overflow,
+        0,
+        "{fs:?}"
+    );
+    assert!(
+        fs.aiding_late_applied > 100,
+        "relative poses come late: {fs:?}"
+    );
+    assert!(fs.relposes_unusable > 3, "{fs:?}");
+    let skip = reference
+        .iter()
+        .position(|r| r.nav.t.to_bits() == out[0].t.to_bits())
+        .expect("the first real-time epoch is an offline epoch");
+    let reference = &reference[skip..];
+    assert_eq!(out.len(), reference.len());
+    // Epochs with nothing in flight are the offline ones exactly; those with a
+    // relative pose or fix in flight lack only that.
+    let mut checked = 0;
+    let mut checked_after_vision = 0;
+    let mut differ_in_flight = 0;
+    let first_rel = windows[0].0 + 0.4;
+    for (a, b) in out.iter().zip(reference) {
+        // A relative pose changes the state from its clone epoch t0 on.
+        let since = |m: &Aid| match m {
+            Aid::Rel(r) => r.t0,
+            other => other.t(),
+        };
+        let in_flight = gnss
+            .iter()
+            .enumerate()
+            .any(|(k, f)| f.t <= a.t && ns(f.t + nmea_latency(k)) >= a.imu_arrival_ns)
+            || aid
+                .iter()
+                .any(|m| since(m) <= a.t && m.arrival() >= a.imu_arrival_ns);
+        if in_flight {
+            differ_in_flight += usize::from(!same(a, b));
+        } else {
+            assert!(same(a, b), "epoch {} differs from the offline pass", a.t);
+            checked += 1;
+            checked_after_vision += usize::from(a.t > first_rel);
+        }
+    }
+    assert!(checked > out.len() / 3, "{checked} of {}", out.len());
+    // 15 s of epochs after vision and DMI came in, outside the camera windows.
+    assert!(checked_after_vision > 3000, "{checked_after_vision}");
+    assert!(
+        differ_in_flight > 0,
+        "measurements in flight change the real-time solution"
+    );
+    // The counters are those of the offline pass over what had arrived by the last
+    // IMU sample (all aiding; the last fix may still be in flight).
+    let last_arrival = ns(imu[imu.len() - 1].t + 1e-3);
+    let received: Vec<_> = (0..gnss.len())
+        .filter(|&k| ns(gnss[k].t + nmea_latency(k)) < last_arrival)
+        .map(|k| gnss[k])
+        .collect();
+    let offline_stats = replay(&imu, &received, &params, &opts, |_| Ok(()))
+        .unwrap()
+        .stats;
+    assert_eq!(fusion.nav_stats(), &offline_stats);
 }
