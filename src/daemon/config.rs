@@ -22,6 +22,7 @@ pub const DAEMON_SECTIONS: &[&str] = &[
     "solution_log",
     "recorder",
     "health",
+    "aiding",
 ];
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -38,6 +39,29 @@ pub struct DaemonConfig {
     pub solution_log: SolutionLogConfig,
     pub recorder: RecorderSection,
     pub health: HealthSection,
+    pub aiding: AidingSection,
+}
+
+/// The daemon's side of DMI and vision aiding (the measurement models are in
+/// `[dmi]` and `[vision_aiding]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AidingSection {
+    /// Camera–IMU calibration (`georef calibrate camera-imu` output): takes
+    /// precedence over `vision_aiding.mount_rpy_deg` and `[devices.camera]`.
+    pub camera_imu: Option<PathBuf>,
+    /// How far back a late measurement is still applied at its own time [s]: must
+    /// cover the VO's latency (~1.8 s from a pose's first frame at 3 frames/s).
+    pub history_s: f64,
+}
+
+impl Default for AidingSection {
+    fn default() -> Self {
+        Self {
+            camera_imu: None,
+            history_s: super::fusion::FusionConfig::default().history_s,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -371,6 +395,12 @@ impl DaemonConfig {
             if !(v.is_finite() && v > 0.0) {
                 return Err(inv(format!("{k} must be positive, got {v}")));
             }
+        }
+        let hs = self.aiding.history_s;
+        if !(hs.is_finite() && (0.5..=30.0).contains(&hs)) {
+            return Err(inv(format!(
+                "aiding.history_s must be within 0.5–30 s, got {hs}"
+            )));
         }
         if self.bus.prefix.is_empty() || self.bus.prefix.contains(char::is_whitespace) {
             return Err(inv(format!(

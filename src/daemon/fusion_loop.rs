@@ -1,10 +1,12 @@
-//! The fusion loop thread: IMU and GNSS from the bus → [`Fusion`] → `georef/nav` for
-//! every IMU epoch. Counters and the latency histogram go out through atomics (the
+//! The fusion loop thread: IMU, GNSS, DMI and relative poses (the VO worker's) from
+//! the bus → [`Fusion`] → `georef/nav` for every IMU epoch. Counters and the latency histogram go out through atomics (the
 //! health task reads them); nothing on this thread allocates, locks or does I/O once
 //! it runs (tracing events of rare conditions aside: mode changes, rejected fixes).
 
 use super::fusion::{Fusion, FusionConfig, FusionStats};
-use crate::bus::{self, Bus, BusError, Delivery, GnssMsg, ImuMsg, NavMsg, Topic};
+use crate::bus::{
+    self, Bus, BusError, Delivery, DmiMsg, GnssMsg, ImuMsg, NavMsg, RelPoseMsg, Topic,
+};
 use crate::config::FilterParams;
 use crate::fusion::NavStats;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering::Relaxed};
@@ -30,6 +32,14 @@ pub struct LoopShared {
     pub gnss_rejected: AtomicU64,
     pub late_applied: AtomicU64,
     pub late_dropped: AtomicU64,
+    pub dmi_used: AtomicU64,
+    pub dmi_rejected: AtomicU64,
+    /// Relative poses applied (with the direction or the rotation only), refused by
+    /// the gate, skipped (no clone), and unusable or too late for the history.
+    pub vision_used: AtomicU64,
+    pub vision_rejected: AtomicU64,
+    pub vision_skipped: AtomicU64,
+    pub vision_dropped: AtomicU64,
     /// Solutions a nav subscriber had no room for (live delivery).
     pub nav_dropped: AtomicU64,
     pub mode: AtomicU32,
@@ -59,6 +69,12 @@ impl Default for LoopShared {
             gnss_rejected: AtomicU64::new(0),
             late_applied: AtomicU64::new(0),
             late_dropped: AtomicU64::new(0),
+            dmi_used: AtomicU64::new(0),
+            dmi_rejected: AtomicU64::new(0),
+            vision_used: AtomicU64::new(0),
+            vision_rejected: AtomicU64::new(0),
+            vision_skipped: AtomicU64::new(0),
+            vision_dropped: AtomicU64::new(0),
             nav_dropped: AtomicU64::new(0),
             mode: AtomicU32::new(bus::mode::ALIGNING),
             nav_t: AtomicU64::new(f64::NAN.to_bits()),
@@ -110,12 +126,21 @@ pub struct LoopSummary {
     pub week: u32,
 }
 
+/// Which aiding topics the loop takes (a topic whose aiding the navigator would
+/// skip is not subscribed: each late measurement costs a rollback).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoopAiding {
+    pub dmi: bool,
+    pub vision: bool,
+}
+
 /// Runs the loop on its own thread. Returns once its subscribers exist (so a producer
 /// started after this loses nothing).
 pub fn spawn(
     prefix: &str,
     params: FilterParams,
     cfg: FusionConfig,
+    aiding: LoopAiding,
     delivery: Delivery,
     shared: Arc<LoopShared>,
 ) -> Result<JoinHandle<Result<LoopSummary, BusError>>, BusError> {
@@ -127,7 +152,7 @@ pub fn spawn(
     let handle = std::thread::Builder::new()
         .name("fusion".into())
         .spawn(move || {
-            let ports = Ports::open(&prefix, delivery);
+            let ports = Ports::open(&prefix, delivery, aiding);
             if ports.is_err() {
                 failed_loop.store(true, Relaxed);
             }
@@ -158,17 +183,24 @@ struct Ports {
     _bus: Bus,
     imu: iceoryx2::port::subscriber::Subscriber<bus::Ipc, ImuMsg, ()>,
     gps: iceoryx2::port::subscriber::Subscriber<bus::Ipc, GnssMsg, ()>,
+    dmi: Option<iceoryx2::port::subscriber::Subscriber<bus::Ipc, DmiMsg, ()>>,
+    rel: Option<iceoryx2::port::subscriber::Subscriber<bus::Ipc, RelPoseMsg, ()>>,
     nav: iceoryx2::port::publisher::Publisher<bus::Ipc, NavMsg, ()>,
     wake: iceoryx2::port::listener::Listener<bus::Ipc>,
     nav_wake: iceoryx2::port::notifier::Notifier<bus::Ipc>,
 }
 
 impl Ports {
-    fn open(prefix: &str, delivery: Delivery) -> Result<Self, BusError> {
+    fn open(prefix: &str, delivery: Delivery, aiding: LoopAiding) -> Result<Self, BusError> {
         let b = Bus::new(prefix)?;
         Ok(Self {
             imu: b.subscriber(Topic::Imu)?,
             gps: b.subscriber(Topic::Gps)?,
+            dmi: aiding.dmi.then(|| b.subscriber(Topic::Dmi)).transpose()?,
+            rel: aiding
+                .vision
+                .then(|| b.subscriber(Topic::RelPose))
+                .transpose()?,
             nav: b.publisher(Topic::Nav, delivery)?,
             wake: b.listener(Topic::Wake)?,
             nav_wake: b.notifier(Topic::NavWake)?,
@@ -188,10 +220,20 @@ fn run(p: &Ports, mut fusion: Fusion, shared: &LoopShared) -> LoopSummary {
         let serving = shared.connect.begin();
         let mut took = false;
         loop {
-            // Every fix published before the next IMU sample is visible now: take them
-            // first (arrival order, see `fusion`).
+            // Every measurement published before the next IMU sample is visible now:
+            // take them first (arrival order, see `fusion`).
             while let Ok(Some(g)) = p.gps.receive() {
                 fusion.on_gnss(g.payload());
+            }
+            if let Some(sub) = &p.dmi {
+                while let Ok(Some(d)) = sub.receive() {
+                    fusion.on_dmi(d.payload());
+                }
+            }
+            if let Some(sub) = &p.rel {
+                while let Ok(Some(r)) = sub.receive() {
+                    fusion.on_relpose(r.payload());
+                }
             }
             let Ok(Some(s)) = p.imu.receive() else { break };
             took = true;
@@ -249,4 +291,14 @@ fn publish_counters(f: &Fusion, s: &LoopShared) {
     s.gnss_rejected.store(n.gnss_rejected, Relaxed);
     s.late_applied.store(f.stats.late_applied, Relaxed);
     s.late_dropped.store(f.stats.late_dropped, Relaxed);
+    s.dmi_used.store(n.dmi_used, Relaxed);
+    s.dmi_rejected.store(n.dmi_rejected, Relaxed);
+    s.vision_used
+        .store(n.vision_used + n.vision_rotation_only, Relaxed);
+    s.vision_rejected.store(n.vision_rejected, Relaxed);
+    s.vision_skipped.store(n.vision_skipped, Relaxed);
+    s.vision_dropped.store(
+        f.stats.relposes_unusable + f.stats.aiding_late_dropped,
+        Relaxed,
+    );
 }

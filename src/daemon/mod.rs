@@ -16,3 +16,4 @@ pub mod replay;
 pub mod run;
 pub mod serial;
 pub mod systemd;
+pub mod vo_worker;

@@ -2,6 +2,12 @@
 //! pipelines, bus and fusion loop, in log-time order, at real time (`--speed 1`) or
 //! as fast as possible. Delivery is lossless, and the loop applies measurements in
 //! arrival order (the capture's log times), so two replays give the same bytes.
+//!
+//! Aiding as the daemon runs it: DMI from the capture's CAN frames, and, when vision
+//! aiding is configured and the capture has frames, the VO worker on its camera
+//! frames. The worker runs in lockstep with this producer (each frame is finished
+//! before later input is released, see [`super::vo_worker`]), so the replay stays
+//! deterministic however long the VO takes.
 
 use super::fusion::FusionConfig;
 use super::fusion_loop::{self, LoopShared, LoopSummary};
@@ -29,8 +35,12 @@ pub struct BusReplayOptions {
     /// Bus prefix (default: a unique one, so a replay never mixes with a daemon).
     pub prefix: Option<String>,
     pub fusion: FusionConfig,
-    /// Publish camera pixels on `georef/frame` (costs a copy per frame).
+    /// Publish camera pixels on `georef/frame` (costs a copy per frame); they are
+    /// published anyway when the VO worker runs.
     pub frames: bool,
+    /// Replay IMU and GNSS only (no DMI, no vision), as before aiding came to the
+    /// daemon path.
+    pub no_aiding: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -68,6 +78,12 @@ pub struct BusRun {
     /// Solutions the sink received.
     pub solutions: u64,
     pub latency_counts: Vec<u64>,
+    /// Aiding the loop ran with, and the VO worker's counters when it ran.
+    pub aiding: super::fusion_loop::LoopAiding,
+    pub vo: Option<Arc<super::vo_worker::VoShared>>,
+    /// Bytes of the fusion core's buffered states and the history they span [s].
+    pub fusion_buffer_bytes: usize,
+    pub history_s: f64,
 }
 
 /// Where a nav subscriber hands its solutions (any `FnMut(&NavMsg)` is one; a struct
@@ -99,13 +115,17 @@ where
     let mut config_toml = None;
     let mut simulator = BTreeMap::new();
     let mut first = None;
+    let mut devices_from_capture = false;
     while let Some(item) = reader.next_item()? {
         match item {
             CaptureItem::Metadata { name, entries } => match name.as_str() {
                 capture::META_DEVICES => {
                     if let Some(t) = entries.get("toml") {
                         match DeviceConfig::from_toml(t) {
-                            Ok(d) => devices = d,
+                            Ok(d) => {
+                                devices = d;
+                                devices_from_capture = true;
+                            }
                             Err(e) => tracing::warn!("{}: {e}; using defaults", path.display()),
                         }
                     }
@@ -126,7 +146,43 @@ where
         (None, None) => (Config::default(), ConfigSource::Default),
     };
     config.imu.rate_hz = devices.ln200.rate_hz;
-    let params = config.params()?;
+    let mut params = config.params()?;
+    let plan = if opts.no_aiding {
+        params.dmi = None;
+        params.vision = None;
+        super::vo_worker::AidingPlan {
+            aiding: Default::default(),
+            vo: None,
+        }
+    } else {
+        let mount = if devices_from_capture {
+            let m = devices.camera.mount();
+            super::vo_worker::CameraMountSource::Devices(
+                crate::filter::measurements::CameraExtrinsics {
+                    c_bc: m.c_bc,
+                    lever_b: m.lever_b,
+                },
+            )
+        } else {
+            super::vo_worker::CameraMountSource::None
+        };
+        super::vo_worker::plan(
+            &mut params,
+            &config,
+            &devices,
+            devices_from_capture,
+            mount,
+            // A channel is announced only before its first message, which may come
+            // late: the worker runs whenever vision aiding is configured (idle
+            // without frames).
+            true,
+            Delivery::Lossless,
+            true,
+        )
+    };
+    let mut fusion_cfg = opts.fusion;
+    fusion_cfg.leap_seconds = devices.gps.leap_seconds;
+    let fusion_buffer_bytes = super::fusion::Fusion::new(params.clone(), fusion_cfg).buffer_bytes();
 
     let prefix = opts
         .prefix
@@ -137,10 +193,19 @@ where
     let fusion = fusion_loop::spawn(
         &prefix,
         params,
-        opts.fusion,
+        fusion_cfg,
+        plan.aiding,
         Delivery::Lossless,
         shared.clone(),
     )?;
+    let vo_shared = plan
+        .vo
+        .as_ref()
+        .map(|_| Arc::new(super::vo_worker::VoShared::default()));
+    let vo = match (plan.vo, &vo_shared) {
+        (Some(cfg), Some(sh)) => Some(super::vo_worker::spawn(&prefix, cfg, sh.clone())?),
+        _ => None,
+    };
 
     let bus = Bus::new(&prefix)?;
     let pb = PipelineBus {
@@ -153,7 +218,7 @@ where
     let mut gps = GpsPipeline::new(&pb, &devices)?;
     let mut dmi = DmiPipeline::new(&pb, &devices)?;
     let mut events = EventPipeline::new(&pb, &devices)?;
-    let mut frames = if opts.frames {
+    let mut frames = if opts.frames || vo.is_some() {
         Some(FramePipeline::new(&pb)?)
     } else {
         None
@@ -211,6 +276,11 @@ where
             capture::TOPIC_CAMERA => {
                 if let Some(f) = frames.as_mut() {
                     f.push_encoded(&m.data, log, mono);
+                    // Lockstep: the frame's relative pose (if one is due) is on the
+                    // bus before any later input.
+                    if let Some(sh) = &vo_shared {
+                        sh.wait_frames(f.counters.frames.load(Ordering::Relaxed));
+                    }
                 }
             }
             capture::TOPIC_TRUTH_NAV => {
@@ -222,6 +292,13 @@ where
         }
     }
     gps.flush(last_log as i64, bus::mono_ns());
+    if let (Some(h), Some(sh)) = (vo, &vo_shared) {
+        sh.input_done.store(true, Ordering::Release);
+        match h.join() {
+            Ok(r) => r?,
+            Err(_) => return Err(BusReplayError::Thread),
+        }
+    }
     shared.input_done.store(true, Ordering::Release);
     let _ = wake.notify();
     let summary = fusion
@@ -244,6 +321,10 @@ where
         end: reader.end.clone(),
         solutions,
         latency_counts: shared.latency_counts(),
+        aiding: plan.aiding,
+        vo: vo_shared,
+        fusion_buffer_bytes,
+        history_s: fusion_cfg.history_s,
     };
     Ok((run, sink))
 }
@@ -361,6 +442,47 @@ impl BusRun {
             self.ln200.lost_frames,
             self.nmea.sentences_ok,
             self.nmea.checksum_errors
+        );
+        if self.aiding.dmi {
+            let _ = writeln!(
+                t,
+                "  DMI readings {} · increments used {} rejected {} skipped {} ({} before alignment) · late applied by rollback (DMI and vision) {} dropped {}",
+                f.dmi_received,
+                s.dmi_used,
+                s.dmi_rejected,
+                s.dmi_skipped,
+                s.dmi_before_alignment,
+                f.aiding_late_applied,
+                f.aiding_late_dropped
+            );
+        }
+        if self.aiding.vision {
+            let _ = writeln!(
+                t,
+                "  relative poses received {} (unusable status {}) · used {} (rotation only {}) rejected {} skipped {}",
+                f.relposes_received,
+                f.relposes_unusable,
+                s.vision_used,
+                s.vision_rotation_only,
+                s.vision_rejected,
+                s.vision_skipped
+            );
+        }
+        if let Some(vo) = &self.vo {
+            let _ = writeln!(t, "  {}", vo.describe());
+        }
+        let c = &self.latency_counts;
+        let q = |x| super::fusion_loop::latency_quantile_us(c, x);
+        let _ = writeln!(
+            t,
+            "  fusion loop latency (IMU read → solution published) p50 {:.0} µs p99 {:.0} µs p99.9 {:.0} µs max {:.0} µs · buffered states {:.1} MB ({:.0} s of history), IMU intervals re-integrated {}",
+            q(0.5),
+            q(0.99),
+            q(0.999),
+            q(1.0),
+            self.fusion_buffer_bytes as f64 / 1e6,
+            self.history_s,
+            f.reintegrated
         );
         if !matches!(self.end, ReadEnd::Complete) {
             let _ = writeln!(t, "  capture end: {:?}", self.end);

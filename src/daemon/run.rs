@@ -160,13 +160,51 @@ async fn run_async(
             tracing::error!("solution log: {e}; logging stopped (navigation continues)");
         }
     })?;
+    // Aiding: DMI when the CAN bus is fitted, vision when the camera is; the
+    // camera mount from camera_imu.toml, else `vision_aiding.mount_rpy_deg`, else
+    // a `[devices.camera]` record.
+    let mut params = params;
+    let mount = camera_mount(&d, &nav_cfg)?;
+    let mut plan = super::vo_worker::plan(
+        &mut params,
+        &nav_cfg,
+        &d.devices,
+        false,
+        mount,
+        d.ports.camera.is_some(),
+        Delivery::Live,
+        false,
+    );
+    if d.ports.can.is_none() && plan.aiding.dmi {
+        tracing::info!("DMI aiding off: no CAN port ([ports.can])");
+        plan.aiding.dmi = false;
+    }
+    let fusion_cfg = FusionConfig {
+        history_s: d.aiding.history_s,
+        leap_seconds: d.devices.gps.leap_seconds,
+        ..FusionConfig::default()
+    };
+    let core = super::fusion::Fusion::new(params.clone(), fusion_cfg);
+    tracing::info!(
+        "fusion core: {} snapshots over {:.1} s of history, {:.1} MB of buffered states",
+        core.history().0,
+        core.history().1,
+        core.buffer_bytes() as f64 / 1e6
+    );
+    drop(core);
     let fusion = fusion_loop::spawn(
         &prefix,
         params,
-        FusionConfig::default(),
+        fusion_cfg,
+        plan.aiding,
         Delivery::Live,
         shared.clone(),
     )?;
+    let vo_shared = Arc::new(super::vo_worker::VoShared::default());
+    let vo = match plan.vo {
+        Some(cfg) => Some(super::vo_worker::spawn(&prefix, cfg, vo_shared.clone())?),
+        None => None,
+    };
 
     let mut tasks = Vec::new();
     if d.outputs.gpsd {
@@ -330,6 +368,7 @@ async fn run_async(
         let h = health(
             &d,
             &shared,
+            vo.is_some().then_some(&*vo_shared),
             &mut devices,
             &delta,
             period.as_secs_f64(),
@@ -353,6 +392,11 @@ async fn run_async(
     }
     if let Some(c) = camera {
         let _ = tokio::task::spawn_blocking(move || c.join()).await;
+    }
+    vo_shared.stop.store(true, Relaxed);
+    if let Some(h) = vo {
+        let _ = tokio::task::spawn_blocking(move || h.join()).await;
+        tracing::info!("{}", vo_shared.describe());
     }
     shared.stop.store(true, Relaxed);
     let summary = tokio::task::spawn_blocking(move || fusion.join())
@@ -383,6 +427,31 @@ async fn run_async(
         );
     }
     Ok(())
+}
+
+/// The camera–IMU extrinsics of `georef run`: `[aiding] camera_imu`, else
+/// `vision_aiding.mount_rpy_deg` (already in the parameters), else a
+/// `[devices.camera]` record that differs from the defaults.
+fn camera_mount(d: &DaemonConfig, nav: &Config) -> Result<super::vo_worker::CameraMountSource> {
+    use super::vo_worker::CameraMountSource;
+    if let Some(p) = &d.aiding.camera_imu {
+        let c = crate::datasets::read_camera_imu(p)
+            .with_context(|| format!("aiding.camera_imu {}", p.display()))?;
+        return Ok(CameraMountSource::Calibration(c.extrinsics()));
+    }
+    if nav.vision_aiding.mount_rpy_deg.is_some() {
+        return Ok(CameraMountSource::None);
+    }
+    if d.devices.camera != crate::capture::devices::DeviceConfig::default().camera {
+        let m = d.devices.camera.mount();
+        return Ok(CameraMountSource::Devices(
+            crate::filter::measurements::CameraExtrinsics {
+                c_bc: m.c_bc,
+                lever_b: m.lever_b,
+            },
+        ));
+    }
+    Ok(CameraMountSource::None)
 }
 
 /// Starts the serial driver task of one device, feeding `push`.
@@ -563,6 +632,7 @@ fn age_s(mono: u64, now: u64) -> f64 {
 fn health(
     d: &DaemonConfig,
     s: &LoopShared,
+    vo: Option<&super::vo_worker::VoShared>,
     devices: &mut [Device],
     latency: &[u64],
     period_s: f64,
@@ -634,9 +704,24 @@ fn health(
     h.late_applied = s.late_applied.load(Relaxed);
     h.late_dropped = s.late_dropped.load(Relaxed);
     h.nav_dropped = s.nav_dropped.load(Relaxed);
+    let aiding = format!(
+        " | dmi used {} rejected {} | vision used {} rejected {} skipped {} dropped {}{}",
+        s.dmi_used.load(Relaxed),
+        s.dmi_rejected.load(Relaxed),
+        s.vision_used.load(Relaxed),
+        s.vision_rejected.load(Relaxed),
+        s.vision_skipped.load(Relaxed),
+        s.vision_dropped.load(Relaxed),
+        vo.map_or(String::new(), |v| format!(
+            " | vo frames {} poses {} p99 {:.0} ms",
+            v.frames_done.load(Relaxed),
+            v.relposes.load(Relaxed),
+            v.time_quantile_ms(0.99)
+        ))
+    );
     tracing::info!(
         target: "georef::health",
-        "{line}mode {} σh {:.2} m | imu age {:.2} s gnss age {:.1} s | epochs {} missed {} | gnss used {} rejected {} late {} | latency p50 {:.0} µs p99 {:.0} µs{}",
+        "{line}mode {} σh {:.2} m | imu age {:.2} s gnss age {:.1} s | epochs {} missed {} | gnss used {} rejected {} late {}{aiding} | latency p50 {:.0} µs p99 {:.0} µs{}",
         bus::mode::name(h.mode),
         h.sigma_h_m,
         h.imu_age_s,
