@@ -2,6 +2,7 @@
 //! (camera frames only around one GPS outage, DMI, NMEA) replayed through the bus,
 //! the fusion loop and the VO worker. With aiding the end-of-outage error is smaller
 //! than without, and two replays give the same solutions bit for bit.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a panic is the failure report
 
 use georef::app::capture_replay::evaluate;
 use georef::app::capture_sim::{CaptureSimOptions, simulate_capture};

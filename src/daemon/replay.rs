@@ -177,7 +177,6 @@ where
             // without frames).
             true,
             Delivery::Lossless,
-            true,
         )
     };
     let mut fusion_cfg = opts.fusion;

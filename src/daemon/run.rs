@@ -173,7 +173,6 @@ async fn run_async(
         mount,
         d.ports.camera.is_some(),
         Delivery::Live,
-        false,
     );
     if d.ports.can.is_none() && plan.aiding.dmi {
         tracing::info!("DMI aiding off: no CAN port ([ports.can])");

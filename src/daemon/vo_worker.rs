@@ -285,7 +285,9 @@ pub enum CameraMountSource {
 /// offline replay of a capture does (`app::capture_replay::capture_aiding`): the DMI
 /// scale is the device record's when `dmi_scale_from_devices`, else
 /// `dmi.m_per_tick`; the camera mount is `mount` when given, else
-/// `vision_aiding.mount_rpy_deg`. Logs what is active and why not otherwise.
+/// `vision_aiding.mount_rpy_deg`. `delivery`: the bus policy of the run (lossless:
+/// a replay, see [`VoWorkerConfig::replay_time`]). Logs what is active and why not
+/// otherwise.
 pub fn plan(
     params: &mut crate::config::FilterParams,
     config: &crate::config::Config,
@@ -294,8 +296,9 @@ pub fn plan(
     mount: CameraMountSource,
     camera_frames: bool,
     delivery: Delivery,
-    replay_time: bool,
 ) -> AidingPlan {
+    // Lossless delivery is the replay's, and so is the replay's time of a pose.
+    let replay_time = delivery == Delivery::Lossless;
     let mut aiding = super::fusion_loop::LoopAiding::default();
     match params.dmi.as_mut() {
         None => tracing::info!("DMI aiding off: [dmi] enabled = false"),
