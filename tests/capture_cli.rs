@@ -77,7 +77,17 @@ fn simulate_info_export_replay() {
         "--out",
         s(&nav),
     ]);
-    let rep = ok(&["replay", s(&cap), "--out", s(&dir.path().join("cap.nav"))]);
+    // The export carries no DMI: compare with the capture replayed without it (the
+    // daemon path aids with the capture's DMI, whose readings split IMU intervals
+    // and so delay the static alignment by a few epochs).
+    let rep = ok(&[
+        "replay",
+        s(&cap),
+        "--direct",
+        "--no-dmi",
+        "--out",
+        s(&dir.path().join("cap.nav")),
+    ]);
     assert!(rep.contains("GNSS-aided"), "{rep}");
     let a = std::fs::read_to_string(&nav).unwrap_or_default();
     let b = std::fs::read_to_string(dir.path().join("cap.nav")).unwrap_or_default();
