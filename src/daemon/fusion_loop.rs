@@ -220,25 +220,20 @@ fn run(p: &Ports, mut fusion: Fusion, shared: &LoopShared) -> LoopSummary {
         let serving = shared.connect.begin();
         let mut took = false;
         loop {
-            // Every measurement published before the next IMU sample is visible now:
-            // take them first (arrival order, see `fusion`).
-            while let Ok(Some(g)) = p.gps.receive() {
-                fusion.on_gnss(g.payload());
-            }
-            if let Some(sub) = &p.dmi {
-                while let Ok(Some(d)) = sub.receive() {
-                    fusion.on_dmi(d.payload());
-                }
-            }
-            if let Some(sub) = &p.rel {
-                while let Ok(Some(r)) = sub.receive() {
-                    fusion.on_relpose(r.payload());
-                }
-            }
-            let Ok(Some(s)) = p.imu.receive() else { break };
+            let Ok(Some(s)) = p.imu.receive() else {
+                // No IMU: still empty the measurement queues (a lossless producer
+                // would wait on a full one for ever); they wait in `pending`.
+                drain(p, &mut fusion);
+                break;
+            };
             took = true;
             let m = *s.payload();
             drop(s);
+            // Every measurement published before this IMU sample is visible now
+            // (its producer published it first): take them before the sample
+            // (arrival order, see `fusion`). Draining before the IMU receive would
+            // miss one published in between, and the output would depend on timing.
+            drain(p, &mut fusion);
             shared.last_imu_mono.store(m.read_mono_ns.max(1), Relaxed);
             if let Some(mut nav) = fusion.on_imu(&m) {
                 nav.publish_mono_ns = bus::mono_ns();
@@ -276,6 +271,23 @@ fn run(p: &Ports, mut fusion: Fusion, shared: &LoopShared) -> LoopSummary {
         fusion: fusion.stats,
         nav: fusion.nav_stats().clone(),
         week: fusion.week(),
+    }
+}
+
+/// Takes every queued GNSS fix, DMI reading and relative pose into the core.
+fn drain(p: &Ports, fusion: &mut Fusion) {
+    while let Ok(Some(g)) = p.gps.receive() {
+        fusion.on_gnss(g.payload());
+    }
+    if let Some(sub) = &p.dmi {
+        while let Ok(Some(d)) = sub.receive() {
+            fusion.on_dmi(d.payload());
+        }
+    }
+    if let Some(sub) = &p.rel {
+        while let Ok(Some(r)) = sub.receive() {
+            fusion.on_relpose(r.payload());
+        }
     }
 }
 
