@@ -156,7 +156,7 @@ impl Default for VisionAidingConfig {
             lever_arm_m: [0.0, 0.0, 0.0],
             formulation: VisionFormulation::Clone,
             time_offset_s: 0.0,
-            estimate_extrinsics: true,
+            estimate_extrinsics: false,
             mount_sigma_deg: 0.5,
             lever_sigma_m: 0.05,
             time_offset_sigma_s: 0.02,

@@ -249,7 +249,7 @@ struct ReplayArgs {
     #[arg(long, value_enum)]
     vision_formulation: Option<VisionFormulationArg>,
     /// Refine the camera–IMU mount rotation, lever arm and time offset online, as
-    /// filter states (default: `vision_aiding.estimate_extrinsics`, on); the estimates
+    /// filter states (default: `vision_aiding.estimate_extrinsics`, off); the estimates
     /// are printed at the end.
     #[arg(long, conflicts_with = "fixed_camera_imu")]
     estimate_camera_imu: bool,

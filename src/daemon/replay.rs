@@ -161,6 +161,8 @@ where
                 crate::filter::measurements::CameraExtrinsics {
                     c_bc: m.c_bc,
                     lever_b: m.lever_b,
+                    // Not used: the time offset is `vision_aiding.time_offset_s`.
+                    time_offset: 0.0,
                 },
             )
         } else {

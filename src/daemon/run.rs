@@ -447,6 +447,8 @@ fn camera_mount(d: &DaemonConfig, nav: &Config) -> Result<super::vo_worker::Came
             crate::filter::measurements::CameraExtrinsics {
                 c_bc: m.c_bc,
                 lever_b: m.lever_b,
+                // Not used: the time offset is `vision_aiding.time_offset_s`.
+                time_offset: 0.0,
             },
         ));
     }
