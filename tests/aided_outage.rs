@@ -322,3 +322,70 @@ fn replay_command_line_takes_vo_and_dmi_files() {
     assert!(!err.status.success());
     assert!(String::from_utf8_lossy(&err.stderr).contains("need --direct"));
 }
+
+/// The seed's decentralised vision architecture (a vision-only local filter before
+/// the INS filter) against ours on the same rows and the same master.
+#[test]
+fn both_architectures_bridge_the_outage_through_the_same_master() {
+    use georef::config::VisionArchitecture;
+    let (dir, vo, cfg) = simulated_run();
+    let p = |n: &str| dir.path().join(n);
+    let run = |vision: bool, arch: VisionArchitecture| {
+        let d = decode(&p("s.mcap")).unwrap();
+        let mut opts = ReplayOptions {
+            vo: if vision { vo.clone() } else { Vec::new() },
+            no_nhc: true,
+            vision_architecture: arch,
+            ..Default::default()
+        };
+        capture_aiding(&d, &mut opts, false);
+        let r = replay_capture(d, Some(cfg.clone()), &opts, |_| Ok(())).unwrap();
+        assert_eq!(r.report.stats.covariance_faults, 0);
+        let acc = r.accuracy.clone().expect("truth");
+        assert_eq!(acc.outages.len(), 1);
+        (acc.outages[0].2, r.report)
+    };
+    let (imu_only, _) = run(false, VisionArchitecture::Centralised);
+    let (cen, rc) = run(true, VisionArchitecture::Centralised);
+    let (dec, rd) = run(true, VisionArchitecture::Decentralised);
+    let pre = rd.vision_prestage.expect("the pre-stage ran");
+    let nis = |r: &georef::app::replay::ReplayReport| {
+        r.stats.vision_nis_sum / r.stats.vision_used.max(1) as f64
+    };
+    eprintln!(
+        "end-of-outage horizontal error: IMU only {imu_only:.3} m, centralised {cen:.3} m, decentralised {dec:.3} m; \
+         master σ rotation {:.4}° direction {:.3}°; mean NIS {:.2} / {:.2}; used {} / {}",
+        pre.rotation_sigma.to_degrees(),
+        pre.direction_sigma.to_degrees(),
+        nis(&rc),
+        nis(&rd),
+        rc.stats.vision_used,
+        rd.stats.vision_used,
+    );
+    assert!(rc.vision_prestage.is_none());
+    // The rows at standstill carry no direction: passed through to the master.
+    let no_dir = vo.iter().filter(|r| r.t_c0.is_none()).count();
+    assert!(no_dir > 50);
+    assert_eq!(
+        (pre.rows, pre.starts, pre.passed_through),
+        (vo.len(), 1, no_dir)
+    );
+    assert!(pre.rejected <= 2, "{pre:?}");
+    // Both hold the INS far better than no vision; with Gaussian row noise (no
+    // outliers) the two are alike (measured 0.72 m and 0.64 m; IMU only 2.1 m).
+    assert!(
+        cen < 0.5 * imu_only && dec < 0.5 * imu_only,
+        "{imu_only} {cen} {dec}"
+    );
+    assert!(dec < 1.5 * cen && cen < 1.5 * dec, "{cen} {dec}");
+    // The long-run covariance keeps the master honest: the smoothed rows are not
+    // over-weighted (mean NIS of χ²₅ not above 5), and nearly all are used.
+    assert!(nis(&rd) < 6.0, "decentralised mean NIS {}", nis(&rd));
+    assert!(
+        rd.stats.vision_used + 5 >= rc.stats.vision_used,
+        "{:?}",
+        rd.stats
+    );
+    // The master's direction σ is the local filter's long-run one, above the raw.
+    assert!(pre.direction_sigma > DIR_SIGMA_DEG.to_radians());
+}
