@@ -443,6 +443,18 @@ pub struct VisionAidingParams {
     pub extrinsics_sigma: (f64, f64, f64),
 }
 
+impl VisionAidingParams {
+    /// The configured camera–IMU calibration (`None` until the mounting is known).
+    pub fn camera(&self) -> Option<crate::filter::measurements::CameraExtrinsics> {
+        self.c_bc
+            .map(|c_bc| crate::filter::measurements::CameraExtrinsics {
+                c_bc,
+                lever_b: self.lever_b,
+                time_offset: self.time_offset,
+            })
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct ZuptParams {
     pub interval_s: f64,

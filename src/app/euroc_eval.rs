@@ -186,15 +186,7 @@ pub fn evaluate(data: &Path, config: &Config, work: &Path) -> Result<EurocReport
 
     // Visual odometry exactly as `georef vo --format euroc` runs it.
     let ds = dataset::euroc(&mav)?;
-    let vision = &config.vision;
-    let settings = VoSettings {
-        min_track_len: vision.min_track_len,
-        tracker: vision.tracker(),
-        gyro: None,
-        rotation_floor_px: vision.rotation_floor_px,
-        bin: vision.bin,
-        ..VoSettings::default()
-    };
+    let settings = VoSettings::from_config(&config.vision, None);
     let rows = estimate(ds.frames, &ds.camera, &settings)?;
     let (Some(first), Some(last)) = (rows.first(), rows.last()) else {
         bail!("{}: fewer than 2 frames", mav.display());

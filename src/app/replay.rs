@@ -348,14 +348,10 @@ pub fn replay(
     }
     report.late_measurements = timeline.late;
     report.stats = nav.stats.clone();
-    if let (Some(f), Some(v)) = (nav.filter(), params.vision.as_ref())
-        && let Some(c_bc) = v.c_bc
-    {
-        let configured = crate::filter::measurements::CameraExtrinsics {
-            c_bc,
-            lever_b: v.lever_b,
-            time_offset: v.time_offset,
-        };
+    if let (Some(f), Some(configured)) = (
+        nav.filter(),
+        params.vision.as_ref().and_then(|v| v.camera()),
+    ) {
         report.camera_estimate = CameraEstimate::of(f, configured);
     }
     if opts.smooth {

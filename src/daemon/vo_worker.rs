@@ -358,19 +358,11 @@ pub fn plan(
                         <[f64; 3]>::from(v.lever_b),
                         v.formulation
                     );
-                    let vision = &config.vision;
                     Some(VoWorkerConfig {
                         camera: devices.camera.model(),
                         // No gyro prior: the VO stays independent of the IMU it
                         // aids (as `.ci/aided-acceptance` runs `georef vo`).
-                        settings: VoSettings {
-                            min_track_len: vision.min_track_len,
-                            tracker: vision.tracker(),
-                            gyro: None,
-                            rotation_floor_px: vision.rotation_floor_px,
-                            bin: vision.bin,
-                            ..VoSettings::default()
-                        },
+                        settings: VoSettings::from_config(&config.vision, None),
                         leap_seconds: devices.gps.leap_seconds,
                         delivery,
                         replay_time,

@@ -315,35 +315,32 @@ pub fn vision_relative_pose(
     let j = unit * g.c_c0n;
     let l0 = g.c0 * cam.lever_b;
     let l1 = g.c1 * cam.lever_b;
-    let tau = cam.time_offset;
-    let mut blocks: [(usize, Matrix3<f64>); 8] = [
-        (POS, j),
-        (VEL, j * tau),
-        (ATT, j * skew(&l1)),
-        (CLONE_POS, -j),
-        (CLONE_ATT, -j * (skew(&l0) + skew(&g.d_n))),
-        (CAM_ATT, Matrix3::zeros()),
-        (CAM_LEVER, Matrix3::zeros()),
-        (CAM_DT, Matrix3::zeros()),
-    ];
+    let mut h = SMatrix::<f64, 5, N>::zeros();
+    h.fixed_rows_mut::<3>(0).copy_from(&rot.h);
+    // Direction rows: the tangent-plane components of `∂u/∂x` = unit · (∂d_c0/∂x).
+    let mut put = |col: usize, du: Vector3<f64>| {
+        h[(3, col)] = b1.dot(&du);
+        h[(4, col)] = b2.dot(&du);
+    };
+    let mut put3 = |off: usize, blk: Matrix3<f64>| {
+        for c in 0..3 {
+            put(off + c, blk.column(c).into_owned());
+        }
+    };
+    put3(POS, j);
+    put3(VEL, j * cam.time_offset);
+    put3(ATT, j * skew(&l1));
+    put3(CLONE_POS, -j);
+    put3(CLONE_ATT, -j * (skew(&l0) + skew(&g.d_n)));
     if estimate_camera {
         let c_cb = cam.c_bc.transpose();
         let d_b0 = g.c0.transpose() * g.d_n;
-        blocks[5].1 = -unit * c_cb * skew(&d_b0);
-        blocks[6].1 = j * (g.c1 - g.c0);
-        let dd_dtau = c_cb * d_b0.cross(&g.w0) + g.c_c0n * (g.v_c1 - g.v_c0);
-        blocks[7].1 = Matrix3::from_columns(&[unit * dd_dtau, Vector3::zeros(), Vector3::zeros()]);
-    }
-    let mut h = SMatrix::<f64, 5, N>::zeros();
-    h.fixed_rows_mut::<3>(0).copy_from(&rot.h);
-    for (off, blk) in blocks {
-        // CAM_DT is a single state: only its first column is used.
-        let cols = if off == CAM_DT { 1 } else { 3 };
-        for c in 0..cols {
-            let col = blk.column(c);
-            h[(3, off + c)] = b1.dot(&col);
-            h[(4, off + c)] = b2.dot(&col);
-        }
+        put3(CAM_ATT, -unit * c_cb * skew(&d_b0));
+        put3(CAM_LEVER, j * (g.c1 - g.c0));
+        put(
+            CAM_DT,
+            unit * (c_cb * d_b0.cross(&g.w0) + g.c_c0n * (g.v_c1 - g.v_c0)),
+        );
     }
     let mut dz = nalgebra::SVector::<f64, 5>::zeros();
     dz.fixed_rows_mut::<3>(0).copy_from(&rot.dz);

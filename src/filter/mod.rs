@@ -134,13 +134,7 @@ impl NavFilter {
         cov: Covariance,
         params: FilterParams,
     ) -> Self {
-        let camera = params.vision.as_ref().and_then(|v| {
-            v.c_bc.map(|c_bc| measurements::CameraExtrinsics {
-                c_bc,
-                lever_b: v.lever_b,
-                time_offset: v.time_offset,
-            })
-        });
+        let camera = params.vision.as_ref().and_then(|v| v.camera());
         Self {
             camera,
             ins: Strapdown::new(nav),

@@ -303,14 +303,7 @@ pub fn run(a: VoArgs) -> Result<()> {
         .skip(a.start)
         .step_by(a.stride)
         .take(a.count.unwrap_or(usize::MAX));
-    let settings = VoSettings {
-        min_track_len: vision.min_track_len,
-        tracker: vision.tracker(),
-        gyro: if a.no_gyro_prior { None } else { ds.gyro },
-        rotation_floor_px: vision.rotation_floor_px,
-        bin: vision.bin,
-        ..VoSettings::default()
-    };
+    let settings = VoSettings::from_config(&vision, if a.no_gyro_prior { None } else { ds.gyro });
     let rows = estimate(frames, &camera, &settings)?;
     if rows.is_empty() {
         bail!("fewer than 2 frames selected");
@@ -450,6 +443,23 @@ impl Default for VoSettings {
             gyro: None,
             rotation_floor_px: ROTATION_FLOOR_PX,
             bin: 0,
+        }
+    }
+}
+
+impl VoSettings {
+    /// The settings a `[vision]` section gives, with or without a gyro prior.
+    pub fn from_config(
+        vision: &crate::vision::VisionConfig,
+        gyro: Option<gyro::GyroPrior>,
+    ) -> Self {
+        Self {
+            min_track_len: vision.min_track_len,
+            tracker: vision.tracker(),
+            gyro,
+            rotation_floor_px: vision.rotation_floor_px,
+            bin: vision.bin,
+            ..Self::default()
         }
     }
 }
