@@ -18,6 +18,7 @@ pub mod earth;
 pub mod eval;
 pub mod filter;
 pub mod fusion;
+pub mod geometry;
 pub mod gpstime;
 pub mod ins;
 pub mod measurement;

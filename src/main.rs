@@ -66,6 +66,9 @@ enum Command {
     /// Sensor calibration: `camera` intrinsics from circle-grid images.
     #[command(subcommand)]
     Calibrate(georef::app::calibrate::CalibrateCommand),
+    /// Roadway geometry: curve radii and superelevation, cross-slope.
+    #[command(subcommand)]
+    Geometry(georef::app::geometry::GeometryCommand),
     /// Relative camera motion between frames of a data set (rel.csv).
     Vo(georef::app::vo::VoArgs),
     /// The built-in demonstration: simulate a highway run, replay it with and without
@@ -501,6 +504,7 @@ fn main() {
         Command::Eval(a) => cmd_eval(a),
         Command::Calibrate(c) => georef::app::calibrate::run(c),
         Command::Vo(a) => georef::app::vo::run(a),
+        Command::Geometry(c) => georef::app::geometry::run(c),
         Command::Demo(a) => cmd_demo(a),
         Command::EvalEuroc { data, config, work } => {
             cmd_eval_euroc(&data, config.as_deref(), &work)

@@ -8,6 +8,7 @@ pub mod capture_tools;
 pub mod euroc_eval;
 pub mod euroc_export;
 pub mod eval;
+pub mod geometry;
 pub mod kitti;
 pub mod monitor;
 pub mod replay;

@@ -1,0 +1,1 @@
+//! Cross-slope from the bumper laser heights and the IMU roll.

@@ -1,0 +1,1 @@
+//! Horizontal curves: tangent/spiral/arc segmentation and radius estimates.
