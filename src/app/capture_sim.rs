@@ -60,6 +60,8 @@ pub struct CaptureSimReport {
     pub nmea_bursts: u64,
     pub dmi_frames: u64,
     pub tape_events: u64,
+    /// Laser profiler frames written (0 without a `[laser]` section).
+    pub laser_frames: u64,
     pub camera_frames: u64,
     pub camera_triggers_missed: u64,
     /// Wall time spent rendering [s] (frames/s = camera_frames / this).
@@ -90,6 +92,7 @@ enum Due {
     Dmi(usize),
     Tape(usize),
     Camera(usize),
+    Laser(usize),
 }
 
 /// The seed of one part of the simulation: independent streams per device.
@@ -157,7 +160,8 @@ pub fn imu_as_sent(
 > {
     let seed = opts.seed.unwrap_or(scenario.seed);
     let rate = scenario.ln200.rate_hz;
-    let mut traj = sim::generate(&scenario.route, rate, SIM_T0_SOW)?;
+    let mut traj =
+        sim::generate_on_road(&scenario.route, scenario.road.as_ref(), rate, SIM_T0_SOW)?;
     if let Some(d) = opts.duration_s {
         let n = ((d * rate).floor() as usize + 1).min(traj.truth.len());
         traj.truth.truncate(n);
@@ -215,6 +219,33 @@ pub fn simulate_capture(
     let imu_height = scenario.camera.scene.imu_height_m;
     tape_cfg.trigger_height_m = imu_height - tape_cfg.trigger_lever_b_m[2];
     let tapes = sim::simulate_tapes(&traj, &tape_cfg, part_seed(seed, 4));
+    // Lasers: their own noise and jitter streams (8, 9), so the other devices' bytes
+    // do not depend on whether the van carries them.
+    let laser = match (&scenario.laser, &scenario.road) {
+        (Some(l), Some(road)) => Some(
+            sim::laser::simulate_laser(&traj, road, l, imu_height, part_seed(seed, 8))
+                .map_err(sim::SimError::Invalid)?,
+        ),
+        _ => None,
+    };
+    let laser_reads: Vec<(i64, Vec<u8>)> = match (&laser, &scenario.laser) {
+        (Some(out), Some(l)) => {
+            let mut jitter = ChaCha8Rng::seed_from_u64(part_seed(seed, 9));
+            out.samples
+                .iter()
+                .map(|s| {
+                    let frame = crate::drivers::laser::LaserFrame {
+                        counter: s.counter,
+                        device_us: ((s.t - t0) * 1e6).round() as u64 as u32,
+                        ranges_m: s.measured_m.clone(),
+                    };
+                    let t_rx = s.t + l.latency_s + jitter.random::<f64>() * l.receive_jitter_s;
+                    (unix_ns(t_rx), crate::drivers::laser::encode(&frame))
+                })
+                .collect()
+        }
+        _ => Vec::new(),
+    };
 
     let camera_on = scenario.camera.enabled && !opts.no_camera;
     let (triggers, missed) = if camera_on {
@@ -323,6 +354,12 @@ pub fn simulate_capture(
             .map(|(k, r)| (r.0, Due::Tape(k))),
     );
     due.extend(cam_rx.iter().enumerate().map(|(k, t)| (*t, Due::Camera(k))));
+    due.extend(
+        laser_reads
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (r.0, Due::Laser(k))),
+    );
     due.sort();
 
     let mut w = CaptureWriter::create(
@@ -332,7 +369,14 @@ pub fn simulate_capture(
             ..Default::default()
         },
     )?;
-    let devices = device_config(scenario, &mount);
+    let mut devices = device_config(scenario, &mount);
+    if let (Some(l), Some(out)) = (&scenario.laser, &laser) {
+        devices.laser = Some(capture::devices::LaserDevice {
+            rate_hz: l.rate_hz,
+            latency_s: l.latency_s,
+            channels: out.channels.clone(),
+        });
+    }
     w.write_metadata(
         capture::META_DEVICES,
         BTreeMap::from([("toml".to_owned(), devices.to_toml())]),
@@ -390,6 +434,20 @@ pub fn simulate_capture(
     let ch_tnav = w.add_json_channel(capture::TOPIC_TRUTH_NAV, &BTreeMap::new())?;
     let ch_timu = w.add_json_channel(capture::TOPIC_TRUTH_IMU, &BTreeMap::new())?;
     let ch_ttapes = w.add_json_channel(capture::TOPIC_TRUTH_TAPES, &BTreeMap::new())?;
+    let ch_laser = match &scenario.laser {
+        Some(l) => Some((
+            w.add_raw_channel(
+                capture::TOPIC_LASER,
+                capture::ENC_LASER,
+                &meta(&[
+                    ("device", "laser profile system (bumper + rear)".into()),
+                    ("rate_hz", l.rate_hz.to_string()),
+                ]),
+            )?,
+            w.add_json_channel(capture::TOPIC_TRUTH_ROAD, &BTreeMap::new())?,
+        )),
+        None => None,
+    };
 
     let mut nmea_rx = NmeaDecoder::new(devices.nmea_decoder());
     let mut cam_rng = ChaCha8Rng::seed_from_u64(part_seed(seed, 7));
@@ -454,6 +512,24 @@ pub fn simulate_capture(
             Due::Tape(k) => {
                 w.write(ch_events, t, t, &tapes.frames[k].1)?;
                 report.tape_events += 1;
+            }
+            Due::Laser(k) => {
+                let (Some((ch_raw, ch_truth)), Some(out)) = (ch_laser, &laser) else {
+                    continue;
+                };
+                w.write(ch_raw, t, t, &laser_reads[k].1)?;
+                let s = &out.samples[k];
+                let truth = crate::capture::decode::TruthRoad {
+                    t: s.t,
+                    distance_m: s.bumper_distance_m,
+                    lane_slope: s.lane_slope,
+                    blend: s.road.blend,
+                    superelevation: s.road.superelevation,
+                };
+                buf.clear();
+                let _ = serde_json::to_writer(&mut buf, &truth);
+                w.write(ch_truth, t, unix_ns(s.t) as u64, &buf)?;
+                report.laser_frames += 1;
             }
             Due::Camera(k) => {
                 let (Some(scene), Some(r), Some(ch)) = (&scene, renderer.as_mut(), ch_cam) else {

@@ -37,6 +37,9 @@ pub fn describe_simulation(s: &Scenario, r: &CaptureSimReport, out: &Path) -> St
         r.dmi_scale_error_ppm,
         r.tape_events
     );
+    if r.laser_frames > 0 {
+        let _ = writeln!(t, "  laser profiler {} frames", r.laser_frames);
+    }
     if r.camera_frames > 0 {
         let _ = writeln!(
             t,
@@ -304,6 +307,38 @@ pub fn describe_capture(path: &Path, d: &Decoded) -> String {
         d.truth.len(),
         d.truth_tapes.len()
     );
+    if !d.laser.is_empty() || d.devices.laser.is_some() || d.laser_stats.skipped_bytes > 0 {
+        let l = &d.laser_stats;
+        let _ = writeln!(
+            t,
+            "  laser profiler: {} samples · lost {} · CRC errors {} · bytes skipped {} · no-return ranges {} · truth: {} road records",
+            d.laser.len(),
+            l.lost,
+            l.crc_errors,
+            l.skipped_bytes,
+            l.no_return,
+            d.truth_road.len()
+        );
+        if let Some(dev) = &d.devices.laser {
+            let names: Vec<String> = dev
+                .channels
+                .iter()
+                .map(|c| {
+                    format!(
+                        "{} at ({:.3}, {:.3}, {:.3}) m",
+                        c.name, c.mount_b_m[0], c.mount_b_m[1], c.mount_b_m[2]
+                    )
+                })
+                .collect();
+            let _ = writeln!(
+                t,
+                "  laser channels (device record, {} Hz, latency {:.1} ms): {}",
+                dev.rate_hz,
+                dev.latency_s * 1e3,
+                names.join(" · ")
+            );
+        }
+    }
     if d.devices_from_capture {
         let c = &d.devices.camera;
         let m = c.mount();

@@ -11,6 +11,7 @@ use super::truth::TruthNav;
 use super::{CaptureError, CapturedMessage};
 use crate::drivers::dmi::{DmiDecoder, DmiDecoderConfig, DmiSample, DmiStats};
 use crate::drivers::events::{EventDecoder, EventStats, TapeEvent};
+use crate::drivers::laser::{LaserDecoder, LaserStats};
 use crate::drivers::ln200::{Ln200Decoder, Ln200Stats};
 use crate::drivers::nmea::{FixPolicy, NmeaDecoder, NmeaStats};
 use crate::gpstime::GpsTime;
@@ -51,6 +52,33 @@ pub struct FrameInfo {
     pub height: u32,
 }
 
+/// One laser profile sample as decoded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LaserSample {
+    /// Sample time: receive time less the device's latency [GPS s of week].
+    pub t: f64,
+    pub log_time_ns: u64,
+    pub counter: u32,
+    /// Range along each channel's beam (channels as in `devices.laser`) [m].
+    pub ranges_m: Vec<Option<f64>>,
+}
+
+/// The simulator's road under the bumper at one laser sample (`/truth/road`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TruthRoad {
+    /// Sample time [GPS s of week].
+    pub t: f64,
+    /// Along-track distance of the bumper footprints [m].
+    pub distance_m: f64,
+    /// The lane's cross-slope (Eq. 3-2: height difference over lane width, + falls
+    /// to the right) [m/m].
+    pub lane_slope: f64,
+    /// Blend from normal crown (0) to full superelevation (1).
+    pub blend: f64,
+    /// The curve's signed superelevation (+ falls right) [m/m].
+    pub superelevation: f64,
+}
+
 /// A decoded capture.
 #[derive(Debug, Clone, Default)]
 pub struct Decoded {
@@ -66,7 +94,11 @@ pub struct Decoded {
     pub dmi: Vec<DmiSample>,
     pub events: Vec<TapeEvent>,
     pub frames: Vec<FrameInfo>,
+    pub laser: Vec<LaserSample>,
+    pub laser_stats: LaserStats,
     pub truth: Vec<NavState>,
+    /// Simulator: the road at each laser sample.
+    pub truth_road: Vec<TruthRoad>,
     /// Simulator tape marks as recorded (JSON).
     pub truth_tapes: Vec<serde_json::Value>,
     /// GPS week of the data (from NMEA dates or the truth).
@@ -159,6 +191,7 @@ pub fn decode_capture(
         d.nmea = dec.nmea.stats;
         d.dmi_stats = dec.dmi.stats;
         d.event_stats = dec.events.stats;
+        d.laser_stats = dec.laser.stats;
     }
     d.end = reader.end.clone();
     d.channels = by_topic.into_values().map(ChannelSummary::finish).collect();
@@ -200,6 +233,8 @@ struct Decoders {
     nmea: NmeaDecoder,
     dmi: DmiDecoder,
     events: EventDecoder,
+    laser: LaserDecoder,
+    laser_latency_ns: i64,
 }
 
 impl Decoders {
@@ -217,6 +252,11 @@ impl Decoders {
                 bus_latency_ns: (dev.dmi.bus_latency_s * 1e9).round() as i64,
             }),
             events: EventDecoder::new((dev.events.bus_latency_s * 1e9).round() as i64),
+            laser: LaserDecoder::new(),
+            laser_latency_ns: dev
+                .laser
+                .as_ref()
+                .map_or(0, |l| (l.latency_s * 1e9).round() as i64),
         }
     }
 
@@ -276,6 +316,25 @@ impl Decoders {
                 let out = &mut d.events;
                 self.events.push(t_ns, &m.data, |e| out.push(e));
             }
+            super::TOPIC_LASER => {
+                let (out, leap, lat) = (
+                    &mut d.laser,
+                    d.devices.gps.leap_seconds,
+                    self.laser_latency_ns,
+                );
+                self.laser.push(&m.data, m.log_time, |r| {
+                    out.push(LaserSample {
+                        t: GpsTime::from_unix_ns(r.log_time_ns as i64 - lat, leap).sow,
+                        log_time_ns: r.log_time_ns,
+                        counter: r.frame.counter,
+                        ranges_m: r.frame.ranges_m,
+                    });
+                });
+            }
+            super::TOPIC_TRUTH_ROAD => match serde_json::from_slice::<TruthRoad>(&m.data) {
+                Ok(t) => d.truth_road.push(t),
+                Err(_) => d.truth_undecodable += 1,
+            },
             super::TOPIC_CAMERA => match RawImage::decode(m.data.as_slice()) {
                 Ok(img) => {
                     let stamp = img.timestamp.map_or(m.publish_time, |t| t.to_unix_ns());

@@ -155,6 +155,17 @@ impl Default for CameraDevice {
     }
 }
 
+/// The laser profile system (bumper and rear height lasers).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaserDevice {
+    pub rate_hz: f64,
+    /// From the sample to the host's receive time [s].
+    pub latency_s: f64,
+    /// The channels in frame order.
+    pub channels: Vec<crate::drivers::laser::LaserChannel>,
+}
+
 /// Everything `georef.devices` holds.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -164,6 +175,9 @@ pub struct DeviceConfig {
     pub dmi: DmiDevice,
     pub events: EventDevice,
     pub camera: CameraDevice,
+    /// Present when the van carries the laser profile system.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub laser: Option<LaserDevice>,
 }
 
 impl DeviceConfig {
@@ -182,6 +196,17 @@ impl DeviceConfig {
                 "georef.devices: dmi.ticks_per_m must be positive, not {}",
                 d.dmi.ticks_per_m
             ));
+        }
+        if let Some(l) = &d.laser {
+            let beams_ok = l.channels.iter().all(|c| {
+                let n = nalgebra::Vector3::from(c.beam_b).norm();
+                c.mount_b_m.iter().all(|x| x.is_finite()) && (n - 1.0).abs() < 1e-3
+            });
+            if !(l.rate_hz > 0.0 && l.latency_s >= 0.0 && beams_ok && !l.channels.is_empty()) {
+                return Err(
+                    "georef.devices: laser needs a positive rate, latency ≥ 0 and channels with finite mounts and unit beams".into(),
+                );
+            }
         }
         Ok(d)
     }

@@ -10,11 +10,13 @@
 //! | `/gps/nmea` | `x-nmea0183` | – | NMEA 0183 bytes as received |
 //! | `/dmi/raw` | `x-candump` | – | DMI CAN frames as candump lines |
 //! | `/events/raw` | `x-candump` | – | tape-trigger CAN frames as candump lines |
+//! | `/laser/raw` | `x-laser-profiler` | – | bumper and rear laser frames (`drivers::laser`) as received |
 //! | `/camera/image` | `protobuf` | `foxglove.RawImage` | 1300×1030 `bayer_rggb8`, timestamp = exposure |
 //! | `/gps/fix` | `protobuf` | `foxglove.LocationFix` | decoded GNSS fixes, for viewing |
 //! | `/truth/nav` | `json` | – | simulator: truth per IMU epoch |
 //! | `/truth/imu` | `json` | – | simulator: error-free increments per epoch |
 //! | `/truth/tapes` | `json` | – | simulator: surveyed pose of each tape mark |
+//! | `/truth/road` | `json` | – | simulator: the road under the bumper at each laser sample |
 //! | `/nav/fix`, `/nav/state` | `protobuf`, `json` | `foxglove.LocationFix`, – | recorder: the daemon's solutions |
 //! | `/recorder/gaps` | `json` | – | recorder: messages the bus dropped before the recorder saw them |
 //!
@@ -39,6 +41,8 @@ pub const TOPIC_LN200: &str = "/ln200/raw";
 pub const TOPIC_NMEA: &str = "/gps/nmea";
 pub const TOPIC_DMI: &str = "/dmi/raw";
 pub const TOPIC_EVENTS: &str = "/events/raw";
+pub const TOPIC_LASER: &str = "/laser/raw";
+pub const TOPIC_TRUTH_ROAD: &str = "/truth/road";
 pub const TOPIC_CAMERA: &str = "/camera/image";
 pub const TOPIC_GPS_FIX: &str = "/gps/fix";
 pub const TOPIC_TRUTH_NAV: &str = "/truth/nav";
@@ -50,6 +54,7 @@ pub const ENC_LN200_HDLC: &str = "x-ln200-hdlc";
 pub const ENC_LN200_FRAME: &str = "x-ln200-frame";
 pub const ENC_NMEA: &str = "x-nmea0183";
 pub const ENC_CANDUMP: &str = "x-candump";
+pub const ENC_LASER: &str = "x-laser-profiler";
 
 pub const META_DEVICES: &str = "georef.devices";
 pub const META_SIMULATOR: &str = "georef.simulator";

@@ -5,5 +5,6 @@
 pub mod can;
 pub mod dmi;
 pub mod events;
+pub mod laser;
 pub mod ln200;
 pub mod nmea;

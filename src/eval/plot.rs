@@ -29,7 +29,7 @@ fn register_font() {
 }
 
 /// A figure that can be drawn on any plotters backend.
-trait Figure {
+pub(crate) trait Figure {
     fn size(&self) -> (u32, u32);
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> PlotResult
     where
@@ -37,7 +37,7 @@ trait Figure {
 }
 
 /// Draws `fig` into `path`: PNG for a `.png` name, else SVG.
-fn save(fig: &impl Figure, path: &Path) -> PlotResult {
+pub(crate) fn save(fig: &impl Figure, path: &Path) -> PlotResult {
     register_font();
     let (w, h) = fig.size();
     let png = path
@@ -496,7 +496,7 @@ impl Figure for TimeFigure<'_> {
 
 /// Tick labels with as many decimals as the axis span needs (latitudes in degrees
 /// over a few hundred metres need 5 or 6).
-fn axis_label(v: f64, span: f64) -> String {
+pub(crate) fn axis_label(v: f64, span: f64) -> String {
     let decimals = if span > 0.0 {
         (2.0 - span.log10().floor()).clamp(0.0, 9.0) as usize
     } else {

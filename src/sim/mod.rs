@@ -23,9 +23,11 @@ mod dmi;
 mod error;
 mod gnss;
 mod imu_errors;
+pub mod laser;
 mod nmea;
 mod outages;
 mod profile;
+pub mod road;
 mod route;
 pub mod scenario;
 mod tapes;
@@ -48,4 +50,4 @@ pub use tapes::{
     SurveyPoint, TapeLayout, TapeMark, TapeSeries, TapeSimConfig, TapeSimOutput, TapeTarget,
     simulate_tapes,
 };
-pub use trajectory::{Trajectory, generate};
+pub use trajectory::{Trajectory, generate, generate_on_road};

@@ -8,6 +8,7 @@
 //! derivatives may jump, and the trajectory integrator splits its quadrature there.
 
 use super::error::SimError;
+use super::road::{RoadSpec, RoadState};
 use super::route::{Route, Segment};
 use crate::attitude::Euler;
 use nalgebra::{Matrix3, Vector3};
@@ -146,6 +147,55 @@ impl Piece {
         let sh = self.shape_at(self.len);
         (sh.psi, sh.gamma)
     }
+
+    /// The road section at `u` (see [`super::road`]): the blend from crown to
+    /// superelevation follows the same smoothstep as the route's bank, and its
+    /// derivative with respect to distance.
+    fn road_at(&self, u: f64) -> (RoadState, f64) {
+        let (blend, dblend, bank) = match self.geometry {
+            Geometry::Hold | Geometry::Grade { .. } => (0.0, 0.0, 0.0),
+            Geometry::SpiralIn { bank, .. } => {
+                let (sm, dsm) = smoothstep(u / self.len);
+                (sm, dsm / self.len, bank)
+            }
+            Geometry::Arc { bank, .. } => (1.0, 0.0, bank),
+            Geometry::SpiralOut { bank, .. } => {
+                let (sm, dsm) = smoothstep(u / self.len);
+                (1.0 - sm, -dsm / self.len, bank)
+            }
+        };
+        (
+            RoadState {
+                blend,
+                superelevation: bank.tan(),
+            },
+            dblend,
+        )
+    }
+
+    /// Full curvature of the curve this piece belongs to (0 off curves) [1/m].
+    fn curve_curvature(&self) -> f64 {
+        match self.geometry {
+            Geometry::SpiralIn { k, .. }
+            | Geometry::Arc { k, .. }
+            | Geometry::SpiralOut { k, .. } => k,
+            Geometry::Hold | Geometry::Grade { .. } => 0.0,
+        }
+    }
+
+    /// Roll on the road surface and its derivative with respect to distance: the
+    /// wheel-contact secant (atan) plus the suspension roll, outwards by the gain
+    /// times the arc's centripetal acceleration v²κ, ramped by the same blend so the
+    /// roll rate stays continuous.
+    fn roll_on_road(&self, road: &RoadSpec, u: f64) -> (f64, f64) {
+        let (r, dblend) = self.road_at(u);
+        let (sv, dsv_db) = road.wheel_slope(&r);
+        let susp = -road.suspension_gain() * self.v0 * self.v0 * self.curve_curvature();
+        (
+            sv.atan() + susp * r.blend,
+            dsv_db * dblend / (1.0 + sv * sv) + susp * dblend,
+        )
+    }
 }
 
 /// The vehicle's analytic state at one instant.
@@ -216,12 +266,24 @@ pub struct Profile {
     duration_s: f64,
     length_m: f64,
     route: Route,
+    /// The road surface the vehicle rolls on, if the scenario models one.
+    road: Option<RoadSpec>,
 }
 
 impl Profile {
     /// Validates `route` and compiles it.
     pub fn new(route: &Route) -> Result<Profile, SimError> {
+        Self::on_road(route, None)
+    }
+
+    /// [`Profile::new`] on a modelled road surface: the roll is the road's (crown,
+    /// superelevation runoff, suspension) instead of the route's bank. `None` is
+    /// exactly [`Profile::new`].
+    pub fn on_road(route: &Route, road: Option<&RoadSpec>) -> Result<Profile, SimError> {
         route.validate()?;
+        if let Some(r) = road {
+            r.validate().map_err(SimError::Invalid)?;
+        }
         let mut pieces = Vec::new();
         let (mut t, mut s, mut v) = (0.0_f64, 0.0_f64, route.start_speed_mps);
         let (mut psi, mut gamma) = (route.start_heading_deg.to_radians(), 0.0_f64);
@@ -365,6 +427,7 @@ impl Profile {
             duration_s: t,
             length_m: s,
             route: route.clone(),
+            road: road.cloned(),
         })
     }
 
@@ -392,6 +455,22 @@ impl Profile {
     /// The route this profile was compiled from.
     pub fn route(&self) -> &Route {
         &self.route
+    }
+
+    /// The road surface model, if any.
+    pub fn road(&self) -> Option<&RoadSpec> {
+        self.road.as_ref()
+    }
+
+    /// The road section at along-track distance `s` [m] (on a stop, the piece
+    /// driven next; past the end, the last straight).
+    pub fn road_at_distance(&self, s: f64) -> RoadState {
+        let p = self
+            .pieces
+            .iter()
+            .find(|p| p.len > 0.0 && s < p.s0 + p.len)
+            .unwrap_or(&self.pieces[self.pieces.len() - 1]);
+        p.road_at((s - p.s0).clamp(0.0, p.len.min(f64::MAX))).0
     }
 
     /// Where each route segment lies in time and distance, indexed like
@@ -457,7 +536,10 @@ impl Profile {
         let p = &self.pieces[self.find(t, hint)];
         let tau = t - p.t0;
         let (u, v, a) = p.motion_at(tau);
-        let sh = p.shape_at(u);
+        let mut sh = p.shape_at(u);
+        if let Some(road) = &self.road {
+            (sh.phi, sh.dphi) = p.roll_on_road(road, u);
+        }
         let (sphi, cphi) = sh.phi.sin_cos();
         let (sth, cth) = sh.gamma.sin_cos();
         let (sps, cps) = sh.psi.sin_cos();

@@ -15,6 +15,8 @@
 //! [dmi]                         # wheel encoder: ticks per metre, scale error, rate
 //! [tapes]                       # tape marks and the photo-eye trigger
 //! [camera]                      # trigger, mount (Table 8), scene
+//! [road]                        # optional: crown, lanes, superelevation runoff
+//! [laser]                       # optional: the bumper and rear lasers (needs [road])
 //! ```
 //!
 //! Every section has defaults (the seed's hardware), so a scenario names only what
@@ -150,6 +152,13 @@ pub struct Scenario {
     pub camera: CameraSimConfig,
     #[serde(default)]
     pub capture: CaptureSimConfig,
+    /// The road surface (crown, superelevation runoff); without it the vehicle rolls
+    /// by the route's bank only, as before the model existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub road: Option<super::road::RoadSpec>,
+    /// The laser profile system (needs `road`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub laser: Option<super::laser::LaserSimConfig>,
 }
 
 /// Scenarios shipped in `config/scenarios/` (embedded in the library).
@@ -227,6 +236,17 @@ impl Scenario {
             return Err(SimError::Invalid(
                 "camera: max_rate_hz > 0, exposure and latency ≥ 0, and a rate or a trigger distance required".into(),
             ));
+        }
+        if let Some(r) = &self.road {
+            r.validate().map_err(SimError::Invalid)?;
+        }
+        if let Some(l) = &self.laser {
+            if self.road.is_none() {
+                return Err(SimError::Invalid(
+                    "laser: the lasers need a road surface: add a [road] section".into(),
+                ));
+            }
+            l.validate(self.ln200.rate_hz).map_err(SimError::Invalid)?;
         }
         let p = self.ln200_sim.batch_probability;
         let d = self.ln200_sim.drop_probability;

@@ -17,6 +17,7 @@
 
 use super::error::SimError;
 use super::profile::{Kinematics, Profile, SegmentSpan};
+use super::road::RoadSpec;
 use super::route::Route;
 use crate::earth::{self, Geodetic, Radii};
 use crate::ins::{ImuSample, NavState};
@@ -108,6 +109,17 @@ fn axpy(p: &[f64; 3], a: f64, d: &[f64; 3]) -> [f64; 3] {
 /// Internally all kinematics use the time since the start, k·dt, so the large
 /// seconds-of-week offset costs no precision.
 pub fn generate(route: &Route, imu_rate_hz: f64, t0_sow: f64) -> Result<Trajectory, SimError> {
+    generate_on_road(route, None, imu_rate_hz, t0_sow)
+}
+
+/// [`generate`] on a modelled road surface (the vehicle's roll follows the road's
+/// crown and superelevation, [`Profile::on_road`]); `None` is exactly [`generate`].
+pub fn generate_on_road(
+    route: &Route,
+    road: Option<&RoadSpec>,
+    imu_rate_hz: f64,
+    t0_sow: f64,
+) -> Result<Trajectory, SimError> {
     if !(imu_rate_hz.is_finite() && imu_rate_hz > 0.0) {
         return Err(SimError::Parameter {
             name: "imu_rate_hz",
@@ -122,7 +134,7 @@ pub fn generate(route: &Route, imu_rate_hz: f64, t0_sow: f64) -> Result<Trajecto
             reason: "must be finite",
         });
     }
-    let profile = Profile::new(route)?;
+    let profile = Profile::on_road(route, road)?;
     let dt = 1.0 / imu_rate_hz;
     let n = (profile.duration_s() * imu_rate_hz + 1e-9).floor() as usize;
     let knots = profile.knots();

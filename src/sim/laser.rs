@@ -1,0 +1,321 @@
+//! The laser profile system (the scenario's optional `[laser]` section): four
+//! bumper lasers at 0, 33.25, 54.25 and 68 in from the bumper's right corner and a
+//! rear laser in line with the middle one (the MPSV's, the seed's §1.3.4), each
+//! measuring the range along its beam to the modelled road surface
+//! ([`super::road`]).
+//!
+//! Each range is found by intersecting the beam — from its body-frame mount, through
+//! the vehicle's true pose — with the road surface, not from the true slope: the
+//! surface is the road's cross-section hung on the vehicle's track at the along-track
+//! distance where the footprint lies (the track bends and the section changes along
+//! the spirals), so the ranges carry what a real installation sees: the crown's
+//! shape, suspension roll, the bumper's height.
+//!
+//! Hardware assumptions (stated, not measured): a profiler controller averages each
+//! laser's kHz readings into one height per channel at `rate_hz` (default 50 Hz,
+//! sampled at IMU epochs), with `noise_m` white noise per averaged height (default
+//! 0.5 mm: pavement macrotexture dominates a triangulation laser's 0.05 mm
+//! resolution), quantised to 20 µm on the wire, sent over a serial line received
+//! `latency_s` (+ uniform jitter) after the sample. Its noise has its own random
+//! stream, so enabling the lasers leaves every other device's bytes unchanged.
+
+use super::road::{RoadSpec, RoadState};
+use super::trajectory::Trajectory;
+use crate::drivers::laser::LaserChannel;
+use nalgebra::{Matrix3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+const INCH: f64 = 0.0254;
+
+/// The scenario's `[laser]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LaserSimConfig {
+    /// Sample rate [Hz]; the IMU rate must be a whole multiple of it.
+    pub rate_hz: f64,
+    /// White noise of each averaged height [m, 1σ].
+    pub noise_m: f64,
+    /// From the sample to the host's receive time [s].
+    pub latency_s: f64,
+    /// Receive-time jitter on top, uniform in [0, this) [s].
+    pub receive_jitter_s: f64,
+    /// Bumper laser windows ahead of the IMU [m].
+    pub front_x_m: f64,
+    /// Bumper laser windows above the road, vehicle at rest on a level road [m].
+    pub front_height_m: f64,
+    /// Bumper's right corner, right of the IMU [m] (34 in: a 68 in bumper centred).
+    pub right_corner_y_m: f64,
+    /// Bumper lasers from the right corner [in] (the MPSV's: 0, 33.25, 54.25, 68).
+    pub bumper_offsets_in: Vec<f64>,
+    /// Rear laser behind the IMU (negative) [m] and its height above the road [m];
+    /// it is in line with the second bumper laser (ML).
+    pub rear_x_m: f64,
+    pub rear_height_m: f64,
+}
+
+impl Default for LaserSimConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 50.0,
+            noise_m: 0.0005,
+            latency_s: 0.003,
+            receive_jitter_s: 0.0005,
+            front_x_m: 2.9,
+            front_height_m: 0.40,
+            right_corner_y_m: 34.0 * INCH,
+            bumper_offsets_in: vec![0.0, 33.25, 54.25, 68.0],
+            rear_x_m: -2.7,
+            rear_height_m: 0.45,
+        }
+    }
+}
+
+/// Names of the bumper lasers, right to left (the seed's Fig. 16).
+const BUMPER_NAMES: [&str; 4] = ["RL", "ML", "LL'", "LL"];
+
+impl LaserSimConfig {
+    pub fn validate(&self, imu_rate_hz: f64) -> Result<(), String> {
+        let ratio = imu_rate_hz / self.rate_hz;
+        let ok = self.rate_hz > 0.0
+            && (ratio - ratio.round()).abs() < 1e-9
+            && ratio >= 1.0
+            && self.noise_m >= 0.0
+            && self.latency_s >= 0.0
+            && self.receive_jitter_s >= 0.0
+            && self.front_height_m > 0.05
+            && self.rear_height_m > 0.05
+            && (2..crate::drivers::laser::MAX_CHANNELS).contains(&self.bumper_offsets_in.len());
+        if ok {
+            Ok(())
+        } else {
+            Err(format!(
+                "laser: rate dividing the IMU rate ({imu_rate_hz} Hz), noise, latency and jitter ≥ 0, heights > 5 cm, 2 to 7 bumper lasers required; got {self:?}"
+            ))
+        }
+    }
+
+    /// The channels as installed on a van whose IMU is `imu_height_m` above the
+    /// road: bumper lasers right to left, then the rear laser.
+    pub fn channels(&self, imu_height_m: f64) -> Vec<LaserChannel> {
+        let down = [0.0, 0.0, 1.0];
+        let y = |off_in: f64| self.right_corner_y_m - off_in * INCH;
+        let mut c: Vec<LaserChannel> = self
+            .bumper_offsets_in
+            .iter()
+            .enumerate()
+            .map(|(i, &off)| LaserChannel {
+                name: BUMPER_NAMES
+                    .get(i)
+                    .map_or_else(|| format!("B{i}"), |s| (*s).to_owned()),
+                mount_b_m: [self.front_x_m, y(off), imu_height_m - self.front_height_m],
+                beam_b: down,
+                bumper: true,
+            })
+            .collect();
+        let ml = self.bumper_offsets_in.get(1).copied().unwrap_or(0.0);
+        c.push(LaserChannel {
+            name: "rear".into(),
+            mount_b_m: [self.rear_x_m, y(ml), imu_height_m - self.rear_height_m],
+            beam_b: down,
+            bumper: false,
+        });
+        c
+    }
+}
+
+/// One laser sample: the true ranges, the measured ones and the road under the bumper.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LaserSample {
+    /// Sample time [s of week] (an IMU epoch).
+    pub t: f64,
+    /// Index of that epoch in the trajectory.
+    pub epoch: usize,
+    pub counter: u32,
+    /// Ranges along each beam, true and with noise [m]; `None`: no surface found.
+    pub true_m: Vec<Option<f64>>,
+    pub measured_m: Vec<Option<f64>>,
+    /// Along-track distance of the bumper footprints [m] and the road there.
+    pub bumper_distance_m: f64,
+    pub road: RoadState,
+    /// The lane's cross-slope there (Eq. 3-2, + falls to the right) [m/m].
+    pub lane_slope: f64,
+}
+
+/// Everything the laser simulator produced.
+#[derive(Debug, Clone, Default)]
+pub struct LaserSimOutput {
+    pub channels: Vec<LaserChannel>,
+    pub samples: Vec<LaserSample>,
+}
+
+/// The vehicle's track near one epoch, in the local NED frame at the vehicle.
+struct Track<'a> {
+    traj: &'a Trajectory,
+    road: &'a RoadSpec,
+    imu_height_m: f64,
+    /// Index of the epoch the frame is centred on.
+    k: usize,
+}
+
+/// Horizontal unit vector along heading ψ and the 3-D tangent at grade γ.
+fn tangent(psi: f64, gamma: f64) -> Vector3<f64> {
+    Vector3::new(
+        gamma.cos() * psi.cos(),
+        gamma.cos() * psi.sin(),
+        -gamma.sin(),
+    )
+}
+
+impl Track<'_> {
+    /// IMU position (local NED) and heading, grade at along-track distance `s`:
+    /// cubic Hermite between the truth epochs around it (tangents from the
+    /// velocities), straight on along the end attitude beyond the run.
+    fn imu_at(&self, s: f64) -> (Vector3<f64>, f64, f64) {
+        let tr = &self.traj;
+        let origin = &tr.truth[self.k].pos;
+        let d = &tr.distance_m;
+        let last = d.len() - 1;
+        let angles = |t: f64| {
+            let e = tr.kinematics_at(t).euler;
+            (e.yaw, e.pitch)
+        };
+        let end = |i: usize| {
+            let (psi, gamma) = angles(tr.truth[i].t);
+            let p = tr.truth[i].pos.ned_from(origin) + tangent(psi, gamma) * (s - d[i]);
+            (p, psi, gamma)
+        };
+        if s <= d[0] {
+            return end(0);
+        }
+        if s >= d[last] {
+            return end(last);
+        }
+        // First epoch past s; stops make equal distances, which this skips.
+        let j = d.partition_point(|&x| x <= s).clamp(1, last);
+        let i = j - 1;
+        let (a, b) = (&tr.truth[i], &tr.truth[j]);
+        let f = (s - d[i]) / (d[j] - d[i]);
+        let h = b.t - a.t;
+        let (pa, pb) = (a.pos.ned_from(origin), b.pos.ned_from(origin));
+        let (f2, f3) = (f * f, f * f * f);
+        let p = pa * (2.0 * f3 - 3.0 * f2 + 1.0)
+            + a.v_n * (h * (f3 - 2.0 * f2 + f))
+            + pb * (3.0 * f2 - 2.0 * f3)
+            + b.v_n * (h * (f3 - f2));
+        let (psi, gamma) = angles(a.t + f * h);
+        (p, psi, gamma)
+    }
+
+    /// Down coordinate of the road surface below the horizontal point `p` (local
+    /// NED; its down component is ignored), and the along-track distance there.
+    fn surface_down(&self, p: &Vector3<f64>, s_guess: f64) -> (f64, f64, RoadState) {
+        let mut s = s_guess;
+        let mut lateral = 0.0;
+        let mut track_down = 0.0;
+        for _ in 0..8 {
+            let (imu, psi, gamma) = self.imu_at(s);
+            // The road point under the van's centreline: the body's down axis with
+            // the road's roll (no suspension roll), the IMU's height below the IMU.
+            let r = self.traj.profile.road_at_distance(s);
+            let phi = self.road.wheel_slope(&r).0.atan();
+            let c = crate::attitude::Euler::new(phi, gamma, psi).to_dcm();
+            let t = imu + c * Vector3::new(0.0, 0.0, self.imu_height_m);
+            let dp = p - t;
+            let along = dp.x * psi.cos() + dp.y * psi.sin();
+            lateral = -dp.x * psi.sin() + dp.y * psi.cos();
+            track_down = t.z;
+            if along.abs() < 1e-9 {
+                break;
+            }
+            s += along / gamma.cos();
+        }
+        let r = self.traj.profile.road_at_distance(s);
+        let d = self.road.van_offset_m();
+        let down = track_down + self.road.drop_m(&r, d + lateral) - self.road.drop_m(&r, d);
+        (down, s, r)
+    }
+
+    /// Range along the beam from `mount` (local NED) in direction `u` to the road,
+    /// and the along-track distance of the footprint.
+    fn range(&self, mount: &Vector3<f64>, u: &Vector3<f64>, s_guess: f64) -> Option<(f64, f64)> {
+        if u.z < 0.2 {
+            return None;
+        }
+        let mut r = 0.0;
+        let mut s = s_guess;
+        for _ in 0..20 {
+            let p = mount + u * r;
+            let (down, s_new, _) = self.surface_down(&p, s);
+            s = s_new;
+            let res = down - p.z;
+            r += res / u.z;
+            if res.abs() < 1e-9 {
+                return Some((r, s));
+            }
+        }
+        None
+    }
+}
+
+/// Simulates the lasers over `traj` on `road`; `seed` drives the noise only.
+pub fn simulate_laser(
+    traj: &Trajectory,
+    road: &RoadSpec,
+    cfg: &LaserSimConfig,
+    imu_height_m: f64,
+    seed: u64,
+) -> Result<LaserSimOutput, String> {
+    cfg.validate(traj.imu_rate_hz)?;
+    let channels = cfg.channels(imu_height_m);
+    let step = (traj.imu_rate_hz / cfg.rate_hz).round() as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let noise = Normal::new(0.0, cfg.noise_m).map_err(|e| e.to_string())?;
+    let mut samples = Vec::with_capacity(traj.truth.len() / step + 1);
+    let mut counter = 0u32;
+    for k in (0..traj.truth.len()).step_by(step) {
+        let st = &traj.truth[k];
+        let c_nb: Matrix3<f64> = st.q_nb.to_rotation_matrix().into_inner();
+        let track = Track {
+            traj,
+            road,
+            imu_height_m,
+            k,
+        };
+        let mut true_m = Vec::with_capacity(channels.len());
+        let mut bumper_s = Vec::new();
+        for ch in &channels {
+            let mount = c_nb * Vector3::from(ch.mount_b_m);
+            let u = c_nb * Vector3::from(ch.beam_b).normalize();
+            let got = track.range(&mount, &u, traj.distance_m[k] + ch.mount_b_m[0]);
+            if let (true, Some((_, s))) = (ch.bumper, got) {
+                bumper_s.push(s);
+            }
+            true_m.push(got.map(|g| g.0));
+        }
+        let measured_m = true_m
+            .iter()
+            .map(|r| r.map(|r| r + noise.sample(&mut rng)))
+            .collect();
+        let bumper_distance_m = if bumper_s.is_empty() {
+            traj.distance_m[k] + cfg.front_x_m
+        } else {
+            bumper_s.iter().sum::<f64>() / bumper_s.len() as f64
+        };
+        let r = traj.profile.road_at_distance(bumper_distance_m);
+        samples.push(LaserSample {
+            t: st.t,
+            epoch: k,
+            counter,
+            true_m,
+            measured_m,
+            bumper_distance_m,
+            road: r,
+            lane_slope: road.lane_slope(&r),
+        });
+        counter = counter.wrapping_add(1);
+    }
+    Ok(LaserSimOutput { channels, samples })
+}
