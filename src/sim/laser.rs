@@ -319,3 +319,105 @@ pub fn simulate_laser(
     }
     Ok(LaserSimOutput { channels, samples })
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::sim::road::CrownShape;
+    use crate::sim::route::{Route, Segment, Turn};
+    use crate::sim::trajectory::generate_on_road;
+
+    fn route(segments: Vec<Segment>) -> Route {
+        Route {
+            name: "laser".into(),
+            start_lat_deg: 29.65,
+            start_lon_deg: -82.32,
+            start_h_m: 30.0,
+            start_heading_deg: 20.0,
+            start_speed_mps: 20.0,
+            segments,
+        }
+    }
+
+    #[test]
+    fn on_a_planar_lane_the_beams_stand_square_to_it() {
+        // Van centred in lane 1 of a planar 2 % crown: its wheels, body and beams
+        // are square to the lane, so every range is the window's height.
+        let road = RoadSpec::default();
+        let tr = generate_on_road(
+            &route(vec![Segment::Straight { length_m: 200.0 }]),
+            Some(&road),
+            200.0,
+            1000.0,
+        )
+        .unwrap();
+        assert!((tr.kinematics_at(1005.0).euler.roll - 0.02f64.atan()).abs() < 1e-15);
+        let cfg = LaserSimConfig {
+            noise_m: 0.0,
+            ..Default::default()
+        };
+        let out = simulate_laser(&tr, &road, &cfg, 1.0, 1).unwrap();
+        assert_eq!(out.samples.len(), tr.truth.len().div_ceil(4));
+        for s in &out.samples {
+            for (r, ch) in s.true_m.iter().zip(&out.channels) {
+                let want = if ch.bumper { 0.40 } else { 0.45 };
+                assert!((r.unwrap() - want).abs() < 1e-7, "{} {r:?}", ch.name);
+            }
+            assert!((s.lane_slope - 0.02).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn a_parabolic_crown_and_a_superelevated_arc_shape_the_ranges() {
+        let road = RoadSpec {
+            crown: CrownShape::Parabolic,
+            ..Default::default()
+        };
+        let tr = generate_on_road(
+            &route(vec![
+                Segment::Straight { length_m: 50.0 },
+                Segment::Curve {
+                    radius_m: 200.0,
+                    direction: Turn::Left,
+                    arc_length_m: 100.0,
+                    spiral_in_m: 40.0,
+                    spiral_out_m: 40.0,
+                    superelevation: 0.06,
+                },
+            ]),
+            Some(&road),
+            200.0,
+            1000.0,
+        )
+        .unwrap();
+        let cfg = LaserSimConfig {
+            noise_m: 0.0,
+            ..Default::default()
+        };
+        let out = simulate_laser(&tr, &road, &cfg, 1.0, 1).unwrap();
+        // On the tangent the crown curves up towards the crown line (left): relative
+        // to a body square to the wheel secant, the outer lasers see the surface
+        // closer than the middle ones by the parabola's sagitta, k·(y² − ȳ²).
+        let s = &out.samples[10];
+        let k = road.cross_slope / road.lane_width_m;
+        let r: Vec<f64> = s.true_m.iter().map(|r| r.unwrap()).collect();
+        let y: Vec<f64> = out.channels.iter().map(|c| c.mount_b_m[1]).collect();
+        let c = 1.0 / (1.0 + 0.02f64.powi(2)).sqrt();
+        for i in 0..4 {
+            let want = 0.40 + k * y[i] * y[i] * c;
+            assert!((r[i] - want).abs() < 2e-5, "{i}: {} vs {want}", r[i]);
+        }
+        // On the arc the section is planar at −6 %: the bumper lasers see a line.
+        let arc = out
+            .samples
+            .iter()
+            .find(|s| s.road.blend == 1.0 && s.bumper_distance_m > 120.0)
+            .unwrap();
+        assert!((arc.lane_slope + 0.06).abs() < 1e-12);
+        let r: Vec<f64> = arc.true_m[..4].iter().map(|r| r.unwrap()).collect();
+        let slope01 = (r[0] - r[1]) / (y[0] - y[1]);
+        let slope23 = (r[2] - r[3]) / (y[2] - y[3]);
+        assert!((slope01 - slope23).abs() < 1e-4, "{slope01} {slope23}");
+    }
+}
