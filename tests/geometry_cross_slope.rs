@@ -1,6 +1,8 @@
 //! Cross-slope (issue 7): the laser profiler's protocol, the fits on closed-form
 //! surfaces, and simulate → capture → `geometry cross-slope` against the road.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use georef::app::capture_sim::{CaptureSimOptions, simulate_capture};
 use georef::app::geometry::cross_slope::{
     CrossSlopeOptions, FitChoice, Region, cross_slope_capture, write_csv,

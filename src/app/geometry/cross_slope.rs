@@ -597,6 +597,14 @@ pub fn table_stations(run: &CrossSlopeRun) -> Vec<Station> {
     out
 }
 
+/// A plotted series: legend, colour, line width, and the value of a station.
+type SeriesSpec = (
+    &'static str,
+    RGBColor,
+    u32,
+    Box<dyn Fn(&Station) -> Option<f64>>,
+);
+
 struct SlopeFigure<'a> {
     run: &'a CrossSlopeRun,
     title: String,
@@ -621,7 +629,7 @@ impl Figure for SlopeFigure<'_> {
         };
         let x1 = st.iter().map(|s| s.distance_m).fold(1.0, f64::max);
         let x0 = st.iter().map(|s| s.distance_m).fold(x1, f64::min);
-        let series: [(&str, RGBColor, u32, Box<dyn Fn(&Station) -> Option<f64>>); 3] = [
+        let series: [SeriesSpec; 3] = [
             (
                 "true lane slope (Eq. 3-2)",
                 BLACK,
@@ -748,7 +756,7 @@ pub fn run(a: CrossSlopeArgs) -> Result<()> {
     if !(a.lane_width_m > 1.0 && a.lane_width_m < 10.0) {
         bail!("--lane-width-m must be within (1, 10) m");
     }
-    if !(a.lane_offset_m.abs() < 0.5 * a.lane_width_m) {
+    if a.lane_offset_m.is_nan() || a.lane_offset_m.abs() >= 0.5 * a.lane_width_m {
         bail!("--lane-offset-m must be less than half a lane");
     }
     if !(a.interval_m >= 0.0 && a.interval_m.is_finite()) {
