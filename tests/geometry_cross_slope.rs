@@ -8,7 +8,7 @@ use georef::app::geometry::cross_slope::{
     CrossSlopeOptions, FitChoice, Region, cross_slope_capture, write_csv,
 };
 use georef::drivers::laser::{LaserDecoder, LaserFrame, encode};
-use georef::geometry::cross_slope::{BumperLaser, LaneAssumption, c_lb, slopes};
+use georef::geometry::cross_slope::{BumperLaser, LaneAssumption, RoadFrame, c_lb, slopes};
 use georef::sim::scenario::Scenario;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -134,7 +134,7 @@ fn fits_on_closed_form_planes_and_parabolas() {
     // Planes: both fits exact, whatever the van's roll and pitch.
     for (roll, pitch, s) in [(0.02, 0.01, 0.02), (-0.05, -0.03, -0.06), (0.0, 0.0, 0.0)] {
         let r = ranges_to(&lasers, roll, pitch, 0.0, s, 1.0);
-        let out = slopes(&lasers, &r, roll, pitch, &lane).unwrap();
+        let out = slopes(&lasers, &r, roll, pitch, &lane, &RoadFrame::default()).unwrap();
         assert!((out.linear.a1 - s).abs() < 1e-12);
         assert!((out.parabolic_slope.unwrap() - s).abs() < 1e-9);
     }
@@ -149,7 +149,7 @@ fn fits_on_closed_form_planes_and_parabolas() {
     let yc = -depth * roll.sin();
     let (s_c, h) = (0.02 - 2.0 * k * yc, 1.0);
     let r = ranges_to(&lasers, roll, 0.0, k, s_c, h);
-    let out = slopes(&lasers, &r, roll, 0.0, &lane).unwrap();
+    let out = slopes(&lasers, &r, roll, 0.0, &lane, &RoadFrame::default()).unwrap();
     let lane_slope = 2.0 * k * yc + s_c;
     assert!((out.parabolic_slope.unwrap() - lane_slope).abs() < 2e-5);
     let bias = out.linear.a1 - lane_slope;
@@ -160,7 +160,7 @@ fn fits_on_closed_form_planes_and_parabolas() {
         van_offset_m: 0.3,
         ..lane
     };
-    let o = slopes(&lasers, &r, roll, 0.0, &off).unwrap();
+    let o = slopes(&lasers, &r, roll, 0.0, &off, &RoadFrame::default()).unwrap();
     assert!((o.parabolic_slope.unwrap() - lane_slope + 2.0 * k * 0.3).abs() < 2e-5);
 }
 
@@ -182,7 +182,14 @@ to_mps = 20.0
 accel_mps2 = 1.5
 [[route.segments]]
 kind = "straight"
-length_m = 200.0
+length_m = 80.0
+[[route.segments]]
+kind = "grade"
+length_m = 80.0
+to_grade = 0.04
+[[route.segments]]
+kind = "straight"
+length_m = 40.0
 [[route.segments]]
 kind = "curve"
 radius_m = 250.0
@@ -267,6 +274,10 @@ fn simulated_road_cross_slope_within_a_tenth_of_a_percent() {
         lin.mean > 1.5e-4 && par.mean.abs() < 1e-4,
         "{lin:?} {par:?}"
     );
+    // The rear laser's grade follows the climb (4 %: curves on the grade, where the
+    // bumper's skew to the road would otherwise leak the grade into the slope).
+    let g = run.stations.iter().filter_map(|s| s.grade).fold(f64::MIN, f64::max);
+    assert!((g - 0.04).abs() < 5e-4, "{g}");
     // Superelevation reached on both arcs, with its sign.
     let max = run
         .stations

@@ -117,22 +117,73 @@ pub fn c_lb(roll: f64, pitch: f64) -> Matrix3<f64> {
     crate::attitude::Euler::new(roll, pitch, 0.0).to_dcm()
 }
 
-/// Footprints of the lasers with a range, as (right, down) in the level frame [m].
-pub fn level_points(
+/// The road's direction where the bumper footprints are, relative to the van.
+///
+/// On a curve the bumper, a few metres ahead of the point that follows the path,
+/// stands askew to the road's cross-section by δ ≈ κ·(lever), and on a grade a
+/// line askew by δ picks up the grade: across the bumper the surface falls at
+/// σ·cos δ − g·sin δ, not σ (0.035 % on a 3 % grade in a 250 m curve). The
+/// footprints are therefore resolved in the road's own frame: w across the road
+/// (horizontal, right), u along it (horizontal), and the grade's part g·u taken out
+/// of their heights before the fits.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RoadFrame {
+    /// The road's heading at the footprints less the van's yaw [rad] (+ clockwise).
+    pub skew_rad: f64,
+    /// The road's grade there (rise over run, + climbing).
+    pub grade: f64,
+}
+
+/// Footprints of the lasers with a range, as (across, down) in the road frame at
+/// the bumper (see [`RoadFrame`]) [m]; with [`RoadFrame::default`] these are
+/// (right, down) in the level frame.
+pub fn section_points(
     lasers: &[BumperLaser],
     ranges_m: &[Option<f64>],
     roll: f64,
     pitch: f64,
-) -> Vec<(f64, f64)> {
+    road: &RoadFrame,
+) -> Vec<(f64, f64, f64)> {
     let c = c_lb(roll, pitch);
+    let (sd, cd) = road.skew_rad.sin_cos();
     lasers
         .iter()
         .zip(ranges_m)
         .filter_map(|(l, r)| {
             let p = c * (l.mount_b + l.beam_b * (*r)?);
-            Some((p.y, p.z))
+            // Level frame → road frame: a turn by δ about the vertical.
+            let u = p.x * cd + p.y * sd;
+            let w = -p.x * sd + p.y * cd;
+            Some((w, p.z, u))
         })
         .collect()
+}
+
+/// [`section_points`] with the grade taken out: (across, down + g·(u − ū)).
+fn corrected_points(pts: &[(f64, f64, f64)], grade: f64) -> Vec<(f64, f64)> {
+    let um = pts.iter().map(|p| p.2).sum::<f64>() / pts.len().max(1) as f64;
+    pts.iter()
+        .map(|&(w, z, u)| (w, z + grade * (u - um)))
+        .collect()
+}
+
+/// Road grade (rise over run, + climbing) from a bumper laser and the rear laser in
+/// line with it: the chord between their footprints in the level frame. `None` if
+/// the footprints are less than half a metre apart along the road.
+pub fn grade(
+    front: &BumperLaser,
+    r_front: f64,
+    rear: &BumperLaser,
+    r_rear: f64,
+    roll: f64,
+    pitch: f64,
+) -> Option<f64> {
+    let c = c_lb(roll, pitch);
+    let f = c * (front.mount_b + front.beam_b * r_front);
+    let b = c * (rear.mount_b + rear.beam_b * r_rear);
+    let run = f.x - b.x;
+    // z is down: a climbing road has the front footprint higher (smaller z).
+    (run.abs() > 0.5).then(|| (b.z - f.z) / run)
 }
 
 /// Where the van is assumed to be in its lane.
@@ -155,17 +206,21 @@ pub struct SlopeSample {
     pub bumper_slope: f64,
 }
 
-/// Both fits for one sample. `lane_centre_y`: the lane centre's level-frame
-/// lateral coordinate is the van's centreline at the road (`y` of the body's
-/// centreline point at the footprints' depth) less the assumed offset.
+/// Both fits for one sample. The lane centre's across-road coordinate is the
+/// van's centreline at the road (the body's centreline point at the footprints'
+/// depth) less the assumed offset.
 pub fn slopes(
     lasers: &[BumperLaser],
     ranges_m: &[Option<f64>],
     roll: f64,
     pitch: f64,
     lane: &LaneAssumption,
+    road: &RoadFrame,
 ) -> Option<SlopeSample> {
-    let pts = level_points(lasers, ranges_m, roll, pitch);
+    let pts = corrected_points(
+        &section_points(lasers, ranges_m, roll, pitch, road),
+        road.grade,
+    );
     let linear = fit_linear(&pts)?;
     let body: Vec<(f64, f64)> = lasers
         .iter()
@@ -180,7 +235,8 @@ pub fn slopes(
     let depth = body.iter().map(|p| p.1).sum::<f64>() / body.len() as f64;
     let x = lasers.iter().map(|l| l.mount_b.x).sum::<f64>() / lasers.len() as f64;
     let centre = c_lb(roll, pitch) * Vector3::new(x, 0.0, depth);
-    let yc = centre.y - lane.van_offset_m;
+    let (sd, cd) = road.skew_rad.sin_cos();
+    let yc = -centre.x * sd + centre.y * cd - lane.van_offset_m;
     let half = 0.5 * lane.lane_width_m;
     let parabolic = fit_parabolic(&pts);
     let parabolic_slope = parabolic.map(|f| f.secant_slope(yc - half, yc + half));
@@ -253,6 +309,40 @@ mod tests {
     }
 
     #[test]
+    fn a_van_askew_to_a_graded_road_reads_its_cross_slope() {
+        // Road frame turned by δ from the van's level frame, grade g, slope σ:
+        // z = −g·u + σ·w + h with u = x cos δ + y sin δ, w = −x sin δ + y cos δ,
+        // i.e. the plane z = A·x + B·y + h.
+        let lasers = mpsv();
+        let lane = LaneAssumption {
+            lane_width_m: 3.6576,
+            van_offset_m: 0.0,
+        };
+        let (delta, g, sigma) = (0.0116f64, 0.03, 0.06);
+        let a = -g * delta.cos() - sigma * delta.sin();
+        let b = -g * delta.sin() + sigma * delta.cos();
+        let (roll, pitch) = (0.06f64.atan(), 0.03f64.atan());
+        let c = c_lb(roll, pitch);
+        let r: Vec<Option<f64>> = lasers
+            .iter()
+            .map(|l| {
+                let (m, u) = (c * l.mount_b, c * l.beam_b);
+                Some((a * m.x + b * m.y + 1.0 - m.z) / (u.z - a * u.x - b * u.y))
+            })
+            .collect();
+        let road = RoadFrame {
+            skew_rad: delta,
+            grade: g,
+        };
+        let s = slopes(&lasers, &r, roll, pitch, &lane, &road).unwrap();
+        assert!((s.linear.a1 - sigma).abs() < 1e-12, "{}", s.linear.a1);
+        assert!((s.parabolic_slope.unwrap() - sigma).abs() < 1e-9);
+        // Ignoring the skew reads σ cos δ − g sin δ: 0.035 % low.
+        let naive = slopes(&lasers, &r, roll, pitch, &lane, &RoadFrame::default()).unwrap();
+        assert!((naive.linear.a1 - b).abs() < 1e-4 && sigma - naive.linear.a1 > 2.5e-4);
+    }
+
+    #[test]
     fn a_rolled_van_on_a_plane_reads_the_plane_slope() {
         let lasers = mpsv();
         let lane = LaneAssumption {
@@ -264,7 +354,7 @@ mod tests {
         {
             let (roll, pitch) = (f64::to_radians(roll_deg), f64::to_radians(pitch_deg));
             let r = ranges_to_plane(&lasers, roll, pitch, slope, 1.0);
-            let s = slopes(&lasers, &r, roll, pitch, &lane).unwrap();
+            let s = slopes(&lasers, &r, roll, pitch, &lane, &RoadFrame::default()).unwrap();
             assert!(
                 (s.linear.a1 - slope).abs() < 1e-12,
                 "{roll_deg}: {}",
@@ -274,9 +364,20 @@ mod tests {
             // The seed's Eq. 3-3 to first order: tan Φ ≈ tan θ + tan α.
             assert!((s.bumper_slope + roll.tan() - slope).abs() < 2e-3);
         }
+        // Grade: a van pitched up on a 3 % climb, lasers at its rest heights.
+        let g = 0.03f64;
+        let (front, rear) = (
+            lasers[1],
+            BumperLaser {
+                mount_b: Vector3::new(-2.7, lasers[1].mount_b.y, 0.55),
+                beam_b: Vector3::new(0.0, 0.0, 1.0),
+            },
+        );
+        let got = grade(&front, 0.4, &rear, 0.45, 0.0, g.atan()).unwrap();
+        assert!((got - g).abs() < 1e-12, "{got}");
         // A wrong roll moves the slope by the roll error (tan), as Eq. 3-3 says.
         let r = ranges_to_plane(&lasers, 0.02, 0.0, 0.02, 1.0);
-        let s = slopes(&lasers, &r, 0.02 + 1e-3, 0.0, &lane).unwrap();
+        let s = slopes(&lasers, &r, 0.02 + 1e-3, 0.0, &lane, &RoadFrame::default()).unwrap();
         assert!((s.linear.a1 - 0.02 - 1e-3).abs() < 5e-5);
     }
 }

@@ -18,9 +18,11 @@
 //! | `parabolic_slope_pct` | Eq. 3-7 fit extended over the assumed lane, Eq. 3-2 [%] |
 //! | `bumper_slope_pct` | the lasers' line in the bumper frame, the seed's α [%] |
 //! | `roll_deg`, `pitch_deg` | our solution's attitude at the samples [deg] |
+//! | `grade_pct` | road grade from the rear laser and the bumper laser in line with it [%, + climbing] |
 //! | `r_linear`, `r_parabolic` | mean correlation coefficients of the fits |
 //! | `true_slope_pct` | simulator: the lane's cross-slope (Eq. 3-2) under the bumper [%] |
 //! | `true_blend` | simulator: 0 normal crown … 1 full superelevation |
+//! | `true_grade_pct` | simulator: tan of the true pitch (the vehicle pitches with the grade) [%] |
 //!
 //! Slopes are positive when the road falls to the right in the direction of travel
 //! (the sign of the van's roll on it). Empty fields: not computed or no truth.
@@ -30,7 +32,7 @@ use crate::app::replay::ReplayOptions;
 use crate::capture::decode::{LaserSample, TruthRoad};
 use crate::capture::devices::LaserDevice;
 use crate::eval::plot::{Figure, PlotResult, axis_label, save};
-use crate::geometry::cross_slope::{BumperLaser, LaneAssumption, slopes};
+use crate::geometry::cross_slope::{BumperLaser, LaneAssumption, RoadFrame, grade, slopes};
 use crate::ins::NavState;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
@@ -137,6 +139,8 @@ pub struct Station {
     pub r_parabolic: Option<f64>,
     pub truth: Option<f64>,
     pub true_blend: Option<f64>,
+    pub grade: Option<f64>,
+    pub true_grade: Option<f64>,
 }
 
 impl Station {
@@ -212,6 +216,25 @@ pub struct CrossSlopeRun {
     pub has_truth: bool,
 }
 
+/// The rear laser and the bumper laser in line with it (nearest laterally), as
+/// indices into the device's channels.
+fn grade_pair(dev: &LaserDevice) -> Option<(usize, usize)> {
+    let rear = dev.channels.iter().position(|c| !c.bumper)?;
+    let y = dev.channels[rear].mount_b_m[1];
+    let front = dev
+        .channels
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.bumper)
+        .min_by(|a, b| {
+            (a.1.mount_b_m[1] - y)
+                .abs()
+                .total_cmp(&(b.1.mount_b_m[1] - y).abs())
+        })?
+        .0;
+    Some((front, rear))
+}
+
 impl CrossSlopeRun {
     /// Errors of one fit against the truth, over all stations or one region.
     pub fn errors(&self, fit: FitChoice, region: Option<Region>) -> ErrorStats {
@@ -266,8 +289,45 @@ impl<'a> Attitude<'a> {
         Self { sols, dist }
     }
 
+    /// The road's direction where the van's reference point (the IMU) was at
+    /// distance `d`: (course over ground [rad], grade) from the velocity there;
+    /// `None` outside the run or standing.
+    fn road_at_distance(&self, d: f64) -> Option<(f64, f64)> {
+        let j = self.dist.partition_point(|&x| x < d);
+        if j == 0 || j >= self.sols.len() {
+            return None;
+        }
+        let (a, b) = (&self.sols[j - 1], &self.sols[j]);
+        let span = self.dist[j] - self.dist[j - 1];
+        let f = if span > 0.0 {
+            (d - self.dist[j - 1]) / span
+        } else {
+            0.0
+        };
+        let v = a.v_n * (1.0 - f) + b.v_n * f;
+        let h = v.xy().norm();
+        (h > 0.5).then(|| (v.y.atan2(v.x), -v.z / h))
+    }
+
+    /// The road frame at the bumper for a van at yaw `yaw` whose footprints are
+    /// at distance `d`: the skew of the road there against the van and its grade.
+    fn road_frame(&self, yaw: f64, d: f64) -> Option<RoadFrame> {
+        let (course, grade) = self.road_at_distance(d)?;
+        let skew = (course - yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        Some(RoadFrame {
+            skew_rad: skew,
+            grade,
+        })
+    }
+
     /// (roll, pitch, speed, distance) at `t`.
     fn at(&self, t: f64) -> Option<(f64, f64, f64, f64)> {
+        self.pose(t).map(|p| (p.0, p.1, p.3, p.4))
+    }
+
+    /// (roll, pitch, yaw, speed, distance) at `t`.
+    fn pose(&self, t: f64) -> Option<(f64, f64, f64, f64, f64)> {
         let j = self.sols.partition_point(|s| s.t < t);
         if j == 0 || j >= self.sols.len() {
             return None;
@@ -278,7 +338,7 @@ impl<'a> Attitude<'a> {
         let e = crate::attitude::Euler::from_quaternion(&q);
         let speed = a.v_n.norm() * (1.0 - f) + b.v_n.norm() * f;
         let d = self.dist[j - 1] * (1.0 - f) + self.dist[j] * f;
-        Some((e.roll, e.pitch, speed, d))
+        Some((e.roll, e.pitch, e.yaw, speed, d))
     }
 }
 
@@ -288,8 +348,18 @@ pub fn compute(
     device: &LaserDevice,
     solutions: &[NavState],
     truth: &[TruthRoad],
+    truth_nav: &[NavState],
     opts: &CrossSlopeOptions,
 ) -> CrossSlopeRun {
+    let laser_of = |i: usize| {
+        let c = &device.channels[i];
+        BumperLaser {
+            mount_b: Vector3::from(c.mount_b_m),
+            beam_b: Vector3::from(c.beam_b).normalize(),
+        }
+    };
+    let pair = grade_pair(device).map(|(f, r)| (f, r, laser_of(f), laser_of(r)));
+    let true_att = Attitude::new(truth_nav);
     let (idx, lasers) = bumper_lasers(device);
     let front_x = lasers.iter().map(|l| l.mount_b.x).sum::<f64>() / lasers.len().max(1) as f64;
     let att = Attitude::new(solutions);
@@ -317,6 +387,8 @@ pub fn compute(
         roll: f64,
         pitch: f64,
         truth: (f64, f64, usize),
+        grade: (f64, f64, usize),
+        true_grade: (f64, f64, usize),
     }
     let empty = || Acc {
         n: 0,
@@ -328,6 +400,8 @@ pub fn compute(
         roll: 0.0,
         pitch: 0.0,
         truth: (0.0, 0.0, 0),
+        grade: (0.0, 0.0, 0),
+        true_grade: (0.0, 0.0, 0),
     };
     let finish = |a: &Acc| {
         let n = a.n as f64;
@@ -348,6 +422,8 @@ pub fn compute(
             r_parabolic: para.map(|x| x.1),
             truth: tr.map(|x| x.0),
             true_blend: tr.map(|x| x.1),
+            grade: mean(a.grade).map(|x| x.0),
+            true_grade: mean(a.true_grade).map(|x| x.0),
         }
     };
     let mut stations = Vec::new();
@@ -355,7 +431,7 @@ pub fn compute(
     let mut station_k: Option<i64> = None;
     let (mut used, mut skipped) = (0, 0);
     for s in laser {
-        let Some((roll, pitch, speed, dist)) = att.at(s.t) else {
+        let Some((roll, pitch, yaw, speed, dist)) = att.pose(s.t) else {
             skipped += 1;
             continue;
         };
@@ -367,12 +443,19 @@ pub fn compute(
             .iter()
             .map(|&i| s.ranges_m.get(i).copied().flatten())
             .collect();
-        let Some(sl) = slopes(&lasers, &ranges, roll, pitch, &opts.lane) else {
+        // The road at the footprints: where our reference point passed (or will
+        // pass) the bumper's station; near the ends of the run, square and level
+        // along the pitch.
+        let d = dist + front_x;
+        let road = att.road_frame(yaw, d).unwrap_or(RoadFrame {
+            skew_rad: 0.0,
+            grade: pitch.tan(),
+        });
+        let Some(sl) = slopes(&lasers, &ranges, roll, pitch, &opts.lane, &road) else {
             skipped += 1;
             continue;
         };
         used += 1;
-        let d = dist + front_x;
         let k = if opts.interval_m > 0.0 {
             (d / opts.interval_m).floor() as i64
         } else {
@@ -399,6 +482,17 @@ pub fn compute(
         acc.bumper += sl.bumper_slope;
         acc.roll += roll;
         acc.pitch += pitch;
+        if let Some((fi, ri, f, r)) = &pair
+            && let (Some(Some(rf)), Some(Some(rr))) = (s.ranges_m.get(*fi), s.ranges_m.get(*ri))
+            && let Some(g) = grade(f, *rf, r, *rr, roll, pitch)
+        {
+            acc.grade.0 += g;
+            acc.grade.2 += 1;
+        }
+        if let Some((_, p, _, _)) = true_att.at(s.t) {
+            acc.true_grade.0 += p.tan();
+            acc.true_grade.2 += 1;
+        }
         if let Some(tr) = truth_at(s.t) {
             acc.truth.0 += tr.lane_slope;
             acc.truth.1 += tr.blend;
@@ -447,7 +541,14 @@ pub fn cross_slope_capture(path: &Path, opts: &CrossSlopeOptions) -> Result<Cros
     } else {
         run.solutions.iter().map(|s| s.nav).collect()
     };
-    Ok(compute(&d.laser, &device, &states, &d.truth_road, opts))
+    Ok(compute(
+        &d.laser,
+        &device,
+        &states,
+        &d.truth_road,
+        &d.truth,
+        opts,
+    ))
 }
 
 fn opt(v: Option<f64>, scale: f64, prec: usize) -> String {
@@ -461,12 +562,12 @@ pub fn write_csv(path: &Path, run: &CrossSlopeRun, fit: FitChoice) -> Result<()>
     );
     writeln!(
         w,
-        "sow,distance_m,samples,slope_pct,linear_slope_pct,parabolic_slope_pct,bumper_slope_pct,roll_deg,pitch_deg,r_linear,r_parabolic,true_slope_pct,true_blend"
+        "sow,distance_m,samples,slope_pct,linear_slope_pct,parabolic_slope_pct,bumper_slope_pct,roll_deg,pitch_deg,grade_pct,r_linear,r_parabolic,true_slope_pct,true_blend,true_grade_pct"
     )?;
     for s in &run.stations {
         writeln!(
             w,
-            "{:.4},{:.3},{},{},{},{},{:.4},{:.5},{:.5},{},{},{},{}",
+            "{:.4},{:.3},{},{},{},{},{:.4},{:.5},{:.5},{},{},{},{},{},{}",
             s.sow,
             s.distance_m,
             s.samples,
@@ -476,10 +577,12 @@ pub fn write_csv(path: &Path, run: &CrossSlopeRun, fit: FitChoice) -> Result<()>
             s.bumper * 100.0,
             s.roll_rad.to_degrees(),
             s.pitch_rad.to_degrees(),
+            opt(s.grade, 100.0, 4),
             opt(s.r_linear, 1.0, 5),
             opt(s.r_parabolic, 1.0, 5),
             opt(s.truth, 100.0, 4),
             opt(s.true_blend, 1.0, 3),
+            opt(s.true_grade, 100.0, 4),
         )?;
     }
     w.flush()?;
@@ -538,6 +641,21 @@ pub fn describe(run: &CrossSlopeRun, opts: &CrossSlopeOptions) -> String {
                 e.max_abs * 100.0
             );
         }
+    }
+    let g = ErrorStats::of(
+        run.stations
+            .iter()
+            .filter_map(|s| Some(s.grade? - s.true_grade?)),
+    );
+    if g.n > 0 {
+        let _ = writeln!(
+            t,
+            "  grade (rear laser) against the true pitch [% grade]: {} stations, mean {:+.4}, rms {:.4}, max |err| {:.4}",
+            g.n,
+            g.mean * 100.0,
+            g.rms * 100.0,
+            g.max_abs * 100.0
+        );
     }
     // Tables 4–5 in form: the middle station of each stretch of one road region.
     let _ = writeln!(
