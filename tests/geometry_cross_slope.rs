@@ -276,7 +276,11 @@ fn simulated_road_cross_slope_within_a_tenth_of_a_percent() {
     );
     // The rear laser's grade follows the climb (4 %: curves on the grade, where the
     // bumper's skew to the road would otherwise leak the grade into the slope).
-    let g = run.stations.iter().filter_map(|s| s.grade).fold(f64::MIN, f64::max);
+    let g = run
+        .stations
+        .iter()
+        .filter_map(|s| s.grade)
+        .fold(f64::MIN, f64::max);
     assert!((g - 0.04).abs() < 5e-4, "{g}");
     // Superelevation reached on both arcs, with its sign.
     let max = run
