@@ -162,7 +162,7 @@ pub struct Scenario {
 }
 
 /// Scenarios shipped in `config/scenarios/` (embedded in the library).
-pub const SHIPPED_SCENARIOS: [(&str, &str); 3] = [
+pub const SHIPPED_SCENARIOS: [(&str, &str); 4] = [
     (
         "seed-sr26",
         include_str!("../../config/scenarios/seed-sr26.toml"),
@@ -172,6 +172,10 @@ pub const SHIPPED_SCENARIOS: [(&str, &str); 3] = [
         include_str!("../../config/scenarios/seed-i4.toml"),
     ),
     ("demo", include_str!("../../config/scenarios/demo.toml")),
+    (
+        "cross-slope",
+        include_str!("../../config/scenarios/cross-slope.toml"),
+    ),
 ];
 
 impl Scenario {
