@@ -19,7 +19,7 @@ static FONT: &[u8] = include_bytes!("font/DejaVuSans-subset.ttf");
 /// Registers the embedded font as plotters' `sans-serif` (once per process). Every
 /// drawing function calls it: with the `ab_glyph` feature plotters knows no fonts
 /// but the registered ones.
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         if plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_err() {
@@ -29,7 +29,7 @@ fn register_font() {
 }
 
 /// A figure that can be drawn on any plotters backend.
-trait Figure {
+pub(crate) trait Figure {
     fn size(&self) -> (u32, u32);
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> PlotResult
     where
@@ -37,7 +37,7 @@ trait Figure {
 }
 
 /// Draws `fig` into `path`: PNG for a `.png` name, else SVG.
-fn save(fig: &impl Figure, path: &Path) -> PlotResult {
+pub(crate) fn save(fig: &impl Figure, path: &Path) -> PlotResult {
     register_font();
     let (w, h) = fig.size();
     let png = path

@@ -4,3 +4,5 @@
 
 pub mod cross_slope;
 pub mod curves;
+pub mod curves_plot;
+pub mod curves_truth;
