@@ -14,9 +14,9 @@
 //! distance is fitted by a trapezoid: lines through the 15–85 % part of each ramp
 //! (the clothoids) give the spiral ends where they reach 0 and the arc level κ₀.
 //!
-//! Radii ([`Curve`]): each method's instantaneous curvature is reduced to its
-//! median over the arc's central 80 % (curvature, not radius: 1/x of a noisy
-//! sample is biased): kinematic v²/a, geometric (Eq. 3-12 with second-order
+//! Radii ([`Curve`]): each method's instantaneous curvature is averaged over
+//! the arc's central 80 % (curvature, not radius: 1/x of a noisy sample is
+//! biased): kinematic v²/a, geometric (Eq. 3-12 with second-order
 //! forward differences, raw and on 10-point block means), modified kinematic v/ψ̇;
 //! compass is s/Δψ over the same stretch. The recommended radius is the
 //! least-squares constant-curvature fit of the modified kinematic samples with its
@@ -459,7 +459,8 @@ pub struct Curve {
     pub radius_geometric_avg_m: f64,
     pub radius_modified_kinematic_m: f64,
     pub radius_compass_m: f64,
-    /// Recommended radius and its 1σ [m] (see [`recommend`]).
+    /// Recommended radius and its 1σ [m]: [`recommend`], with the kinematic –
+    /// modified kinematic difference added in quadrature (a common speed error).
     pub radius_m: f64,
     pub radius_sigma_m: f64,
     /// Mean speed on the arc core [m/s].
@@ -754,12 +755,16 @@ struct Radii {
     superelevation: f64,
 }
 
-/// 1/|median κ| (NaN for no samples). The median, not the mean, so one method's
-/// spikes (the geometric method's second differences across a GNSS update) do
-/// not decide its column.
-fn radius_of_median(k: &[f64]) -> f64 {
+/// 1/|mean κ| (NaN for no samples): the least-squares constant curvature. Not
+/// the median: the geometric method's second differences of positions printed
+/// to 1e-9° are mostly 0 or one quantum at 200 Hz (a median then says "straight"),
+/// while their mean keeps the curvature.
+fn radius_of_mean(k: &[f64]) -> f64 {
     let finite: Vec<f64> = k.iter().copied().filter(|v| v.is_finite()).collect();
-    1.0 / median(&finite).abs()
+    if finite.is_empty() {
+        return f64::NAN;
+    }
+    1.0 / (finite.iter().sum::<f64>() / finite.len() as f64).abs()
 }
 
 fn radii(track: &Track, a: usize, b: usize, dir: Direction, ts: f64, te: f64) -> Radii {
@@ -792,15 +797,25 @@ fn radii(track: &Track, a: usize, b: usize, dir: Direction, ts: f64, te: f64) ->
     let dpsi = track.heading_rad[b] - track.heading_rad[a];
     let ds = track.distance_m[b] - track.distance_m[a];
     let compass = compass_radius(ds, dpsi);
-    let modified_kinematic = radius_of_median(&mk);
-    let recommended = recommend(&track.t[a..=b], &mk);
+    let modified_kinematic = radius_of_mean(&mk);
+    let kinematic = radius_of_mean(&kin);
+    let (r_rec, sigma_fit) = recommend(&track.t[a..=b], &mk);
+    // A speed error δv/v moves v/ψ̇ by δv/v and v²/a by 2δv/v, so their
+    // difference measures it (with the accelerometer errors); the fit's scatter
+    // cannot see such a common error.
+    let systematic = if kinematic.is_finite() {
+        (kinematic - modified_kinematic).abs()
+    } else {
+        0.0
+    };
+    let recommended = (r_rec, sigma_fit.hypot(systematic));
     let speed = v[a..=b].iter().sum::<f64>() / n_core as f64;
     let superelevation = dir.sign()
         * (track.roll_rad[a..=b].iter().map(|r| r.tan()).sum::<f64>() / n_core as f64);
     Radii {
-        kinematic: radius_of_median(&kin),
-        geometric: radius_of_median(&geo),
-        geometric_avg: radius_of_median(&geo_avg),
+        kinematic,
+        geometric: radius_of_mean(&geo),
+        geometric_avg: radius_of_mean(&geo_avg),
         modified_kinematic,
         compass,
         recommended,
@@ -1015,5 +1030,147 @@ pub fn profiles(track: &Track, b: &Band, p: &SegmentParams) -> Profiles {
         compass,
         geometric,
         geometric_avg,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Points of a circle of radius `r` driven at `v` for `n` steps of `h`,
+    /// turning right (clockwise) when `right`.
+    fn circle(r: f64, v: f64, h: f64, n: usize, right: bool) -> (Vec<f64>, Vec<f64>) {
+        let w = v / r * if right { -1.0 } else { 1.0 };
+        let mut x = Vec::new();
+        let mut y = Vec::new();
+        for i in 0..n {
+            let a = w * i as f64 * h;
+            // Start heading along +x, centre on the turn's side.
+            let c = if right { -r } else { r };
+            x.push(r * a.abs().sin() * 1.0);
+            y.push(c - c * a.cos());
+        }
+        (x, y)
+    }
+
+    proptest! {
+        #[test]
+        fn geometric_recovers_circles(r in 50.0..5000.0f64, v in 5.0..35.0f64,
+                                      h in 0.005..0.1f64, right in any::<bool>()) {
+            let (x, y) = circle(r, v, h, 8, right);
+            let k = geometric_curvature(&x, &y, h);
+            prop_assert_eq!(k.len(), 5);
+            let sign = if right { 1.0 } else { -1.0 };
+            for ki in k {
+                // O(h²) truncation of the forward differences: (vh/R)² ≤ 0.5 %.
+                prop_assert!((ki * r * sign - 1.0).abs() < 5e-3, "κR = {}", ki * r);
+            }
+        }
+
+        #[test]
+        fn chord_offset_exact_on_circles(r in 20.0..5000.0f64, b in 5.0..40.0f64) {
+            prop_assume!(b < 2.0 * r);
+            let m = r - (r * r - 0.25 * b * b).sqrt();
+            let got = chord_offset_radius(b, m);
+            prop_assert!((got - r).abs() < 1e-6 * r, "{} vs {}", got, r);
+        }
+
+        #[test]
+        fn closed_form_methods_on_circles(r in 20.0..5000.0f64, v in 1.0..40.0f64,
+                                          theta in 0.01..3.0f64) {
+            prop_assert!((kinematic_radius(v, v * v / r) - r).abs() < 1e-9 * r);
+            prop_assert!((modified_kinematic_radius(v, -v / r) - r).abs() < 1e-9 * r);
+            prop_assert!((compass_radius(r * theta, theta) - r).abs() < 1e-9 * r);
+        }
+    }
+
+    #[test]
+    fn geometric_follows_a_clothoid() {
+        // κ(s) = s/A², heading ψ = s²/(2A²), integrated finely; sampled every h.
+        let a2 = 110.0 * 50.0; // R 110 m reached after 50 m
+        let v = 15.0;
+        let h = 0.02;
+        let fine = 100;
+        let (mut x, mut y, mut s) = (vec![0.0], vec![0.0], 0.0);
+        let (mut px, mut py) = (0.0, 0.0);
+        for _ in 0..(50.0 / (v * h)) as usize {
+            for _ in 0..fine {
+                let ds = v * h / fine as f64;
+                let psi = (s + 0.5 * ds).powi(2) / (2.0 * a2);
+                px += ds * psi.cos();
+                py += ds * psi.sin();
+                s += ds;
+            }
+            x.push(px);
+            y.push(py);
+        }
+        // Left-handed heading (y left, turning towards +y): a left turn.
+        let k = geometric_curvature(&x, &y, h);
+        for (i, ki) in k.iter().enumerate().skip(5) {
+            // The forward difference estimates κ near sample i (+ O(h)): compare
+            // with κ at the stencil's first point, within a step of curvature.
+            let si = i as f64 * v * h;
+            let expect = -si / a2;
+            let step = v * h / a2;
+            assert!((ki - expect).abs() < 2.0 * step, "i {i}: {ki} vs {expect}");
+        }
+    }
+
+    #[test]
+    fn block_means_and_median() {
+        assert_eq!(block_mean(&[1.0, 2.0, 3.0, 4.0, 5.0], 2), vec![1.5, 3.5]);
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&[]).is_nan());
+    }
+
+    #[test]
+    fn robust_stats_ignore_curves() {
+        // 70 % tangent noise around 0.01, 30 % curve at 2 m/s².
+        let mut x: Vec<f64> = (0..700).map(|i| 0.01 + 0.05 * ((i as f64) * 0.7).sin()).collect();
+        x.extend(std::iter::repeat_n(2.0, 300));
+        let (mu, sigma) = robust_stats(&x, 1e-3);
+        assert!((mu - 0.01).abs() < 0.01, "μ {mu}");
+        assert!(sigma > 0.02 && sigma < 0.06, "σ {sigma}");
+        // Floor on a perfectly quiet signal.
+        assert_eq!(robust_stats(&[0.0; 10], 0.02), (0.0, 0.02));
+    }
+
+    #[test]
+    fn moving_mean_of_a_ramp_is_the_ramp_inside() {
+        let t: Vec<f64> = (0..100).map(|i| i as f64 * 0.1).collect();
+        // A width between sample spacings, so both edges hold the same count.
+        let m = moving_mean(&t, &t, 1.05);
+        for i in 10..90 {
+            assert!((m[i] - t[i]).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn recommended_radius_covers_the_truth() {
+        // κ = 1/200 with white scatter of 5 % per 20 Hz sample over 20 s.
+        let t: Vec<f64> = (0..400).map(|i| i as f64 * 0.05).collect();
+        let k: Vec<f64> = (0..400)
+            .map(|i| (1.0 + 0.05 * ((i as f64 * 12.9898).sin() * 43758.5453).fract()) / 200.0)
+            .collect();
+        let mean = k.iter().sum::<f64>() / k.len() as f64;
+        let (r, s) = recommend(&t, &k);
+        assert!((r - 1.0 / mean).abs() < 1e-9);
+        assert!(s > 0.0 && s < 2.0, "σ {s}");
+        // A constant curvature has no scatter.
+        let (r, s) = recommend(&t, &[1.0 / 150.0; 400]);
+        assert!((r - 150.0).abs() < 1e-9 && s < 1e-9);
+    }
+
+    #[test]
+    fn superelevation_formula_matches_the_seeds_units() {
+        // e + f = v²/(127 R) with v in km/h: 100 km/h, R 500 m, f 0.12.
+        let v_kmh: f64 = 100.0;
+        let seed = v_kmh * v_kmh / (127.0 * 500.0) - 0.12;
+        let ours = superelevation_required(v_kmh / 3.6, 500.0, 0.12, 9.81);
+        // 127 is 3.6² × 9.80 rounded: agreement to 0.1 % of v²/gR.
+        assert!((ours - seed).abs() < 2e-4, "{ours} vs {seed}");
     }
 }
