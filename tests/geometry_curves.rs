@@ -13,7 +13,11 @@ use std::path::Path;
 use std::process::Command;
 
 fn route(name: &str) -> Route {
-    Route::load(format!("{}/config/routes/{name}.toml", env!("CARGO_MANIFEST_DIR"))).unwrap()
+    Route::load(format!(
+        "{}/config/routes/{name}.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap()
 }
 
 /// Acceptance bar of the recommended radius: 1 % up to 250 m, 3 % from 900 m
@@ -198,7 +202,10 @@ fn gnss_aided_solution_through_the_cli() {
         // The σ is neither zero nor absurd on a real solution.
         assert!(sigma > 0.0 && sigma < 0.02 * rec, "{stdout}");
         // Compass with the DMI's arc length.
-        assert!((compass - tc.radius_m).abs() < 0.01 * tc.radius_m, "{stdout}");
+        assert!(
+            (compass - tc.radius_m).abs() < 0.01 * tc.radius_m,
+            "{stdout}"
+        );
         let start: f64 = row[1].parse().unwrap();
         assert!((start - tc.start_sow).abs() < 0.3, "{stdout}");
     }
@@ -217,8 +224,16 @@ fn gnss_aided_solution_through_the_cli() {
     assert_eq!(se[2][9], "true", "{stdout}");
     let e1: f64 = se[0][6].parse().unwrap();
     assert!((e1 - 0.06).abs() < 0.003, "measured e {e1}");
-    for f in ["radius.png", "lateral-accel.png", "track.png", "curve-01.png"] {
-        assert!(d.join("plots").join(f).metadata().unwrap().len() > 1000, "{f}");
+    for f in [
+        "radius.png",
+        "lateral-accel.png",
+        "track.png",
+        "curve-01.png",
+    ] {
+        assert!(
+            d.join("plots").join(f).metadata().unwrap().len() > 1000,
+            "{f}"
+        );
     }
     assert!(d.join("curves-profile.csv").exists());
 }

@@ -290,7 +290,11 @@ fn dmi_distance(t: &[f64], dmi: &[DmiReading], scale: f64) -> Option<Vec<f64>> {
         dd.push(acc);
     }
     let d0 = interp_monotone(&dt, &dd, t[0]);
-    Some(t.iter().map(|x| interp_monotone(&dt, &dd, *x) - d0).collect())
+    Some(
+        t.iter()
+            .map(|x| interp_monotone(&dt, &dd, *x) - d0)
+            .collect(),
+    )
 }
 
 /// Centred moving mean over a time window of `width_s` (any sampling; O(n)).
@@ -628,7 +632,11 @@ pub fn segment(track: &Track, p: &SegmentParams) -> Segmentation {
     let mut curves = Vec::new();
     for (ci, &(i0, i1, dir)) in cands.iter().enumerate() {
         // Search region: half way to the neighbouring candidates.
-        let lo = if ci == 0 { 0 } else { (cands[ci - 1].1 + i0) / 2 };
+        let lo = if ci == 0 {
+            0
+        } else {
+            (cands[ci - 1].1 + i0) / 2
+        };
         let hi = if ci + 1 == cands.len() {
             track.len() - 1
         } else {
@@ -663,7 +671,11 @@ fn fit_curve(
     if peak <= 0.0 {
         return None;
     }
-    let top: Vec<f64> = inside.iter().copied().filter(|k| *k >= 0.7 * peak).collect();
+    let top: Vec<f64> = inside
+        .iter()
+        .copied()
+        .filter(|k| *k >= 0.7 * peak)
+        .collect();
     let mut k0 = median(&top);
     let moving: Vec<usize> = (lo..=hi)
         .filter(|&i| track.speed_mps[i] > p.min_speed_mps)
@@ -691,7 +703,7 @@ fn fit_curve(
         let (ca, cb) = core(track, s2, s3, p.arc_trim);
         let vals: Vec<f64> = (ca..=cb).map(|i| sg * kappa[i]).collect();
         let k_new = vals.iter().sum::<f64>() / vals.len() as f64;
-        if !(k_new > 0.0) {
+        if k_new.is_nan() || k_new <= 0.0 {
             break;
         }
         k0 = k_new;
@@ -780,8 +792,17 @@ fn radii(track: &Track, a: usize, b: usize, dir: Direction, ts: f64, te: f64) ->
         .collect();
     // Curve-aligned frame: x along the chord from the curve's start to its end.
     let (ia, ib) = (track.index_at(ts), track.index_at(te));
-    let chord = (track.east_m[ib] - track.east_m[ia], track.north_m[ib] - track.north_m[ia]);
-    let (x, y) = aligned(track, chord, ia, a.saturating_sub(0), (b + 40).min(track.len() - 1));
+    let chord = (
+        track.east_m[ib] - track.east_m[ia],
+        track.north_m[ib] - track.north_m[ia],
+    );
+    let (x, y) = aligned(
+        track,
+        chord,
+        ia,
+        a.saturating_sub(0),
+        (b + 40).min(track.len() - 1),
+    );
     let tt: Vec<f64> = (a..=(b + 40).min(track.len() - 1))
         .map(|i| track.t[i])
         .collect();
@@ -810,8 +831,8 @@ fn radii(track: &Track, a: usize, b: usize, dir: Direction, ts: f64, te: f64) ->
     };
     let recommended = (r_rec, sigma_fit.hypot(systematic));
     let speed = v[a..=b].iter().sum::<f64>() / n_core as f64;
-    let superelevation = dir.sign()
-        * (track.roll_rad[a..=b].iter().map(|r| r.tan()).sum::<f64>() / n_core as f64);
+    let superelevation =
+        dir.sign() * (track.roll_rad[a..=b].iter().map(|r| r.tan()).sum::<f64>() / n_core as f64);
     Radii {
         kinematic,
         geometric: radius_of_mean(&geo),
@@ -976,7 +997,13 @@ pub fn profiles(track: &Track, b: &Band, p: &SegmentParams) -> Profiles {
         })
         .collect();
     let modified_kinematic = (0..n)
-        .map(|i| if slow(i) { f64::NAN } else { b.rate_smooth[i] / v[i] })
+        .map(|i| {
+            if slow(i) {
+                f64::NAN
+            } else {
+                b.rate_smooth[i] / v[i]
+            }
+        })
         .collect();
     let half = 0.5 * p.smooth_s;
     let compass = (0..n)
@@ -1013,7 +1040,10 @@ pub fn profiles(track: &Track, b: &Band, p: &SegmentParams) -> Profiles {
                 }
             }
             let (xa, ya) = (block_mean(&x, 10), block_mean(&y, 10));
-            for (k, g) in geometric_curvature(&xa, &ya, 10.0 * h).into_iter().enumerate() {
+            for (k, g) in geometric_curvature(&xa, &ya, 10.0 * h)
+                .into_iter()
+                .enumerate()
+            {
                 for j in 0..10 {
                     let i = w0 + 10 * k + j;
                     if i < (w0 + win).min(n) && !slow(i) {
@@ -1129,7 +1159,9 @@ mod tests {
     #[test]
     fn robust_stats_ignore_curves() {
         // 70 % tangent noise around 0.01, 30 % curve at 2 m/s².
-        let mut x: Vec<f64> = (0..700).map(|i| 0.01 + 0.05 * ((i as f64) * 0.7).sin()).collect();
+        let mut x: Vec<f64> = (0..700)
+            .map(|i| 0.01 + 0.05 * ((i as f64) * 0.7).sin())
+            .collect();
         x.extend(std::iter::repeat_n(2.0, 300));
         let (mu, sigma) = robust_stats(&x, 1e-3);
         assert!((mu - 0.01).abs() < 0.01, "μ {mu}");

@@ -32,10 +32,7 @@ pub fn plot_all(dir: &Path, track: &Track, seg: &Segmentation, pr: &Profiles) ->
             pr,
         },
     )?;
-    put(
-        "lateral-accel.png".into(),
-        &AccelFigure { track, seg },
-    )?;
+    put("lateral-accel.png".into(), &AccelFigure { track, seg })?;
     put(
         "track.png".into(),
         &TrackFigure {
@@ -91,11 +88,11 @@ where
 /// (distance, radius) points, radius capped; NaN curvature breaks the line.
 fn radius_runs(track: &Track, k: &[f64], a: usize, b: usize, cap: f64) -> Vec<Vec<(f64, f64)>> {
     let mut runs = vec![Vec::new()];
-    for i in a..b {
-        if k[i].is_finite() {
-            let r = (1.0 / k[i].abs()).min(cap);
+    for (ki, si) in k[a..b].iter().zip(&track.distance_m[a..b]) {
+        if ki.is_finite() {
+            let r = (1.0 / ki.abs()).min(cap);
             if let Some(run) = runs.last_mut() {
-                run.push((track.distance_m[i], r));
+                run.push((*si, r));
             }
         } else if runs.last().is_some_and(|r| !r.is_empty()) {
             runs.push(Vec::new());
@@ -125,10 +122,16 @@ impl Figure for RadiusFigure<'_> {
         DB::ErrorType: 'static,
     {
         let n = self.track.len();
-        let x1 = self.track.distance_m.last().copied().unwrap_or(1.0).max(1.0);
+        let x1 = self
+            .track
+            .distance_m
+            .last()
+            .copied()
+            .unwrap_or(1.0)
+            .max(1.0);
         let mut chart = ChartBuilder::on(root)
             .caption(
-                "Radius along the run (modified kinematic v/ψ̇, capped at 2000 m)",
+                "Radius along the run (modified kinematic v/(dψ/dt), capped at 2000 m)",
                 ("sans-serif", 22),
             )
             .margin(10)
@@ -147,7 +150,10 @@ impl Figure for RadiusFigure<'_> {
         let mut pts = Vec::new();
         for &i in &idx {
             if k[i].is_finite() {
-                pts.push((self.track.distance_m[i], (1.0 / k[i].abs()).min(RADIUS_CAP_M)));
+                pts.push((
+                    self.track.distance_m[i],
+                    (1.0 / k[i].abs()).min(RADIUS_CAP_M),
+                ));
             }
         }
         chart
@@ -195,15 +201,21 @@ impl Figure for AccelFigure<'_> {
     {
         let b = &self.seg.band;
         let n = self.track.len();
-        let x1 = self.track.distance_m.last().copied().unwrap_or(1.0).max(1.0);
-        let amax = b
-            .accel_smooth
-            .iter()
-            .fold(0.5_f64, |m, a| if a.is_finite() { m.max(a.abs()) } else { m })
-            * 1.1;
+        let x1 = self
+            .track
+            .distance_m
+            .last()
+            .copied()
+            .unwrap_or(1.0)
+            .max(1.0);
+        let amax =
+            b.accel_smooth.iter().fold(
+                0.5_f64,
+                |m, a| if a.is_finite() { m.max(a.abs()) } else { m },
+            ) * 1.1;
         let mut chart = ChartBuilder::on(root)
             .caption(
-                "Lateral acceleration (level frame, right +) with the tangent band μ ± 3σ; spirals light, arcs dark",
+                "Lateral acceleration (level frame, right +), tangent band mean ± 3σ; spirals light, arcs dark",
                 ("sans-serif", 20),
             )
             .margin(10)
@@ -225,12 +237,16 @@ impl Figure for AccelFigure<'_> {
             .draw_series(LineSeries::new(pts, PALETTE[0].stroke_width(1)))?
             .label("lateral acceleration (1 s mean)")
             .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], PALETTE[0]));
-        for (k, label) in [(3.0, "μ ± 3σ"), (-3.0, "")] {
+        for (k, label) in [(3.0, "tangent mean ± 3σ"), (-3.0, "")] {
             let y = b.accel_mu + k * b.accel_sigma;
             let s = chart.draw_series([PathElement::new([(0.0, y), (x1, y)], PALETTE[1])])?;
             if !label.is_empty() {
-                s.label(format!("{label} = {:+.3} ± {:.3} m/s²", b.accel_mu, 3.0 * b.accel_sigma))
-                    .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], PALETTE[1]));
+                s.label(format!(
+                    "{label} = {:+.3} ± {:.3} m/s²",
+                    b.accel_mu,
+                    3.0 * b.accel_sigma
+                ))
+                .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], PALETTE[1]));
             }
         }
         chart
@@ -292,7 +308,10 @@ impl Figure for TrackFigure<'_> {
                 .map(|i| (t.east_m[i], t.north_m[i]))
                 .collect()
         };
-        chart.draw_series(LineSeries::new(pts(0, t.len()), RGBColor(150, 150, 150).stroke_width(2)))?;
+        chart.draw_series(LineSeries::new(
+            pts(0, t.len()),
+            RGBColor(150, 150, 150).stroke_width(2),
+        ))?;
         for c in self.curves {
             let colour = match c.direction {
                 Direction::Right => PALETTE[1],
@@ -354,19 +373,33 @@ impl Figure for CurveFigure<'_> {
             .draw()?;
         shade(&mut chart, std::slice::from_ref(c), 0.0, cap * 1.02)?;
         let series: [(&str, &Vec<f64>, RGBColor); 5] = [
-            ("geometric (raw)", &self.pr.geometric, RGBColor(200, 200, 200)),
-            ("geometric (10-point mean)", &self.pr.geometric_avg, PALETTE[2]),
+            (
+                "geometric (raw)",
+                &self.pr.geometric,
+                RGBColor(200, 200, 200),
+            ),
+            (
+                "geometric (10-point mean)",
+                &self.pr.geometric_avg,
+                PALETTE[2],
+            ),
             ("kinematic v²/a", &self.pr.kinematic, PALETTE[1]),
             ("compass Δs/Δψ", &self.pr.compass, PALETTE[4]),
-            ("modified kinematic v/ψ̇", &self.pr.modified_kinematic, PALETTE[0]),
+            (
+                "modified kinematic v/(dψ/dt)",
+                &self.pr.modified_kinematic,
+                PALETTE[0],
+            ),
         ];
-        for (name, k, colour) in series {
+        for (m, (name, k, colour)) in series.into_iter().enumerate() {
+            // The noisy geometric lines thin, underneath.
+            let width = if m < 2 { 1 } else { 2 };
             let mut first = true;
             for run in radius_runs(t, k, a, b.min(t.len()), cap) {
                 if run.is_empty() {
                     continue;
                 }
-                let s = chart.draw_series(LineSeries::new(run, colour.stroke_width(2)))?;
+                let s = chart.draw_series(LineSeries::new(run, colour.stroke_width(width)))?;
                 if std::mem::take(&mut first) {
                     s.label(name)
                         .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour));
@@ -378,7 +411,10 @@ impl Figure for CurveFigure<'_> {
                 [(c.arc_start_m, c.radius_m), (c.arc_end_m, c.radius_m)],
                 BLACK.stroke_width(2),
             )])?
-            .label(format!("recommended {:.1} ± {:.1} m", c.radius_m, c.radius_sigma_m))
+            .label(format!(
+                "recommended {:.1} ± {:.1} m",
+                c.radius_m, c.radius_sigma_m
+            ))
             .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2)));
         chart
             .configure_series_labels()

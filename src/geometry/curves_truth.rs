@@ -112,12 +112,7 @@ pub fn compare(
             .iter()
             .enumerate()
             .filter(|(k, c)| !used[*k] && c.direction == tc.direction)
-            .map(|(k, c)| {
-                (
-                    k,
-                    overlap(c.start_sow, c.end_sow, tc.start_sow, tc.end_sow),
-                )
-            })
+            .map(|(k, c)| (k, overlap(c.start_sow, c.end_sow, tc.start_sow, tc.end_sow)))
             .filter(|(_, o)| *o > 0.0)
             .max_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(k, _)| k);
@@ -217,7 +212,10 @@ pub fn markdown(cmp: &Comparison, curves: &[Curve]) -> String {
         let (found, rec) = match c.detected {
             Some(k) => (
                 format!("#{}", curves[k].id),
-                format!("{:.1} ± {:.1}", curves[k].radius_m, curves[k].radius_sigma_m),
+                format!(
+                    "{:.1} ± {:.1}",
+                    curves[k].radius_m, curves[k].radius_sigma_m
+                ),
             ),
             None => ("**missed**".into(), "—".into()),
         };
@@ -253,9 +251,16 @@ pub fn markdown(cmp: &Comparison, curves: &[Curve]) -> String {
         }
     };
     for c in &cmp.checks {
-        s.push_str(&format!("| seg {} R {:.0} |", c.truth.segment, c.truth.radius_m));
+        s.push_str(&format!(
+            "| seg {} R {:.0} |",
+            c.truth.segment, c.truth.radius_m
+        ));
         for m in 0..5 {
-            s.push_str(&format!(" {} \\| {} |", f(c.spiral_rms[m]), f(c.arc_rms[m])));
+            s.push_str(&format!(
+                " {} \\| {} |",
+                f(c.spiral_rms[m]),
+                f(c.arc_rms[m])
+            ));
         }
         s.push('\n');
     }

@@ -337,10 +337,7 @@ fn print_table(curves: &[Curve], chords: &[ChordSurvey], track: &Track) {
             .iter()
             .find(|s| s.curve == c.id)
             .map_or("—".to_string(), |s| {
-                format!(
-                    "{:.1}",
-                    curves::chord_offset_radius(s.chord_m, s.offset_m)
-                )
+                format!("{:.1}", curves::chord_offset_radius(s.chord_m, s.offset_m))
             });
         println!(
             "{:>3} {:>5} {:>12.3} {:>7.1} {:>7.1} {:>7.1} {:>7.2} {:>8.2} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9} {:.1} ± {:.1}",
