@@ -38,10 +38,14 @@ pub struct Track {
     pub north_m: Vec<f64>,
     /// Horizontal speed |v_NE| [m/s].
     pub speed_mps: Vec<f64>,
-    /// Yaw ψ, clockwise from north, unwrapped [rad].
+    /// Heading of the path ψ, clockwise from north, unwrapped [rad]: the course
+    /// atan2(v_E, v_N) while moving (faster than [`COURSE_MIN_SPEED_MPS`]), the
+    /// yaw when not. The course, not the yaw: the path's curvature is dψ/ds of
+    /// the course, and a yaw the filter is still correcting (early in a run) is
+    /// not a turn.
     pub heading_rad: Vec<f64>,
-    /// Heading rate dψ/dt [rad/s]: from the gyros with an IMU file, else from the
-    /// nav yaw by central differences.
+    /// Heading rate dψ/dt [rad/s]: from the gyros with an IMU file, else from
+    /// `heading_rad` by central differences.
     pub heading_rate_rps: Vec<f64>,
     /// Lateral acceleration in the level frame, positive to the right [m/s²]: from
     /// the accelerometers (rotated to NED, Coriolis removed; gravity has no
@@ -60,6 +64,9 @@ pub struct Track {
     /// Whether `heading_rate_rps` and `lat_accel_mps2` came from an IMU file.
     pub from_imu: bool,
 }
+
+/// Below this horizontal speed the course is noise and the yaw stands in [m/s].
+pub const COURSE_MIN_SPEED_MPS: f64 = 1.0;
 
 /// Headings of the right-hand lateral unit vector in NED: r = [−sin ψ, cos ψ, 0].
 fn right_of(psi: f64) -> Vector3<f64> {
@@ -91,9 +98,14 @@ impl Track {
             tr.east_m.push(d.y);
             tr.speed_mps.push(s.v_n.x.hypot(s.v_n.y));
             let (roll, _pitch, yaw) = s.q_nb.euler_angles();
+            let dir = if s.v_n.x.hypot(s.v_n.y) > COURSE_MIN_SPEED_MPS {
+                s.v_n.y.atan2(s.v_n.x)
+            } else {
+                yaw
+            };
             let psi = match psi_prev {
-                None => yaw,
-                Some(p) => p + earth::wrap_pi(yaw - p),
+                None => dir,
+                Some(p) => p + earth::wrap_pi(dir - p),
             };
             psi_prev = Some(psi);
             tr.heading_rad.push(psi);
@@ -410,6 +422,12 @@ pub struct SegmentParams {
     /// Share of the arc kept at each end out of the radius averages (the arc ends
     /// are where a misplaced spiral boundary would bias the mean).
     pub arc_trim: f64,
+    /// Smoothing of the heading rate for the spiral (ramp) fit [s].
+    pub fit_smooth_s: f64,
+    /// A candidate whose recommended radius is this uncertain (σ_R/R) is not a
+    /// circular curve (e.g. a nav file's heading being corrected early in a run)
+    /// and is rejected.
+    pub max_sigma_ratio: f64,
 }
 
 impl Default for SegmentParams {
@@ -425,6 +443,8 @@ impl Default for SegmentParams {
             min_length_m: 20.0,
             min_deflection_rad: 2.0_f64.to_radians(),
             arc_trim: 0.1,
+            fit_smooth_s: 0.2,
+            max_sigma_ratio: 0.1,
         }
     }
 }
@@ -493,6 +513,8 @@ impl Curve {
 pub struct Segmentation {
     pub band: Band,
     pub curves: Vec<Curve>,
+    /// Candidates rejected for an uncertain radius (`max_sigma_ratio`).
+    pub rejected: Vec<Curve>,
 }
 
 /// Tangent band statistics of the track (moving samples only).
@@ -623,13 +645,16 @@ fn ramp_ends(s: &[f64], kn: &[f64], idx: &[usize]) -> Option<(f64, f64)> {
 pub fn segment(track: &Track, p: &SegmentParams) -> Segmentation {
     let b = band(track, p);
     let cands = candidates(track, &b, p);
-    let kappa: Vec<f64> = b
-        .rate_smooth
+    // The ramps are fitted on a lightly smoothed curvature: a boxcar as wide as
+    // the band's would stretch a spiral shorter than it (or a step) to its width.
+    let rate_fit = moving_mean(&track.t, &track.heading_rate_rps, p.fit_smooth_s);
+    let kappa: Vec<f64> = rate_fit
         .iter()
         .zip(&track.speed_mps)
         .map(|(r, v)| if *v > p.min_speed_mps { r / v } else { 0.0 })
         .collect();
     let mut curves = Vec::new();
+    let mut rejected = Vec::new();
     for (ci, &(i0, i1, dir)) in cands.iter().enumerate() {
         // Search region: half way to the neighbouring candidates.
         let lo = if ci == 0 {
@@ -643,13 +668,21 @@ pub fn segment(track: &Track, p: &SegmentParams) -> Segmentation {
             (i1 + cands[ci + 1].0) / 2
         };
         if let Some(c) = fit_curve(track, &kappa, lo, i0, i1, hi, dir, p) {
-            curves.push(c);
+            if c.radius_sigma_m <= p.max_sigma_ratio * c.radius_m {
+                curves.push(c);
+            } else {
+                rejected.push(c);
+            }
         }
     }
     for (k, c) in curves.iter_mut().enumerate() {
         c.id = k + 1;
     }
-    Segmentation { band: b, curves }
+    Segmentation {
+        band: b,
+        curves,
+        rejected,
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -708,6 +741,13 @@ fn fit_curve(
         }
         k0 = k_new;
     }
+    // Keep the fitted ends inside the search region and in order (a ramp fitted
+    // on something that is not a clothoid can extrapolate anywhere).
+    let (slo, shi) = (s[lo], s[hi]);
+    s1 = s1.clamp(slo, shi);
+    s4 = s4.clamp(s1, shi);
+    s2 = s2.clamp(s1, s4);
+    s3 = s3.clamp(s2, s4);
     let length = s4 - s1;
     let t = |x: f64| track.time_at_distance(x);
     let (ts, te) = (t(s1), t(s4));
@@ -717,6 +757,9 @@ fn fit_curve(
     }
     let (ca, cb) = core(track, s2, s3, p.arc_trim);
     let m = radii(track, ca, cb, dir, ts, te);
+    if !m.recommended.0.is_finite() || m.recommended.0 <= 0.0 || m.speed <= p.min_speed_mps {
+        return None;
+    }
     Some(Curve {
         id: 0,
         direction: dir,

@@ -408,6 +408,17 @@ pub fn run(a: CurvesArgs) -> Result<()> {
         seg.band.rate_sigma.to_degrees()
     );
     print_table(&seg.curves, &chords, &track);
+    for c in &seg.rejected {
+        println!(
+            "rejected candidate {} at {:.3}–{:.3} s: R {:.1} ± {:.1} m is not a constant-curvature arc (σ/R > {:.0} %)",
+            c.direction.as_str(),
+            c.start_sow,
+            c.end_sow,
+            c.radius_m,
+            c.radius_sigma_m,
+            100.0 * params.max_sigma_ratio
+        );
+    }
     for s in &chords {
         if !seg.curves.iter().any(|c| c.id == s.curve) {
             println!(
