@@ -236,6 +236,27 @@ fn gnss_aided_solution_through_the_cli() {
         );
     }
     assert!(d.join("curves-profile.csv").exists());
+
+    // From the nav file alone (heading rate and lateral acceleration from the
+    // solution's course and velocity): the same curves, no false one from the
+    // heading the filter corrects in the first seconds of motion.
+    let stdout = georef(&[
+        "geometry",
+        "curves",
+        "--nav",
+        &p("sol.nav"),
+        "--out",
+        &p("nav-only.csv"),
+    ]);
+    let (_, rows) = read_csv(&d.join("nav-only.csv"));
+    assert_eq!(rows.len(), truth.len(), "{stdout}");
+    for (row, tc) in rows.iter().zip(&truth) {
+        let rec: f64 = row[6].parse().unwrap();
+        assert!(
+            (rec - tc.radius_m).abs() < bar(tc.radius_m) * tc.radius_m,
+            "{stdout}"
+        );
+    }
 }
 
 fn curves_out_header() -> &'static str {
