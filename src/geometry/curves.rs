@@ -428,6 +428,9 @@ pub struct SegmentParams {
     /// circular curve (e.g. a nav file's heading being corrected early in a run)
     /// and is rejected.
     pub max_sigma_ratio: f64,
+    /// 1σ of the nav file's speed [m/s], a common error that enters the
+    /// recommended radius's σ as R σ_v / v.
+    pub speed_sigma_mps: f64,
 }
 
 impl Default for SegmentParams {
@@ -445,6 +448,7 @@ impl Default for SegmentParams {
             arc_trim: 0.1,
             fit_smooth_s: 0.2,
             max_sigma_ratio: 0.1,
+            speed_sigma_mps: 0.03,
         }
     }
 }
@@ -484,7 +488,8 @@ pub struct Curve {
     pub radius_modified_kinematic_m: f64,
     pub radius_compass_m: f64,
     /// Recommended radius and its 1σ [m]: [`recommend`], with the kinematic –
-    /// modified kinematic difference added in quadrature (a common speed error).
+    /// modified kinematic difference and the speed's σ (R σ_v/v) added in
+    /// quadrature.
     pub radius_m: f64,
     pub radius_sigma_m: f64,
     /// Mean speed on the arc core [m/s].
@@ -756,7 +761,7 @@ fn fit_curve(
         return None;
     }
     let (ca, cb) = core(track, s2, s3, p.arc_trim);
-    let m = radii(track, ca, cb, dir, ts, te);
+    let m = radii(track, ca, cb, dir, ts, te, p.speed_sigma_mps);
     if !m.recommended.0.is_finite() || m.recommended.0 <= 0.0 || m.speed <= p.min_speed_mps {
         return None;
     }
@@ -822,7 +827,15 @@ fn radius_of_mean(k: &[f64]) -> f64 {
     1.0 / (finite.iter().sum::<f64>() / finite.len() as f64).abs()
 }
 
-fn radii(track: &Track, a: usize, b: usize, dir: Direction, ts: f64, te: f64) -> Radii {
+fn radii(
+    track: &Track,
+    a: usize,
+    b: usize,
+    dir: Direction,
+    ts: f64,
+    te: f64,
+    speed_sigma: f64,
+) -> Radii {
     let range = a..=b;
     let v = &track.speed_mps;
     let kin: Vec<f64> = range
@@ -872,8 +885,11 @@ fn radii(track: &Track, a: usize, b: usize, dir: Direction, ts: f64, te: f64) ->
     } else {
         0.0
     };
-    let recommended = (r_rec, sigma_fit.hypot(systematic));
     let speed = v[a..=b].iter().sum::<f64>() / n_core as f64;
+    // A speed error common to every sample (the nav solution's), which neither
+    // the scatter nor, without an IMU, the method difference can reveal.
+    let from_speed = r_rec * speed_sigma / speed;
+    let recommended = (r_rec, sigma_fit.hypot(systematic).hypot(from_speed));
     let superelevation =
         dir.sign() * (track.roll_rad[a..=b].iter().map(|r| r.tan()).sum::<f64>() / n_core as f64);
     Radii {

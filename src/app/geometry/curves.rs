@@ -61,6 +61,10 @@ pub struct CurvesArgs {
     /// Band half-width in tangent σ to enter a curve (the seed's 3).
     #[arg(long, default_value_t = 3.0)]
     pub band_sigma: f64,
+    /// 1σ of the nav file's speed [m/s] (a GNSS-aided solution: a few cm/s); it
+    /// enters the recommended radius's σ as R σ_v / v.
+    #[arg(long, default_value_t = 0.03)]
+    pub speed_sigma: f64,
     /// Minimum curve length [m].
     #[arg(long, default_value_t = 20.0)]
     pub min_length: f64,
@@ -397,6 +401,7 @@ pub fn run(a: CurvesArgs) -> Result<()> {
         smooth_s: a.smooth,
         k_enter: a.band_sigma,
         min_length_m: a.min_length,
+        speed_sigma_mps: a.speed_sigma,
         ..SegmentParams::default()
     };
     let seg = curves::segment(&track, &params);
