@@ -19,7 +19,7 @@ static FONT: &[u8] = include_bytes!("font/DejaVuSans-subset.ttf");
 /// Registers the embedded font as plotters' `sans-serif` (once per process). Every
 /// drawing function calls it: with the `ab_glyph` feature plotters knows no fonts
 /// but the registered ones.
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         if plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_err() {
