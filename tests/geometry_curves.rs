@@ -206,6 +206,16 @@ fn gnss_aided_solution_through_the_cli() {
             (compass - tc.radius_m).abs() < 0.01 * tc.radius_m,
             "{stdout}"
         );
+        // The geometric method on a filtered solution: its trajectory comes from
+        // the velocity (Eq. 3-11), so the position steps at GNSS updates and the
+        // print precision do not enter its second differences.
+        for col in [9, 10] {
+            let geo: f64 = row[col].parse().unwrap();
+            assert!(
+                (geo - tc.radius_m).abs() < 0.02 * tc.radius_m,
+                "column {col}: {stdout}"
+            );
+        }
         let start: f64 = row[1].parse().unwrap();
         assert!((start - tc.start_sow).abs() < 0.3, "{stdout}");
     }

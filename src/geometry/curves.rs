@@ -36,6 +36,14 @@ pub struct Track {
     /// Local level frame east and north of the first epoch [m].
     pub east_m: Vec<f64>,
     pub north_m: Vec<f64>,
+    /// The trajectory from the velocity vector, east and north of the first epoch
+    /// by the trapezoid (the seed's Eq. 3-11 in two axes) [m]: what the geometric
+    /// method differentiates, as the seed's does. The nav file's positions would
+    /// not do: a filtered solution's position steps by centimetres at every GNSS
+    /// update and is printed to 1e-9° (0.1 mm), and twice differentiated at 200 Hz
+    /// either is a curvature error many times 1/R.
+    pub east_dr_m: Vec<f64>,
+    pub north_dr_m: Vec<f64>,
     /// Horizontal speed |v_NE| [m/s].
     pub speed_mps: Vec<f64>,
     /// Heading of the path ψ, clockwise from north, unwrapped [rad]: the course
@@ -96,6 +104,18 @@ impl Track {
             tr.t.push(s.t);
             tr.north_m.push(d.x);
             tr.east_m.push(d.y);
+            match (tr.t.len(), tr.north_dr_m.last(), tr.east_dr_m.last()) {
+                (k, Some(&n0), Some(&e0)) if k >= 2 => {
+                    let dt = s.t - tr.t[k - 2];
+                    let v0 = nav[k - 2].nav.v_n;
+                    tr.north_dr_m.push(n0 + 0.5 * (v0.x + s.v_n.x) * dt);
+                    tr.east_dr_m.push(e0 + 0.5 * (v0.y + s.v_n.y) * dt);
+                }
+                _ => {
+                    tr.north_dr_m.push(0.0);
+                    tr.east_dr_m.push(0.0);
+                }
+            }
             tr.speed_mps.push(s.v_n.x.hypot(s.v_n.y));
             let (roll, _pitch, yaw) = s.q_nb.euler_angles();
             let dir = if s.v_n.x.hypot(s.v_n.y) > COURSE_MIN_SPEED_MPS {
@@ -815,10 +835,10 @@ struct Radii {
     superelevation: f64,
 }
 
-/// 1/|mean κ| (NaN for no samples): the least-squares constant curvature. Not
-/// the median: the geometric method's second differences of positions printed
-/// to 1e-9° are mostly 0 or one quantum at 200 Hz (a median then says "straight"),
-/// while their mean keeps the curvature.
+/// 1/|mean κ| (NaN for no samples): the least-squares constant curvature. The
+/// mean, not the median: the geometric method's samples are second differences,
+/// whose errors (velocity steps at GNSS updates, print quantisation) come as
+/// spikes that sum to nearly nothing over an arc but skew a median.
 fn radius_of_mean(k: &[f64]) -> f64 {
     let finite: Vec<f64> = k.iter().copied().filter(|v| v.is_finite()).collect();
     if finite.is_empty() {
@@ -849,8 +869,8 @@ fn radii(
     // Curve-aligned frame: x along the chord from the curve's start to its end.
     let (ia, ib) = (track.index_at(ts), track.index_at(te));
     let chord = (
-        track.east_m[ib] - track.east_m[ia],
-        track.north_m[ib] - track.north_m[ia],
+        track.east_dr_m[ib] - track.east_dr_m[ia],
+        track.north_dr_m[ib] - track.north_dr_m[ia],
     );
     let (x, y) = aligned(
         track,
@@ -911,7 +931,7 @@ fn mean_step(t: &[f64]) -> f64 {
     (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64
 }
 
-/// Positions a..=b in a frame with x along `chord` (origin at epoch `o`), y to the
+/// Velocity-integrated positions a..=b in a frame with x along `chord` (origin at epoch `o`), y to the
 /// left of it so y = f(x) is the usual right-handed plane curve.
 fn aligned(track: &Track, chord: (f64, f64), o: usize, a: usize, b: usize) -> (Vec<f64>, Vec<f64>) {
     let (ce, cn) = chord;
@@ -920,8 +940,8 @@ fn aligned(track: &Track, chord: (f64, f64), o: usize, a: usize, b: usize) -> (V
     let mut x = Vec::with_capacity(b + 1 - a);
     let mut y = Vec::with_capacity(b + 1 - a);
     for i in a..=b {
-        let de = track.east_m[i] - track.east_m[o];
-        let dn = track.north_m[i] - track.north_m[o];
+        let de = track.east_dr_m[i] - track.east_dr_m[o];
+        let dn = track.north_dr_m[i] - track.north_dr_m[o];
         x.push(de * ue + dn * un);
         // Left of the chord in the east-north plane: (−un, ue).
         y.push(-de * un + dn * ue);
