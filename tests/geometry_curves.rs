@@ -186,7 +186,31 @@ fn gnss_aided_solution_through_the_cli() {
         "--plot",
         &p("plots"),
     ]);
+    // Without --dmi-scale the scale is calibrated against the solution: the
+    // compass radii (the only ones using the DMI) stay the same within 0.1 %.
+    let calibrated = georef(&[
+        "geometry",
+        "curves",
+        "--nav",
+        &p("sol.nav"),
+        "--dmi",
+        &p("dmi.csv"),
+        "--out",
+        &p("curves-calibrated.csv"),
+    ]);
+    let scale: f64 = calibrated
+        .split("DMI scale ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no calibrated scale printed: {calibrated}"));
+    assert!((scale - 0.02).abs() < 0.02 * 1e-3, "{scale}");
     let (header, rows) = read_csv(&d.join("curves.csv"));
+    let (_, rows_calibrated) = read_csv(&d.join("curves-calibrated.csv"));
+    for (a, b) in rows.iter().zip(&rows_calibrated) {
+        let (ra, rb): (f64, f64) = (a[12].parse().unwrap(), b[12].parse().unwrap());
+        assert!((ra - rb).abs() < 1e-3 * ra, "compass {ra} vs {rb}");
+    }
     assert_eq!(header, curves_out_header());
     let (_, truth) = curves_truth::true_curves(&r, SIM_T0_SOW).unwrap();
     assert_eq!(rows.len(), truth.len(), "{stdout}");

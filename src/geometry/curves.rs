@@ -329,6 +329,24 @@ fn dmi_distance(t: &[f64], dmi: &[DmiReading], scale: f64) -> Option<Vec<f64>> {
     )
 }
 
+/// The DMI's distance per tick [m/tick] from the navigation solution: the
+/// solution's along-track distance over the time both cover divided by the ticks
+/// counted in it (the DMI calibration against GNSS a survey crew would do). `None`
+/// when they overlap by less than 100 m of travel. `track` must carry the nav
+/// distance (built without a DMI).
+pub fn dmi_scale_from_nav(track: &Track, dmi: &[DmiReading]) -> Option<f64> {
+    let (first, last) = (dmi.first()?, dmi.last()?);
+    let t0 = track.t.first()?.max(first.t);
+    let t1 = track.t.last()?.min(last.t);
+    if t1 <= t0 {
+        return None;
+    }
+    let ticks = dmi_distance(&[t0, t1], dmi, 1.0)?;
+    let counted = ticks[1] - ticks[0];
+    let driven = track.distance_at_time(t1) - track.distance_at_time(t0);
+    (driven >= 100.0 && counted > 0.0).then(|| driven / counted)
+}
+
 /// Centred moving mean over a time window of `width_s` (any sampling; O(n)).
 pub fn moving_mean(t: &[f64], x: &[f64], width_s: f64) -> Vec<f64> {
     let n = t.len();

@@ -39,8 +39,9 @@ pub struct CurvesArgs {
     /// Folder for plots.
     #[arg(long)]
     pub plot: Option<PathBuf>,
-    /// DMI distance per tick [m] (needed with --dmi): the compass method's arc
-    /// length then comes from the DMI, as in the seed.
+    /// DMI distance per tick [m]: the compass method's arc length then comes from
+    /// the DMI, as in the seed. Default: calibrated against the solution's distance
+    /// over the whole run (printed).
     #[arg(long)]
     pub dmi_scale: Option<f64>,
     /// Surveyed chord and middle offset of a curve, `CURVE:CHORD:OFFSET` (curve
@@ -385,10 +386,24 @@ pub fn run(a: CurvesArgs) -> Result<()> {
     };
     let dmi = match &a.dmi {
         Some(p) => {
-            let Some(scale) = a.dmi_scale else {
-                bail!("--dmi needs --dmi-scale M_PER_TICK");
+            let ticks = datasets::read_dmi_csv(p)?;
+            let scale = match a.dmi_scale {
+                Some(s) => s,
+                None => {
+                    let nav_only = Track::from_nav(&nav, None, None);
+                    let Some(s) = curves::dmi_scale_from_nav(&nav_only, &ticks) else {
+                        bail!(
+                            "{}: cannot calibrate the DMI against the solution (under 100 m of travel in common); give --dmi-scale M_PER_TICK",
+                            p.display()
+                        );
+                    };
+                    println!(
+                        "DMI scale {s:.7} m/tick from the solution's distance (no --dmi-scale given)"
+                    );
+                    s
+                }
             };
-            Some((datasets::read_dmi_csv(p)?, scale))
+            Some((ticks, scale))
         }
         None => None,
     };
