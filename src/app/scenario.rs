@@ -101,13 +101,7 @@ pub fn replay_run(
     }
 }
 
-/// Median of a slice (NaN-free).
+/// Median of a slice (NaN for an empty one).
 pub fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    match s.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => s[n / 2],
-        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
-    }
+    crate::eval::table::median(v.to_vec()).unwrap_or(f64::NAN)
 }

@@ -369,19 +369,9 @@ pub fn moving_mean(t: &[f64], x: &[f64], width_s: f64) -> Vec<f64> {
     out
 }
 
-/// Median of a slice (NaN for an empty one).
+/// Median of a slice (NaN for an empty one): [`crate::eval::table::median`].
 pub fn median(x: &[f64]) -> f64 {
-    if x.is_empty() {
-        return f64::NAN;
-    }
-    let mut v = x.to_vec();
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    }
+    crate::eval::table::median(x.to_vec()).unwrap_or(f64::NAN)
 }
 
 /// Robust location and scale: median and 1.4826·MAD, then 3σ clipping repeated
