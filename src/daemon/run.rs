@@ -214,6 +214,7 @@ async fn run_async(
             "gpsd JSON on {}",
             listener.local_addr().unwrap_or(d.gpsd.listen)
         );
+        warn_if_exposed("gpsd.listen", d.gpsd.listen);
         let (rx, cfg, sd) = (nav_tx.subscribe(), d.gpsd.clone(), shutdown.clone());
         tasks.push(tokio::spawn(async move {
             if let Err(e) = crate::output::gpsd::serve(listener, rx, cfg, sd).await {
@@ -226,6 +227,7 @@ async fn run_async(
             .await
             .with_context(|| format!("nmea_out: cannot listen on {addr}"))?;
         tracing::info!("NMEA out on tcp {addr}");
+        warn_if_exposed("nmea_out.tcp_listen", addr);
         let (rx, cfg, sd) = (nav_tx.subscribe(), d.nmea_out.clone(), shutdown.clone());
         tasks.push(tokio::spawn(async move {
             if let Err(e) = crate::output::nmea_out::serve_tcp(listener, rx, cfg, sd).await {
@@ -431,6 +433,16 @@ async fn run_async(
 /// The camera–IMU extrinsics of `georef run`: `[aiding] camera_imu`, else
 /// `vision_aiding.mount_rpy_deg` (already in the parameters), else a
 /// `[devices.camera]` record that differs from the defaults.
+/// Outputs bind to loopback by default; one configured onto another interface is
+/// reachable by anyone on that network (the outputs are read-only, but say so).
+fn warn_if_exposed(setting: &str, addr: std::net::SocketAddr) {
+    if !addr.ip().is_loopback() {
+        tracing::warn!(
+            "{setting} = {addr}: the output is reachable from the network, not only from this host"
+        );
+    }
+}
+
 fn camera_mount(d: &DaemonConfig, nav: &Config) -> Result<super::vo_worker::CameraMountSource> {
     use super::vo_worker::CameraMountSource;
     if let Some(p) = &d.aiding.camera_imu {
