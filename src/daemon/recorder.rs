@@ -17,9 +17,11 @@
 //!   file itself says what is missing. Samples lost after the last one received
 //!   cannot be seen.
 //! * **Power cuts.** The capture writer closes a chunk once it spans 1 s of log time,
-//!   and the recorder closes it every `flush_period` of wall time too; each close
-//!   writes the chunk and `fdatasync`s the file, so a cut loses at most about one
-//!   second. The reader returns everything before a cut.
+//!   and the recorder closes it every `flush_period` (0.5 s) of wall time too; each
+//!   close writes the chunk and `fdatasync`s the file, so a cut (SIGKILL, or power
+//!   lost with the page cache) loses well under a second. The reader returns
+//!   everything before a cut (`tests/power_cut.rs`: 20 SIGKILLs and 20 modelled power
+//!   cuts).
 //! * **Errors.** A failed write (disk full, device gone) stops the recording with a
 //!   `tracing::error!`, `recording = false` and `errors` counted in
 //!   [`RecorderCounters`]; the thread returns the error. Nothing panics, nothing
@@ -79,7 +81,10 @@ impl Default for RecorderOptions {
         Self {
             capture: CaptureOptions::default(),
             nav_every: 1,
-            flush_period: Duration::from_secs(1),
+            // Half a second, not one: a cut loses what came since the last sync plus
+            // the sync's own time and the bus queue, so 1 s would lose slightly more
+            // than 1 s (tests/power_cut.rs measures it).
+            flush_period: Duration::from_millis(500),
             idle_wait: Duration::from_millis(20),
         }
     }

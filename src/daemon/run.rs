@@ -253,7 +253,7 @@ async fn run_async(
             ))
         });
         tracing::info!("recording to {}", path.display());
-        Some(super::recorder::spawn_recorder(
+        match super::recorder::spawn_recorder(
             &prefix,
             &path,
             d.devices.to_toml(),
@@ -261,7 +261,16 @@ async fn run_async(
             &super::recorder::RecorderOptions::default(),
             recorder_counters.clone(),
             recorder_stop.clone(),
-        )?)
+        ) {
+            Ok(h) => Some(h),
+            // A full or missing disk must not keep the van from navigating: the
+            // health line warns for as long as the recording is off.
+            Err(e) => {
+                recorder_counters.errors.fetch_max(1, Relaxed);
+                tracing::error!("recorder: {e}; not recording, navigation continues");
+                None
+            }
+        }
     } else {
         None
     };
@@ -271,7 +280,11 @@ async fn run_async(
     let pb = PipelineBus {
         bus: &bus,
         delivery: Delivery::Live,
-        raw: recorder.is_some(),
+        // Always, not only when this process records: `georef record` in another
+        // process needs the device bytes too. Without a subscriber a publish is one
+        // copy into shared memory (~150 KB/s of serial bytes; camera frames are
+        // copied to georef/frame anyway).
+        raw: true,
         wake_each: true,
     };
     let mut devices = Vec::new();
@@ -374,7 +387,7 @@ async fn run_async(
             started.elapsed().as_secs_f64(),
             seq,
             &recorder_counters,
-            recorder.is_some(),
+            d.recorder.enabled,
         );
         seq += 1;
         let _ = health_pub.send_copy(h);
@@ -640,6 +653,7 @@ fn health(
     uptime_s: f64,
     seq: u64,
     rec: &super::recorder::RecorderCounters,
+    // Recording was asked for (it may have stopped since).
     recording: bool,
 ) -> HealthMsg {
     let now = bus::mono_ns();
@@ -735,11 +749,24 @@ fn health(
         h.latency_p50_us,
         h.latency_p99_us,
         if recording {
-            format!(" | recorder {} msgs {} dropped {} errors", rec.messages.load(Relaxed), rec.dropped.load(Relaxed), rec.errors.load(Relaxed))
+            format!(
+                " | recorder {} msgs {} bytes {} dropped {} errors{}",
+                rec.messages.load(Relaxed),
+                rec.bytes.load(Relaxed),
+                rec.dropped.load(Relaxed),
+                rec.errors.load(Relaxed),
+                if rec.recording.load(Relaxed) { "" } else { " OFF" }
+            )
         } else {
             String::new()
         }
     );
+    if recording && !rec.recording.load(Relaxed) && rec.errors.load(Relaxed) > 0 {
+        tracing::warn!(
+            "recorder stopped after a write error (disk full or gone?): not recording since, {} messages written before; navigation continues",
+            rec.messages.load(Relaxed)
+        );
+    }
     if h.mode == bus::mode::DEGRADED && h.imu_age_s >= 0.0 {
         tracing::warn!(
             "navigation degraded: no IMU data for {:.1} s — check the LN-200 link",
