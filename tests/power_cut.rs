@@ -31,7 +31,7 @@ use rand::{Rng, SeedableRng};
 use std::io::{self, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -557,31 +557,51 @@ fn power_cuts_keep_what_was_synced() {
 }
 
 /// Counts `georef/nav` solutions from another thread of this process.
-fn nav_counter(
-    prefix: &str,
+struct NavCounter {
+    n: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
-) -> std::thread::JoinHandle<Vec<(Instant, u64)>> {
-    let prefix = prefix.to_owned();
-    std::thread::spawn(move || {
-        let bus = Bus::new(&prefix).unwrap();
-        let sub = bus.subscriber::<NavMsg>(Topic::Nav).unwrap();
-        let mut out = Vec::new();
-        let mut n = 0u64;
-        while !stop.load(Ordering::Relaxed) {
-            while let Ok(Some(_)) = sub.receive() {
-                n += 1;
-            }
-            out.push((Instant::now(), n));
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        out
-    })
+    thread: std::thread::JoinHandle<()>,
 }
 
-/// Solutions that arrived after `t`.
-fn solutions_after(counts: &[(Instant, u64)], t: Instant) -> u64 {
-    let before = counts.iter().rev().find(|c| c.0 <= t).map_or(0, |c| c.1);
-    counts.last().map_or(0, |c| c.1) - before
+impl NavCounter {
+    fn start(prefix: &str) -> NavCounter {
+        let prefix = prefix.to_owned();
+        let n = Arc::new(AtomicU64::new(0));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (n, stop) = (n.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let bus = Bus::new(&prefix).unwrap();
+                let sub = bus.subscriber::<NavMsg>(Topic::Nav).unwrap();
+                while !stop.load(Ordering::Relaxed) {
+                    while let Ok(Some(_)) = sub.receive() {
+                        n.fetch_add(1, Ordering::Relaxed);
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            })
+        };
+        NavCounter { n, stop, thread }
+    }
+
+    fn count(&self) -> u64 {
+        self.n.load(Ordering::Relaxed)
+    }
+
+    /// Waits for `more` solutions beyond `from` (the alignment may still be running
+    /// on a loaded machine); returns how many came.
+    fn wait_more(&self, from: u64, more: u64, timeout: Duration) -> u64 {
+        let t0 = Instant::now();
+        while self.count() < from + more && t0.elapsed() < timeout {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.count() - from
+    }
+
+    fn stop(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.join().unwrap();
+    }
 }
 
 #[test]
@@ -597,15 +617,12 @@ fn a_full_disk_stops_recording_and_navigation_continues() {
         &["--record", "/dev/full"],
         None,
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    let navs = nav_counter(&feed.prefix, stop.clone());
-    let log = feed.wait_log("a solution count", Duration::from_secs(20), |l| {
+    let navs = NavCounter::start(&feed.prefix);
+    let log = feed.wait_log("the health warning", Duration::from_secs(20), |l| {
         l.lines().filter(|l| l.contains("recorder stopped")).count() >= 2
     });
-    let warned_at = Instant::now();
-    std::thread::sleep(Duration::from_secs(10));
-    stop.store(true, Ordering::Relaxed);
-    let counts = navs.join().unwrap();
+    let after = navs.wait_more(navs.count(), 1000, Duration::from_secs(25));
+    navs.stop();
     let log = format!("{log}{}", feed.stop());
     assert!(log.contains("/dev/full"), "the error names the file\n{log}");
     assert!(log.contains("not recording, navigation continues"), "{log}");
@@ -613,12 +630,9 @@ fn a_full_disk_stops_recording_and_navigation_continues() {
         log.contains("errors OFF"),
         "the health line shows the recorder off\n{log}"
     );
-    let after = solutions_after(&counts, warned_at);
-    eprintln!(
-        "/dev/full: recording refused at start, {after} solutions in the 10 s after the warning"
-    );
+    eprintln!("/dev/full: recording refused at start, then {after} solutions");
     assert!(
-        after > 500,
+        after >= 1000,
         "solutions after the recorder failed: {after}\n{log}"
     );
 
@@ -635,8 +649,7 @@ fn a_full_disk_stops_recording_and_navigation_continues() {
         &["--record", path.to_str().unwrap()],
         Some("trap '' XFSZ;"),
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    let navs = nav_counter(&feed.prefix, stop.clone());
+    let navs = NavCounter::start(&feed.prefix);
     wait_file(&path);
     std::thread::sleep(Duration::from_secs(2));
     let limit = std::fs::metadata(&path).unwrap().len() + (1 << 20);
@@ -649,13 +662,11 @@ fn a_full_disk_stops_recording_and_navigation_continues() {
     let log = feed.wait_log("the recorder's error", Duration::from_secs(30), |l| {
         l.contains("recording stopped, navigation continues")
     });
-    let failed_at = Instant::now();
+    let after = navs.wait_more(navs.count(), 800, Duration::from_secs(20));
+    navs.stop();
     feed.wait_log("the health warning", Duration::from_secs(5), |l| {
         l.contains("recorder stopped after a write error")
     });
-    std::thread::sleep(Duration::from_secs(4));
-    stop.store(true, Ordering::Relaxed);
-    let counts = navs.join().unwrap();
     let log = format!("{log}{}", feed.stop());
     let err = log
         .lines()
@@ -672,9 +683,8 @@ fn a_full_disk_stops_recording_and_navigation_continues() {
     let rec = &health[health.find("| recorder ").unwrap()..];
     eprintln!("last health line: …{rec}");
     assert!(rec.contains("1 errors OFF"), "{rec}");
-    let after = solutions_after(&counts, failed_at);
     assert!(
-        after > 500,
+        after >= 800,
         "solutions after the disk filled: {after}\n{log}"
     );
     // What was written before reads back.

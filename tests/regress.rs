@@ -245,9 +245,9 @@ fn diff_summary(old: &str, new: &str) -> Option<String> {
     if common > 0 {
         let lat_m = max[1].to_radians() * 6.37e6;
         let lon_m = max[2].to_radians() * 6.37e6 * 29.65f64.to_radians().cos();
-        write!(
+        writeln!(
             s,
-            "    over {common} common epochs, largest change: north {lat_m:.4} m, east {lon_m:.4} m, h {:.4} m, v {:.4}/{:.4}/{:.4} m/s, roll/pitch/yaw {:.6}/{:.6}/{:.6}°, σ n/e/d {:.4}/{:.4}/{:.4} m\n",
+            "    over {common} common epochs, largest change: north {lat_m:.4} m, east {lon_m:.4} m, h {:.4} m, v {:.4}/{:.4}/{:.4} m/s, roll/pitch/yaw {:.6}/{:.6}/{:.6}°, σ n/e/d {:.4}/{:.4}/{:.4} m",
             max[3], max[4], max[5], max[6], max[7], max[8], max[9], max[10], max[11], max[12]
         )
         .unwrap();
