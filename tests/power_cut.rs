@@ -406,14 +406,22 @@ struct Disk {
     synced: Vec<u8>,
     pos: usize,
     syncs: u64,
+    /// After each write: (bytes written, bytes synced, log time fed by then).
+    writes: Vec<(usize, usize, i64)>,
+    /// Every write went to the end of the file (then `cache[..n]` is the file as it
+    /// was after any earlier write).
+    append_only: bool,
 }
 
 #[derive(Debug, Clone)]
-struct DiskFile(Arc<Mutex<Disk>>);
+struct DiskFile(Arc<Mutex<Disk>>, Arc<AtomicI64>);
 
 impl Write for DiskFile {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
         let mut d = self.0.lock().unwrap();
+        if d.pos != d.cache.len() {
+            d.append_only = false;
+        }
         let end = d.pos + buf.len();
         if d.cache.len() < end {
             d.cache.resize(end, 0);
@@ -421,6 +429,12 @@ impl Write for DiskFile {
         let pos = d.pos;
         d.cache[pos..end].copy_from_slice(buf);
         d.pos = end;
+        let event = (
+            d.cache.len(),
+            d.synced.len(),
+            self.1.load(Ordering::Acquire),
+        );
+        d.writes.push(event);
         Ok(buf.len())
     }
     /// The real recorder's `flush` is `BufWriter::flush` + `fdatasync`.
@@ -475,12 +489,15 @@ fn power_cuts_keep_what_was_synced() {
     let devices_toml = georef::capture::devices::DeviceConfig::default().to_toml();
     let feed = Feed::start(dir.path(), "cut", msgs, &[], None);
     feed.wait_fed(1.0);
-    let disk = Arc::new(Mutex::new(Disk::default()));
+    let disk = Arc::new(Mutex::new(Disk {
+        append_only: true,
+        ..Disk::default()
+    }));
     let counters = Arc::new(RecorderCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
     let handle = spawn_recorder_to(
         &feed.prefix,
-        DiskFile(disk.clone()),
+        DiskFile(disk.clone(), feed.fed_ns.clone()),
         "model disk".into(),
         devices_toml,
         None,
@@ -508,10 +525,27 @@ fn power_cuts_keep_what_was_synced() {
     let summary = handle.join().unwrap().unwrap();
     let syncs = disk.lock().unwrap().syncs;
     let cut_path = dir.path().join("cut.mcap");
-    let mut losses = Vec::new();
     // Cuts that fell between a chunk's write and its sync (the torn-tail case).
     let torn = cuts.iter().filter(|c| c.2.len() > c.1.len()).count();
-    for (k, (fed, synced, cache)) in cuts.iter().enumerate() {
+    // The recorder syncs right after writing a chunk, so a cut at a random moment
+    // almost never finds an unsynced tail: 20 more cuts right after random writes
+    // that were not yet synced.
+    let mid: Vec<(i64, Vec<u8>, Vec<u8>)> = {
+        let d = disk.lock().unwrap();
+        assert!(
+            d.append_only,
+            "the recorder seeks back: the model needs snapshots"
+        );
+        let pending: Vec<_> = d.writes.iter().filter(|w| w.0 > w.1).collect();
+        assert!(!pending.is_empty(), "no write before a sync");
+        (0..20)
+            .map(|_| {
+                let &&(len, synced, fed) = &pending[rng.random_range(0..pending.len())];
+                (fed, d.cache[..synced].to_vec(), d.cache[..len].to_vec())
+            })
+            .collect()
+    };
+    let mut check = |k: usize, fed: i64, synced: &[u8], cache: &[u8]| -> f64 {
         let bytes = power_cut(synced, cache, &mut rng);
         std::fs::write(&cut_path, &bytes).unwrap();
         let r = read(&cut_path);
@@ -538,7 +572,6 @@ fn power_cuts_keep_what_was_synced() {
         capture_info_ok(&cut_path);
         let last = r.last_ns.unwrap_or(started_fed);
         let loss = fed - last;
-        losses.push(loss as f64 * 1e-9);
         assert!(
             loss <= MAX_LOSS_NS,
             "cut {k}: {:.3} s lost ({} bytes synced of {})",
@@ -546,11 +579,27 @@ fn power_cuts_keep_what_was_synced() {
             synced.len(),
             cache.len()
         );
-    }
-    let max = losses.iter().cloned().fold(f64::MIN, f64::max);
-    let mean = losses.iter().sum::<f64>() / losses.len() as f64;
+        loss as f64 * 1e-9
+    };
+    let stats = |l: &[f64]| {
+        (
+            l.iter().sum::<f64>() / l.len() as f64,
+            l.iter().cloned().fold(f64::MIN, f64::max),
+        )
+    };
+    let timed: Vec<f64> = cuts
+        .iter()
+        .enumerate()
+        .map(|(k, (fed, synced, cache))| check(k, *fed, synced, cache))
+        .collect();
+    let torn_losses: Vec<f64> = mid
+        .iter()
+        .enumerate()
+        .map(|(k, (fed, synced, cache))| check(20 + k, *fed, synced, cache))
+        .collect();
+    let ((mt, xt), (mm, xm)) = (stats(&timed), stats(&torn_losses));
     eprintln!(
-        "power cut × 20 ({syncs} syncs, {} messages recorded, {torn} cuts with an unsynced tail): every file readable; loss mean {mean:.3} s, max {max:.3} s",
+        "power cut: {syncs} syncs, {} messages recorded; 20 cuts at random moments ({torn} with an unsynced tail): loss mean {mt:.3} s, max {xt:.3} s; 20 cuts between a write and its sync (torn tails): loss mean {mm:.3} s, max {xm:.3} s; every file readable",
         summary.messages
     );
     feed.stop();
