@@ -170,6 +170,11 @@ impl Default for VisionAidingConfig {
 pub struct ImuConfig {
     /// Nominal sample rate [Hz]; used for the first interval and gap detection.
     pub rate_hz: f64,
+    /// An IMU gap longer than this [s] (lost frames, a stalled link) is bridged with
+    /// inflated covariance but the solution is declared degraded until GNSS has
+    /// re-converged ([`crate::fusion::RECOVERY_FIXES`] fixes in a row through the
+    /// gate); shorter gaps are bridged silently apart from the log line.
+    pub gap_degraded_s: f64,
     /// Gyro turn-on bias 1σ [deg/h] (bias repeatability): the initial uncertainty.
     pub gyro_bias_deg_h: f64,
     /// Gyro in-run bias instability 1σ [deg/h]: a first-order Gauss–Markov process
@@ -205,6 +210,7 @@ impl Default for ImuConfig {
     fn default() -> Self {
         Self {
             rate_hz: 200.0,
+            gap_degraded_s: 0.5,
             gyro_bias_deg_h: 1.0,
             gyro_bias_instability_deg_h: 0.35,
             gyro_bias_tau_s: 3600.0,
@@ -369,6 +375,8 @@ impl Default for InitialSigmaConfig {
 #[derive(Debug, Clone, PartialEq)]
 pub struct FilterParams {
     pub imu_dt: f64,
+    /// IMU gaps longer than this declare the solution degraded [s].
+    pub imu_gap_degraded: f64,
     /// Initial gyro bias 1σ (turn-on and in-run combined) [rad/s].
     pub gyro_bias_sigma: f64,
     /// Gyro bias instability 1σ (process noise) [rad/s].
@@ -515,6 +523,7 @@ impl Config {
         self.vision.validate()?;
         let i = &self.imu;
         positive("imu.rate_hz", i.rate_hz)?;
+        positive("imu.gap_degraded_s", i.gap_degraded_s)?;
         for (name, v) in [
             ("imu.gyro_bias_deg_h", i.gyro_bias_deg_h),
             ("imu.arw_deg_sqrt_h", i.arw_deg_sqrt_h),
@@ -611,6 +620,7 @@ impl Config {
         let rpy = i.sensor_to_body_rpy_deg;
         Ok(FilterParams {
             imu_dt: 1.0 / i.rate_hz,
+            imu_gap_degraded: i.gap_degraded_s,
             gyro_bias_sigma: i.gyro_bias_deg_h.hypot(i.gyro_bias_instability_deg_h) * DEG_PER_H,
             gyro_bias_instability: i.gyro_bias_instability_deg_h * DEG_PER_H,
             gyro_bias_tau: i.gyro_bias_tau_s,

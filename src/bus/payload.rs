@@ -253,6 +253,9 @@ pub mod mode {
     pub const DEGRADED: u32 = 4;
     /// GNSS back after an outage, not yet confirmed.
     pub const RECOVERY: u32 = 5;
+    /// A solution bridged across an IMU gap longer than `imu.gap_degraded_s`, not yet
+    /// re-converged with GNSS (`NavMode::Degraded`): a fix, but an estimated one.
+    pub const DEGRADED_IMU_GAP: u32 = 6;
 
     pub fn name(m: u32) -> &'static str {
         match m {
@@ -262,6 +265,7 @@ pub mod mode {
             DEAD_RECKONING => "outage-dead-reckoning",
             DEGRADED => "degraded",
             RECOVERY => "recovery",
+            DEGRADED_IMU_GAP => "degraded-imu-gap",
             _ => "unknown",
         }
     }
@@ -319,6 +323,7 @@ impl NavMsg {
                 NavMode::GnssAided => mode::GNSS_AIDED,
                 NavMode::DeadReckoning => mode::DEAD_RECKONING,
                 NavMode::Recovery => mode::RECOVERY,
+                NavMode::Degraded => mode::DEGRADED_IMU_GAP,
             },
             lat: sol.nav.pos.lat,
             lon: sol.nav.pos.lon,
@@ -366,6 +371,7 @@ impl NavMsg {
                 mode::GNSS_AIDED => NavMode::GnssAided,
                 mode::DEAD_RECKONING | mode::DEGRADED => NavMode::DeadReckoning,
                 mode::RECOVERY => NavMode::Recovery,
+                mode::DEGRADED_IMU_GAP => NavMode::Degraded,
                 _ => NavMode::Aligning,
             },
         }

@@ -115,6 +115,12 @@ pub struct Decoded {
     pub end: ReadEnd,
     /// IMU samples whose interval bridges lost frames.
     pub imu_bridged: u64,
+    /// IMU samples refused: time not after the previous one (a repeated frame, a
+    /// receive clock stepping back), never integrated with dt ≤ 0.
+    pub imu_refused: u64,
+    /// Fixes refused because their time is not after the previous fix's (a repeated
+    /// or stale epoch); also counted in `fix_rejections` as `NotAfterPrevious`.
+    pub gnss_refused_time: u64,
 }
 
 /// How to decode.
@@ -235,6 +241,9 @@ struct Decoders {
     events: EventDecoder,
     laser: LaserDecoder,
     laser_latency_ns: i64,
+    /// End of the last IMU interval handed out and time of the last fix [s of week].
+    last_imu_t: f64,
+    last_fix_t: f64,
 }
 
 impl Decoders {
@@ -257,6 +266,8 @@ impl Decoders {
                 .laser
                 .as_ref()
                 .map_or(0, |l| (l.latency_s * 1e9).round() as i64),
+            last_imu_t: f64::NEG_INFINITY,
+            last_fix_t: f64::NEG_INFINITY,
         }
     }
 
@@ -265,7 +276,18 @@ impl Decoders {
             d.week = e.gps.map(|g| g.week);
         }
         match e.fix(&self.policy) {
-            Ok(f) => d.gnss.push(f),
+            // Time order is the receiver's promise; an epoch that breaks it is a
+            // repeat or stale data, not a new measurement.
+            Ok(f) if crate::drivers::nmea::not_after(f.t, self.last_fix_t) => {
+                d.gnss_refused_time += 1;
+                *d.fix_rejections
+                    .entry("NotAfterPrevious".to_owned())
+                    .or_default() += 1;
+            }
+            Ok(f) => {
+                self.last_fix_t = f.t;
+                d.gnss.push(f);
+            }
             Err(r) => {
                 let key = format!("{r:?}");
                 let key = key.split('(').next().unwrap_or("other").to_owned();
@@ -286,13 +308,25 @@ impl Decoders {
                 let period = self.period;
                 let imu = &mut d.imu;
                 let bridged = &mut d.imu_bridged;
+                let refused = &mut d.imu_refused;
+                let last_t = &mut self.last_imu_t;
                 self.ln200.push(&m.data, m.log_time, |s| {
+                    if s.t.is_nan() || s.t <= *last_t {
+                        *refused += 1;
+                        return;
+                    }
                     // Lost frames: the next frame's increments held over the gap (the
                     // navigator sees the long interval and distrusts it).
-                    let n = f64::from(s.lost_before) + 1.0;
-                    if s.lost_before > 0 {
+                    let mut n = f64::from(s.lost_before) + 1.0;
+                    // A restarted frame grid does not join the previous interval:
+                    // bridge to it the same way, as the daemon's fusion core does.
+                    if last_t.is_finite() && (s.t - period * n - *last_t).abs() > 0.5 * period {
+                        n = (s.t - *last_t) / period;
+                    }
+                    if n > 1.5 {
                         *bridged += 1;
                     }
+                    *last_t = s.t;
                     imu.push(ImuSample {
                         t: s.t,
                         dt: period * n,

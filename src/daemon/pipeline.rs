@@ -216,6 +216,8 @@ pub struct GpsPipeline {
     seq: u64,
     /// Epochs refused as fixes.
     pub refused: u64,
+    /// Time of the last fix published [s of week].
+    last_fix_t: f64,
     pub counters: Arc<DeviceCounters>,
 }
 
@@ -240,6 +242,7 @@ impl GpsPipeline {
             waker: waker(pb)?,
             seq: 0,
             refused: 0,
+            last_fix_t: f64::NEG_INFINITY,
             counters: Arc::default(),
         })
     }
@@ -278,7 +281,11 @@ impl GpsPipeline {
 
     fn epoch(&mut self, e: &NmeaEpoch, arrival_ns: i64, mono_ns: u64) {
         match e.fix(&self.policy) {
+            // A repeated or stale epoch (time not after the last fix sent) is not a
+            // new measurement: refused and counted, like the capture decoder does.
+            Ok(fix) if crate::drivers::nmea::not_after(fix.t, self.last_fix_t) => self.refused += 1,
             Ok(fix) => {
+                self.last_fix_t = fix.t;
                 let mut m = GnssMsg::from_fix(&fix, e.gps.map_or(0, |g| g.week));
                 m.seq = self.seq;
                 m.arrival_ns = arrival_ns;

@@ -337,6 +337,13 @@ impl FixPolicy {
     }
 }
 
+/// True when a fix at `t` does not come after the previous one at `last` [s of week]:
+/// a repeated or stale epoch. A step back of more than half a week is the week
+/// rolling over, not a stale fix.
+pub fn not_after(t: f64, last: f64) -> bool {
+    t <= last && last - t < 0.5 * crate::gpstime::SECONDS_PER_WEEK
+}
+
 /// Counters of an [`NmeaDecoder`]; every byte that is not part of an accepted
 /// sentence shows up in one of them.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

@@ -38,6 +38,10 @@ pub enum NavMode {
     /// consecutive fixes passing the innovation gate (a receiver re-acquiring in an
     /// urban canyon jumps; those fixes are gated, not swallowed).
     Recovery,
+    /// An IMU gap longer than `imu.gap_degraded_s` was bridged (covariance inflated)
+    /// and GNSS has not yet re-converged: [`RECOVERY_FIXES`] consecutive fixes through
+    /// the gate clear it. Takes precedence over every mode but aligning.
+    Degraded,
 }
 
 impl NavMode {
@@ -48,6 +52,7 @@ impl NavMode {
             NavMode::GnssAided => "gnss-aided",
             NavMode::DeadReckoning => "dead-reckoning",
             NavMode::Recovery => "recovery",
+            NavMode::Degraded => "degraded-imu-gap",
         }
     }
 }
@@ -168,6 +173,8 @@ pub struct Navigator {
     /// Accepted fixes in a row since GNSS came back after dead reckoning (`None`:
     /// not recovering).
     recovery_accepts: Option<u32>,
+    /// Accepted fixes in a row since a long IMU gap (`None`: not degraded).
+    degraded_accepts: Option<u32>,
     /// Events are not logged (re-integration after a rollback).
     quiet: bool,
     pub stats: NavStats,
@@ -202,6 +209,7 @@ impl Clone for Navigator {
             mode: self.mode.clone(),
             aiding: self.aiding.clone(),
             recovery_accepts: self.recovery_accepts.clone(),
+            degraded_accepts: self.degraded_accepts.clone(),
             quiet: self.quiet.clone(),
             stats: self.stats.clone(),
         }
@@ -228,6 +236,7 @@ impl Clone for Navigator {
         self.mode = src.mode.clone();
         self.aiding = src.aiding.clone();
         self.recovery_accepts = src.recovery_accepts.clone();
+        self.degraded_accepts = src.degraded_accepts.clone();
         self.quiet = src.quiet.clone();
         self.stats = src.stats.clone();
     }
@@ -278,6 +287,7 @@ impl Navigator {
             mode: NavMode::Aligning,
             aiding,
             recovery_accepts: None,
+            degraded_accepts: None,
             quiet: false,
             stats: NavStats::default(),
         }
@@ -382,6 +392,21 @@ impl Navigator {
             );
             let lost = raw.dt - self.params.imu_dt;
             filter.add_untrusted_imu_noise(lost, UNTRUSTED_RATE_SIGMA, UNTRUSTED_ACCEL_SIGMA);
+            if lost > self.params.imu_gap_degraded {
+                // σ covers the hold, but a hold this long is a model of the motion, not
+                // a measurement of it: say so until GNSS has pulled the state back.
+                if self.degraded_accepts.is_none() {
+                    log_event!(
+                        self,
+                        warn,
+                        t = raw.t,
+                        gap_s = lost,
+                        limit_s = self.params.imu_gap_degraded,
+                        "IMU gap longer than imu.gap_degraded_s: solution degraded until GNSS re-converges"
+                    );
+                }
+                self.degraded_accepts = Some(0);
+            }
         }
         if untrusted {
             self.stats.imu_untrusted += 1;
@@ -426,7 +451,9 @@ impl Navigator {
             }
             self.next_nhc = t + n.interval_s - 1e-9;
         }
-        let mode = if at_rest {
+        let mode = if self.degraded_accepts.is_some() {
+            NavMode::Degraded
+        } else if at_rest {
             NavMode::Stationary
         } else if t - self.last_gnss_accept > OUTAGE_AFTER_S {
             NavMode::DeadReckoning
@@ -518,7 +545,9 @@ impl Navigator {
                     );
                 }
                 self.rejections_in_row = 0;
-                if self.mode == NavMode::DeadReckoning {
+                // A fix let in through the opened gate moves the state by more than
+                // its σ allowed: declare it (mode recovery) until fixes confirm it.
+                if self.mode == NavMode::DeadReckoning || forced {
                     self.recovery_accepts = Some(0);
                 }
                 if let Some(n) = self.recovery_accepts.as_mut() {
@@ -527,12 +556,27 @@ impl Navigator {
                         self.recovery_accepts = None;
                     }
                 }
+                if let Some(n) = self.degraded_accepts.as_mut() {
+                    *n += 1;
+                    if *n >= RECOVERY_FIXES {
+                        self.degraded_accepts = None;
+                        log_event!(
+                            self,
+                            info,
+                            t = fix.t,
+                            "GNSS re-converged after the IMU gap: solution no longer degraded"
+                        );
+                    }
+                }
                 self.last_gnss_accept = fix.t;
             }
             Ok(r) => {
                 self.stats.gnss_rejected += 1;
                 self.rejections_in_row += 1;
                 if let Some(n) = self.recovery_accepts.as_mut() {
+                    *n = 0;
+                }
+                if let Some(n) = self.degraded_accepts.as_mut() {
                     *n = 0;
                 }
                 log_event!(

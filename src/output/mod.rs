@@ -210,7 +210,7 @@ pub(crate) enum FixKind {
     /// GNSS-aided (or recovering) or stationary after alignment: inertial blended with
     /// GNSS.
     Aided,
-    /// GNSS outage: inertial only.
+    /// GNSS outage (inertial only), or a solution bridged across a long IMU gap.
     DeadReckoning,
 }
 
@@ -219,7 +219,8 @@ impl FixKind {
         use crate::bus::mode;
         match m {
             mode::GNSS_AIDED | mode::STATIONARY | mode::RECOVERY => Self::Aided,
-            mode::DEAD_RECKONING => Self::DeadReckoning,
+            // Bridged across a long IMU gap: reported, but as an estimated (DR) fix.
+            mode::DEAD_RECKONING | mode::DEGRADED_IMU_GAP => Self::DeadReckoning,
             _ => Self::None,
         }
     }

@@ -21,6 +21,7 @@
 pub mod camera;
 mod dmi;
 mod error;
+pub mod faults;
 mod gnss;
 mod imu_errors;
 pub mod laser;
