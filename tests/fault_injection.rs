@@ -5,7 +5,9 @@
 //!
 //! * no NaN in any solution;
 //! * no silent jump: a horizontal step between epochs that the velocity does not
-//!   explain by more than [`JUMP_M`] must come with a mode change;
+//!   explain by more than [`JUMP_M`] must come with a mode change, or fall while the
+//!   mode itself declares the solution unconfirmed (`Recovery`, `Degraded`,
+//!   `DeadReckoning`: what the outputs show as a non-nominal fix);
 //! * σ honest: each position axis within 3σ of the truth for ≥ 99 % of the epochs
 //!   after the heading has settled.
 //!
@@ -126,7 +128,6 @@ struct Check {
     max_ratio: f64,
     max_h_error_m: f64,
     /// Unexplained steps > JUMP_M, and those without a mode change.
-    #[allow(dead_code)] // printed
     jumps: usize,
     silent_jumps: usize,
 }
@@ -161,7 +162,13 @@ fn check_with(run: &CaptureRun, exclude: &[(f64, f64)]) -> Check {
         let unexplained = (step - v * dt).xy().norm();
         if unexplained > JUMP_M {
             jumps += 1;
-            if a.mode == b.mode {
+            let declared = |m: NavMode| {
+                matches!(
+                    m,
+                    NavMode::Recovery | NavMode::Degraded | NavMode::DeadReckoning
+                )
+            };
+            if a.mode == b.mode && !declared(b.mode) {
                 silent += 1;
                 eprintln!(
                     "silent jump of {unexplained:.2} m at {} ({})",
@@ -408,11 +415,8 @@ fn gps_duplicate_and_backward_timestamps() {
     assert_invariants("gps_time", &c);
 }
 
-/// GPS position jumps of 10, 30 and 100 m, each for 3 s (3 fixes), and a
-/// persistent 30 m step: the short jumps are all refused by the innovation gate
-/// (logged) and the solution does not follow; the persistent step is let in after
-/// five rejections with inflated covariance (mode `Recovery`, logged), never
-/// silently.
+/// GPS position jumps of 10, 30 and 100 m, each for 3 s (3 fixes): all refused by
+/// the innovation gate (logged, counted) and the solution does not follow.
 #[test]
 fn gps_position_jumps_are_gated() {
     let (_, run) = replay_with(
@@ -446,6 +450,45 @@ fn gps_position_jumps_are_gated() {
     assert_eq!(st.gnss_recoveries, 0);
     assert!(c.max_h_error_m < 2.0, "the solution followed a jump");
     assert_invariants("gps_jumps", &c);
+}
+
+/// A persistent 30 m step in the GPS positions (a receiver that re-acquired wrongly
+/// and stays wrong): five fixes are refused, then the gate opens with inflated
+/// covariance (`gnss.max_consecutive_rejections`: the state, not the receiver, is
+/// then the suspect) and the solution moves to the receiver's position — declared by
+/// the mode `Recovery` at that epoch and logged, never silently. Against the truth
+/// the solution is then 30 m off: GNSS alone cannot tell, so no σ claim is made
+/// after the step (the share within 3σ is printed).
+#[test]
+fn gps_persistent_step_is_followed_only_with_a_mode_change() {
+    let (_, run) = replay_with(
+        "gps_step",
+        &[Fault::GpsOffset {
+            window: Window::new(99.9, 1000.0),
+            offset_ne_m: [0.0, 30.0],
+            ramp_s: 0.0,
+        }],
+        false,
+    );
+    let before = check_with(&run, &[(99.0, 1000.0)]);
+    let all = check(&run);
+    let st = &run.report.stats;
+    let t0 = t0(&run);
+    let modes = modes_between(&run, t0 + 99.0, t0 + 120.0);
+    eprintln!(
+        "gps_step: rejected {}, recoveries {}, modes {modes:?}, jumps {} (silent {}), within 3σ over the run {:.1} %",
+        st.gnss_rejected,
+        st.gnss_recoveries,
+        all.jumps,
+        all.silent_jumps,
+        100.0 * all.within_3sigma
+    );
+    assert_eq!(st.gnss_rejected, 5);
+    assert!(st.gnss_recoveries >= 1);
+    assert!(modes.contains(&NavMode::Recovery), "{modes:?}");
+    assert!(all.jumps >= 1, "the step is followed");
+    assert_eq!(all.silent_jumps, 0);
+    assert_invariants("gps_step (before the step)", &before);
 }
 
 /// A multipath bias of 3 m east, building over 10 s, held 20 s, fading over 10 s:
@@ -559,4 +602,114 @@ fn device_silence_dmi_and_gps() {
     assert!(m.contains(&NavMode::DeadReckoning) && m.contains(&NavMode::Recovery));
     assert_eq!(m.last(), Some(&NavMode::GnssAided));
     assert_invariants("silence", &c);
+}
+
+/// The number after `key` in `text`.
+fn figure(text: &str, key: &str) -> f64 {
+    let at = text
+        .find(key)
+        .unwrap_or_else(|| panic!("`{key}` in {text}"))
+        + key.len();
+    text[at..]
+        .trim_start()
+        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+/// Camera faults on an 8 s rendered drive (`tests/fixtures/vo-short-drive.toml`,
+/// ≈ 3.3 frames/s, 15 frames, 14 `ok` pairs when clean): a dark frame (all 0), a
+/// stall (two frames never arrive) and a saturated frame (all 255). Expected: every
+/// pair that touches a dark or saturated frame is reported without a pose (status
+/// not `ok`: the filter skips it), so nothing wrong reaches the filter; the `ok`
+/// pairs, the one across the stall included, stay consistent with the renderer's
+/// truth (rotation NEES). Measured: the VO also loses the pairs up to three frames
+/// before each flat frame (its tracks must live `min_track_len` frames), a loss of
+/// availability, not of integrity.
+#[test]
+fn camera_dark_saturated_and_stalled_frames_give_no_pose() {
+    let dir = work_dir();
+    let scenario = Scenario::from_toml_str(include_str!("fixtures/vo-short-drive.toml")).unwrap();
+    let clean = dir.join("camera.mcap");
+    simulate_capture(
+        &scenario,
+        &CaptureSimOptions {
+            duration_s: Some(8.0),
+            ..Default::default()
+        },
+        &clean,
+    )
+    .unwrap();
+    let faulty = dir.join("camera-faults.mcap");
+    let (dark, stall, bright) = ((4.6, 4.95), (5.6, 6.3), (7.0, 7.3));
+    let rep = inject(
+        &clean,
+        &faulty,
+        &[
+            Fault::FlatFrames {
+                window: Window::new(dark.0, dark.1 - dark.0),
+                value: 0,
+            },
+            Fault::Silence {
+                topic: georef::capture::TOPIC_CAMERA,
+                window: Window::new(stall.0, stall.1 - stall.0),
+            },
+            Fault::FlatFrames {
+                window: Window::new(bright.0, bright.1 - bright.0),
+                value: 255,
+            },
+        ],
+        3,
+    )
+    .unwrap();
+    assert!(
+        rep.messages_modified >= 2 && rep.messages_dropped >= 2,
+        "{rep:?}"
+    );
+    let rel = dir.join("camera-rel.csv");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_georef"))
+        .args(["vo", "--format", "capture", "--no-gyro-prior", "--dataset"])
+        .arg(&faulty)
+        .arg("--out")
+        .arg(&rel)
+        .output()
+        .unwrap();
+    let report = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "{report}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    eprintln!("{report}");
+    let csv = std::fs::read_to_string(&rel).unwrap();
+    // Frame times relative to the capture start (the truth's first epoch).
+    let d = decode(&faulty).unwrap();
+    let t_start = d.truth[0].t;
+    let flat = |t: f64| {
+        let s = t - t_start;
+        (dark.0..dark.1).contains(&s) || (bright.0..bright.1).contains(&s)
+    };
+    let mut rows = 0;
+    let mut refused = 0;
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (t0, t1): (f64, f64) = (f[2].parse().unwrap(), f[3].parse().unwrap());
+        let status = *f.last().unwrap();
+        rows += 1;
+        if flat(t0) || flat(t1) {
+            assert_ne!(status, "ok", "a pose from a flat frame: {line}");
+            refused += 1;
+        }
+    }
+    eprintln!("camera: {rows} pairs, {refused} touching flat frames, all without a pose");
+    assert!(refused >= 2 && rows > refused + 5, "{csv}");
+    assert!(report.contains("against truth"), "{report}");
+    // The `ok` pairs only: rotation NEES against the truth (χ²₃ 95 %: 7.81).
+    let ok = figure(&report, "rotation NEES (");
+    let nees = figure(&report, "pairs): mean");
+    eprintln!("camera: {ok} pairs with a pose, rotation NEES mean {nees}");
+    assert!(ok >= 3.0, "{report}");
+    assert!(nees <= 7.81, "{report}");
 }

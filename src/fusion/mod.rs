@@ -550,14 +550,22 @@ impl Navigator {
                 if self.mode == NavMode::DeadReckoning || forced {
                     self.recovery_accepts = Some(0);
                 }
+                // A fix confirms the state only when it moved it by no more than its
+                // own σ allows; a large correction (still converging after an opened
+                // gate or a long gap) restarts the count, so the mode clears only
+                // once the solution has stopped stepping.
+                let dpos = r.dx.as_ref().map_or(0.0, |dx| {
+                    dx.fixed_rows::<2>(crate::filter::layout::POS).norm()
+                });
+                let settled = dpos <= 3.0 * fix.sigma_ned.xy().norm().max(0.1);
                 if let Some(n) = self.recovery_accepts.as_mut() {
-                    *n += 1;
+                    *n = if settled { *n + 1 } else { 0 };
                     if *n >= RECOVERY_FIXES {
                         self.recovery_accepts = None;
                     }
                 }
                 if let Some(n) = self.degraded_accepts.as_mut() {
-                    *n += 1;
+                    *n = if settled { *n + 1 } else { 0 };
                     if *n >= RECOVERY_FIXES {
                         self.degraded_accepts = None;
                         log_event!(
