@@ -777,6 +777,10 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("gate_probability"), "{e}");
+        let e = Config::from_toml("[imu]\ngap_degraded_s = 0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("imu.gap_degraded_s"), "{e}");
         let e = Config::from_toml("[imu]\nrate = 200\n")
             .unwrap_err()
             .to_string();
