@@ -944,6 +944,13 @@ mod tests {
             (dr["mode"].as_i64(), dr["status"].as_i64()),
             (Some(3), Some(5))
         );
+        // Bridged across a long IMU gap: still a fix, reported as estimated.
+        let gap = tpv(mode::DEGRADED_IMU_GAP, 2390);
+        assert_eq!(
+            (gap["mode"].as_i64(), gap["status"].as_i64()),
+            (Some(3), Some(5))
+        );
+        assert!(gap.get("lat").is_some());
         let st = tpv(mode::STATIONARY, 2390);
         assert_eq!(
             (st["mode"].as_i64(), st["status"].as_i64()),
