@@ -41,7 +41,10 @@ impl GpsTime {
     /// Seconds of week are exact to the nanosecond in the integer part and lose
     /// only the f64 rounding of the fraction (< 0.1 ns at any sow).
     pub fn from_unix_ns(unix_ns: i64, leap_s: i32) -> GpsTime {
-        let gps_ns = unix_ns - GPS_EPOCH_UNIX_S * NS_PER_S + i64::from(leap_s) * NS_PER_S;
+        // Saturating: a garbage receive time (±292 years) must not overflow.
+        let gps_ns = unix_ns
+            .saturating_sub(GPS_EPOCH_UNIX_S * NS_PER_S)
+            .saturating_add(i64::from(leap_s) * NS_PER_S);
         let week_ns = 604_800 * NS_PER_S;
         let week = gps_ns.div_euclid(week_ns);
         let in_week = gps_ns.rem_euclid(week_ns);

@@ -32,7 +32,10 @@ impl Timestamp {
     }
 
     pub fn to_unix_ns(self) -> u64 {
-        (self.seconds.max(0) as u64) * 1_000_000_000 + self.nanos.clamp(0, 999_999_999) as u64
+        // Saturating: a stamp past 2554 is garbage from the file, not a panic.
+        (self.seconds.max(0) as u64)
+            .saturating_mul(1_000_000_000)
+            .saturating_add(self.nanos.clamp(0, 999_999_999) as u64)
     }
 }
 

@@ -284,8 +284,22 @@ impl<R: Read> CaptureReader<R> {
                 self.chunk.extend_from_slice(records);
             }
             "zstd" if !self.chunk_cut => {
-                let want = u64_at(16).unwrap_or(0).min(self.max_record_len) as usize;
-                self.chunk = zstd::bulk::decompress(records, want).map_err(|e| e.to_string())?;
+                // The header's uncompressed size is only a claim: grow the buffer
+                // with what really decompresses (`bulk` would allocate the claim up
+                // front), up to the claim and the record limit, and insist they agree.
+                let want = u64_at(16).unwrap_or(0).min(self.max_record_len);
+                let mut dec =
+                    zstd::stream::read::Decoder::with_buffer(records).map_err(|e| e.to_string())?;
+                self.chunk.clear();
+                (&mut dec)
+                    .take(want + 1)
+                    .read_to_end(&mut self.chunk)
+                    .map_err(|e| e.to_string())?;
+                if self.chunk.len() as u64 != want {
+                    return Err(format!(
+                        "zstd chunk does not decompress to the {want} bytes its header says"
+                    ));
+                }
             }
             "zstd" => {
                 // A cut zstd frame: no whole message can be trusted from it.

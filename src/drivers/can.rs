@@ -173,7 +173,12 @@ fn parse_timestamp(line: &[u8]) -> Result<(i64, &[u8]), CandumpError> {
         };
         ns = ns * 10 + d;
     }
-    Ok((s * 1_000_000_000 + ns, rest))
+    // Twelve digits of seconds overflow i64 nanoseconds past the year 2262: refuse.
+    let t = s
+        .checked_mul(1_000_000_000)
+        .and_then(|t| t.checked_add(ns))
+        .ok_or(CandumpError::Timestamp)?;
+    Ok((t, rest))
 }
 
 impl CandumpLine {

@@ -201,9 +201,10 @@ impl DmiDecoder {
         }
         self.stats.frames += 1;
         Some(DmiSample {
+            // Saturating: a receive time near the i64 limits is garbage, not a panic.
             t_unix_ns: rx_unix_ns
-                - i64::from(d.latch_age_10us) * AGE_UNIT_NS
-                - self.cfg.bus_latency_ns,
+                .saturating_sub(i64::from(d.latch_age_10us) * AGE_UNIT_NS)
+                .saturating_sub(self.cfg.bus_latency_ns),
             ticks: self.ticks,
             reverse: d.status & STATUS_REVERSE != 0,
             fault,

@@ -138,7 +138,9 @@ impl EventDecoder {
         self.last = Some((e.counter, id));
         self.stats.events += 1;
         Some(TapeEvent {
-            t_unix_ns: rx_unix_ns - i64::from(e.age_10us) * AGE_UNIT_NS - self.bus_latency_ns,
+            t_unix_ns: rx_unix_ns
+                .saturating_sub(i64::from(e.age_10us) * AGE_UNIT_NS)
+                .saturating_sub(self.bus_latency_ns),
             id,
             channel: e.channel,
         })
