@@ -18,6 +18,8 @@ pub mod earth;
 pub mod eval;
 pub mod filter;
 pub mod fusion;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod geometry;
 pub mod gpstime;
 pub mod ins;

@@ -6,7 +6,7 @@
 
 use super::devices::DeviceConfig;
 use super::foxglove::RawImage;
-use super::reader::{CaptureItem, ReadEnd};
+use super::reader::{CaptureItem, CaptureReader, ReadEnd};
 use super::truth::TruthNav;
 use super::{CaptureError, CapturedMessage};
 use crate::drivers::dmi::{DmiDecoder, DmiDecoderConfig, DmiSample, DmiStats};
@@ -131,9 +131,19 @@ pub struct DecodeOptions {
 pub fn decode_capture(
     path: &Path,
     opts: &DecodeOptions,
+    on_frame: impl FnMut(&FrameInfo, &RawImage),
+) -> Result<Decoded, CaptureError> {
+    let reader = super::open(path)?;
+    decode_reader(reader, &path.display().to_string(), opts, on_frame)
+}
+
+/// As [`decode_capture`], from any reader (`label` names it in log messages).
+pub fn decode_reader<R: std::io::Read>(
+    mut reader: CaptureReader<R>,
+    label: &str,
+    opts: &DecodeOptions,
     mut on_frame: impl FnMut(&FrameInfo, &RawImage),
 ) -> Result<Decoded, CaptureError> {
-    let mut reader = super::open(path)?;
     let mut d = Decoded {
         devices: opts.devices.clone().unwrap_or_default(),
         ..Default::default()
@@ -151,7 +161,7 @@ pub fn decode_capture(
                                     d.devices = dev;
                                     d.devices_from_capture = true;
                                 }
-                                Err(e) => tracing::warn!("{}: {e}; using defaults", path.display()),
+                                Err(e) => tracing::warn!("{label}: {e}; using defaults"),
                             }
                         }
                     }
@@ -211,7 +221,7 @@ impl ChannelSummary {
         // Bursty devices (a GPS epoch is several reads a few ms apart, once a second)
         // have a short median: the 90th percentile is the device's real cadence.
         let p90 = sorted[(sorted.len() * 9 / 10).min(sorted.len() - 1)];
-        let limit = (3 * p90).max(200_000_000);
+        let limit = p90.saturating_mul(3).max(200_000_000);
         for (at, dt) in iv {
             if dt > limit {
                 self.gaps += 1;
@@ -324,7 +334,8 @@ impl Decoders {
                 );
                 self.laser.push(&m.data, m.log_time, |r| {
                     out.push(LaserSample {
-                        t: GpsTime::from_unix_ns(r.log_time_ns as i64 - lat, leap).sow,
+                        t: GpsTime::from_unix_ns((r.log_time_ns as i64).saturating_sub(lat), leap)
+                            .sow,
                         log_time_ns: r.log_time_ns,
                         counter: r.frame.counter,
                         ranges_m: r.frame.ranges_m,

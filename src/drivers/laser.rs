@@ -129,6 +129,11 @@ impl LaserDecoder {
         }
     }
 
+    /// Bytes held back, waiting for the rest of a frame (less than one frame).
+    pub fn pending(&self) -> usize {
+        self.buf.len()
+    }
+
     /// Drops the first byte of the buffer (hunting), counted.
     fn skip(&mut self) {
         self.buf.remove(0);
