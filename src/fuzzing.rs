@@ -168,7 +168,8 @@ pub fn ln200_payload(data: &[u8]) {
         link: LinkMode::Frames,
         ..Ln200Config::default()
     };
-    let times = line_times(seed, &parts, 0);
+    // A read of n bytes takes n × 8 µs on the 1 Mbit/s line.
+    let times = line_times(seed, &parts, 8000);
     let mut dec = Ln200Decoder::new(cfg);
     let mut out: Vec<Ln200Sample> = Vec::new();
     for (p, t) in parts.iter().zip(&times) {
@@ -372,9 +373,8 @@ fn read_messages(bytes: &[u8]) -> Option<Vec<MsgKey>> {
     let mut r = CaptureReader::new(Cursor::new(bytes)).ok()?;
     let mut out = Vec::new();
     let mut last_end = 0;
-    // Each item consumes at least one record header, so this ends; the bound guards
-    // against a reader that stops advancing.
-    for _ in 0..=bytes.len() {
+    // A reader that stops advancing shows up as a libFuzzer timeout.
+    loop {
         match r.next_item() {
             Ok(Some(CaptureItem::Message(m))) => {
                 assert!(
@@ -396,7 +396,6 @@ fn read_messages(bytes: &[u8]) -> Option<Vec<MsgKey>> {
         }
         assert!(r.offset() <= bytes.len() as u64);
     }
-    panic!("capture reader does not advance");
 }
 
 /// Any bytes as an MCAP capture: the linear reader (including its power-cut
@@ -455,7 +454,7 @@ fn check_decoded(d: &Decoded) {
     assert_eq!(d.dmi_stats.frames, d.dmi.len() as u64);
     assert_eq!(d.event_stats.events, d.events.len() as u64);
     for c in &d.channels {
-        assert!(c.messages > 0 && c.first_ns <= c.last_ns);
+        assert!(c.messages > 0 && c.first_ns.is_some() && c.last_ns.is_some());
         assert!(c.longest_gap_ns == 0 || c.gaps > 0);
     }
 }

@@ -61,9 +61,10 @@ impl GpsTime {
             .and_hms_opt(0, 0, 0)
             .map(|d| d.and_utc().timestamp())
             .unwrap_or(0);
-        let ns = day_s * NS_PER_S
-            + i64::from(time.num_seconds_from_midnight()) * NS_PER_S
-            + i64::from(time.nanosecond().min(999_999_999));
+        let ns = day_s
+            .saturating_mul(NS_PER_S)
+            .saturating_add(i64::from(time.num_seconds_from_midnight()) * NS_PER_S)
+            .saturating_add(i64::from(time.nanosecond().min(999_999_999)));
         GpsTime::from_unix_ns(ns, leap_s)
     }
 

@@ -30,7 +30,7 @@ fn run_all(dir: &str) -> Vec<(&'static str, usize)> {
         let mut files: Vec<_> = entries.filter_map(|e| e.ok()).map(|e| e.path()).collect();
         files.sort();
         for f in files.iter().filter(|f| f.is_file()) {
-            let bytes = std::fs::read(f).unwrap();
+            let bytes = std::fs::read(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
             let r = std::panic::catch_unwind(|| harness(&bytes));
             assert!(r.is_ok(), "{name}: {} breaks an invariant", f.display());
             n += 1;

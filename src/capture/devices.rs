@@ -191,6 +191,28 @@ impl DeviceConfig {
         d.ln200
             .validate()
             .map_err(|e| format!("georef.devices: {e}"))?;
+        // Values that reach σ, times and lever arms: finite, and positive or ≥ 0.
+        let c = &d.camera;
+        let finite = d
+            .gps
+            .lever_b_m
+            .iter()
+            .chain(&d.events.trigger_lever_b_m)
+            .chain(&c.lever_b_m)
+            .chain(&c.mount_rpy_rad)
+            .chain(&[c.cx, c.cy, c.k1, c.k2, c.p1, c.p2])
+            .all(|v| v.is_finite());
+        let positive = [d.gps.uere_m, c.fx, c.fy]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0);
+        let non_negative = [d.dmi.bus_latency_s, d.events.bus_latency_s, c.exposure_s]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0);
+        if !(finite && positive && non_negative) {
+            return Err(
+                "georef.devices: lever arms, mount angles and camera values must be finite, gps.uere_m and the focal lengths positive, latencies and exposure ≥ 0".into(),
+            );
+        }
         if !(d.dmi.ticks_per_m.is_finite() && d.dmi.ticks_per_m > 0.0) {
             return Err(format!(
                 "georef.devices: dmi.ticks_per_m must be positive, not {}",

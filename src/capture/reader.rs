@@ -81,6 +81,9 @@ pub struct CaptureReader<R: Read> {
     chunk_offset: u64,
     /// File offset of the first byte of the chunk's records.
     chunk_records_offset: u64,
+    /// A compressed chunk's messages all end at the chunk's end in the file (their
+    /// offsets in the decompressed records are not file offsets).
+    chunk_end_offset: Option<u64>,
     body: Vec<u8>,
     pub end: ReadEnd,
 }
@@ -117,6 +120,7 @@ impl<R: Read> CaptureReader<R> {
             chunk_cut: false,
             chunk_offset: 0,
             chunk_records_offset: 0,
+            chunk_end_offset: None,
             body: Vec::new(),
             end: ReadEnd::NotYet,
         })
@@ -208,6 +212,9 @@ impl<R: Read> CaptureReader<R> {
             // Indexes, statistics, attachments: not needed for a linear read.
             _ => return Ok(None),
         }
+        if !prefixes_fit(opcode, body) {
+            return Err("a length prefix overruns its record".into());
+        }
         let rec = mcap::parse_record(opcode, body).map_err(|e| e.to_string())?;
         Ok(match rec {
             Record::Schema { header, .. } => {
@@ -278,6 +285,7 @@ impl<R: Read> CaptureReader<R> {
         self.chunk_cut = cut || avail < records_len;
         self.chunk_offset = offset;
         self.chunk_records_offset = offset + 9 + records_start as u64;
+        self.chunk_end_offset = (!compression.is_empty()).then_some(self.offset);
         match compression.as_str() {
             "" => {
                 self.chunk.clear();
@@ -345,7 +353,9 @@ impl<R: Read> CaptureReader<R> {
         let body_start = self.chunk_pos + 9;
         self.chunk_pos = body_start + len;
         let chunk = std::mem::take(&mut self.chunk);
-        let end = self.chunk_records_offset + self.chunk_pos as u64;
+        let end = self
+            .chunk_end_offset
+            .unwrap_or(self.chunk_records_offset + self.chunk_pos as u64);
         let item = self.record_item(opcode, &chunk[body_start..body_start + len], end);
         self.chunk = chunk;
         Some(item.map_err(|reason| ReadEnd::Damaged { offset: at, reason }))
@@ -391,6 +401,46 @@ impl<R: Read> CaptureReader<R> {
                 Err(reason) => self.end = ReadEnd::Damaged { offset, reason },
             }
         }
+    }
+}
+
+/// Whether every `u32` length prefix (strings, byte arrays, string maps) of a
+/// Schema, Channel or Metadata record fits inside the record: `mcap::parse_record`
+/// reserves what a prefix claims before reading, so one lying prefix would allocate
+/// up to 4 GiB from a few bytes of file (found by fuzzing).
+fn prefixes_fit(opcode: u8, body: &[u8]) -> bool {
+    fn skip(c: &mut &[u8], n: usize) -> Option<()> {
+        *c = c.get(n..)?;
+        Some(())
+    }
+    fn prefixed<'a>(c: &mut &'a [u8]) -> Option<&'a [u8]> {
+        let n = u32::from_le_bytes(c.get(..4)?.try_into().ok()?) as usize;
+        let field = c.get(4..4usize.checked_add(n)?)?;
+        *c = &c[4 + n..];
+        Some(field)
+    }
+    fn map(c: &mut &[u8]) -> Option<()> {
+        let mut m = prefixed(c)?;
+        while !m.is_empty() {
+            prefixed(&mut m)?;
+            prefixed(&mut m)?;
+        }
+        Some(())
+    }
+    let c = &mut &body[..];
+    match opcode {
+        op::SCHEMA => skip(c, 2)
+            .and_then(|()| prefixed(c))
+            .and_then(|_| prefixed(c))
+            .and_then(|_| prefixed(c))
+            .is_some(),
+        op::CHANNEL => skip(c, 4)
+            .and_then(|()| prefixed(c))
+            .and_then(|_| prefixed(c))
+            .and_then(|_| map(c))
+            .is_some(),
+        op::METADATA => prefixed(c).and_then(|_| map(c)).is_some(),
+        _ => true,
     }
 }
 

@@ -422,6 +422,17 @@ fn finite(x: Option<f32>) -> Option<f64> {
     x.map(f64::from).filter(|v| v.is_finite())
 }
 
+/// Latitude and longitude [deg] to radians, both or neither: the `nmea` crate accepts
+/// any minutes (`9975.0,N` is 100.25°, `nan` parses), which is no position.
+fn lat_lon_rad(lat: Option<f64>, lon: Option<f64>) -> (Option<f64>, Option<f64>) {
+    match (lat, lon) {
+        (Some(a), Some(b)) if a.abs() <= 90.0 && b.abs() <= 180.0 => {
+            (Some(a.to_radians()), Some(b.to_radians()))
+        }
+        _ => (None, None),
+    }
+}
+
 impl Default for NmeaDecoder {
     fn default() -> Self {
         Self::new(NmeaDecoderConfig::default())
@@ -580,8 +591,7 @@ impl NmeaDecoder {
         match parsed {
             Parsed::Gga(g) => {
                 e.quality = g.fix_type.map(fix_quality);
-                e.lat_rad = g.latitude.map(f64::to_radians);
-                e.lon_rad = g.longitude.map(f64::to_radians);
+                (e.lat_rad, e.lon_rad) = lat_lon_rad(g.latitude, g.longitude);
                 e.alt_msl_m = finite(g.altitude);
                 e.geoid_sep_m = finite(g.geoid_separation);
                 e.satellites = g.fix_satellites;
@@ -594,8 +604,7 @@ impl NmeaDecoder {
                     e.utc_date = r.fix_date;
                 }
                 if e.lat_rad.is_none() {
-                    e.lat_rad = r.lat.map(f64::to_radians);
-                    e.lon_rad = r.lon.map(f64::to_radians);
+                    (e.lat_rad, e.lon_rad) = lat_lon_rad(r.lat, r.lon);
                 }
                 e.sog_mps = finite(r.speed_over_ground).map(|v| v * KNOT_MPS);
                 e.cog_rad = finite(r.true_course).map(|c| c.to_radians());
