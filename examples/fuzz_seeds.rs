@@ -232,6 +232,24 @@ fn main() -> Result<()> {
         "devices.toml",
         DeviceConfig::default().to_toml().as_bytes(),
     )?;
+    // gpsd clients: what gpspipe -w, cgps and python-gps send, and their near misses
+    // (the first two bytes choose the read sizes).
+    for (name, req) in [
+        ("watch", "\x10\x00?WATCH={\"enable\":true,\"json\":true};\n"),
+        ("watch-off", "\x00\x07?WATCH={\"enable\":false};?POLL;\r\n"),
+        ("poll-version", "\x01\x00?VERSION;?DEVICES;?POLL;\n"),
+        (
+            "nested",
+            "\x05\x03?WATCH={\"device\":\"/dev/x\",\"raw\":{\"a\":\"}\\\"\"}};\n",
+        ),
+        (
+            "garbage",
+            "\x02\x00GET / HTTP/1.1\r\nHost: x\r\n\r\n?POLL;\n",
+        ),
+        ("open", "\x00\x01?WATCH={\"enable\":true"),
+    ] {
+        write(out, "gpsd_requests", name, req.as_bytes())?;
+    }
     std::fs::remove_dir_all(&tmp)?;
     println!("seeds written to {}", out.display());
     Ok(())

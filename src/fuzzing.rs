@@ -28,6 +28,7 @@ use crate::drivers::ln200::hdlc::Deframer;
 use crate::drivers::ln200::payload::{Frame, PAYLOAD_LEN};
 use crate::drivers::ln200::{LinkMode, Ln200Config, Ln200Decoder, Ln200Sample, MAX_FRAME};
 use crate::drivers::nmea::{FixPolicy, NmeaDecoder, NmeaEpoch};
+use crate::output::gpsd::{MAX_REQUEST_BYTES, RequestSession};
 use std::io::Cursor;
 
 /// Splits a fuzz input into a split-point seed (the first two bytes) and the stream.
@@ -481,5 +482,35 @@ pub fn config(data: &[u8]) {
         let again = crate::capture::devices::DeviceConfig::from_toml(&back)
             .unwrap_or_else(|e| panic!("written devices not accepted: {e}\n{back}"));
         assert_eq!(again.to_toml(), back);
+    }
+}
+
+/// gpsd client requests (`?WATCH=…;`, `?POLL;`, garbage) as the gpsd JSON server reads
+/// them from a TCP client, in pieces of random size: the unanswered input never
+/// exceeds [`MAX_REQUEST_BYTES`], and every answer is one JSON object per line with a
+/// `class`.
+pub fn gpsd_requests(data: &[u8]) {
+    let (seed, body) = seed_and_body(data);
+    let mut session = RequestSession::default();
+    let (mut input, mut out) = (Vec::new(), String::new());
+    for piece in pieces(seed, body) {
+        input.extend_from_slice(piece);
+        let close = session.feed(&mut input, &mut out);
+        assert!(
+            input.len() <= MAX_REQUEST_BYTES,
+            "{} bytes held unanswered",
+            input.len()
+        );
+        if close {
+            assert!(input.is_empty(), "a closed client's input is dropped");
+            break;
+        }
+    }
+    for line in out.lines() {
+        let v: serde_json::Value = match serde_json::from_str(line) {
+            Ok(v) => v,
+            Err(e) => panic!("answer is not JSON ({e}): {line}"),
+        };
+        assert!(v.get("class").is_some(), "answer without a class: {line}");
     }
 }

@@ -15,6 +15,7 @@ const TARGETS: &[(&str, Harness)] = &[
     ("laser", georef::fuzzing::laser),
     ("capture", georef::fuzzing::capture),
     ("config", georef::fuzzing::config),
+    ("gpsd_requests", georef::fuzzing::gpsd_requests),
 ];
 
 /// Runs every file of `dir/TARGET/`; returns how many ran per target.

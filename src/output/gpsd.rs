@@ -592,10 +592,45 @@ pub struct GpsdStats {
     pub clients_refused: AtomicU64,
 }
 
+#[derive(Debug)]
 struct Shared {
     cfg: GpsdConfig,
     latest: watch::Receiver<Option<NavMsg>>,
     stats: Arc<GpsdStats>,
+}
+
+/// One client's request handling without a socket, for the fuzz harness
+/// (`georef::fuzzing::gpsd_requests`): the same [`handle_input`] the server runs on
+/// every read, with the default configuration and no solution yet.
+#[doc(hidden)]
+#[derive(Debug)]
+pub struct RequestSession {
+    shared: Shared,
+    policy: WatchPolicy,
+    _latest: watch::Sender<Option<NavMsg>>,
+}
+
+impl Default for RequestSession {
+    fn default() -> Self {
+        let (latest_tx, latest_rx) = watch::channel(None);
+        Self {
+            shared: Shared {
+                cfg: GpsdConfig::default(),
+                latest: latest_rx,
+                stats: Arc::default(),
+            },
+            policy: WatchPolicy::default(),
+            _latest: latest_tx,
+        }
+    }
+}
+
+impl RequestSession {
+    /// Answers every complete request in `input` (the bytes read so far, consumed as
+    /// answered) into `out`; true when the client is to be closed.
+    pub fn feed(&mut self, input: &mut Vec<u8>, out: &mut String) -> bool {
+        handle_input(input, &self.shared, &mut self.policy, out)
+    }
 }
 
 /// Serves gpsd JSON on `listener` from the solutions on `nav` until `shutdown` turns
