@@ -5,6 +5,9 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+#[path = "common/cli.rs"]
+mod cli;
+
 use georef::bus::{Bus, HealthMsg, Topic};
 use georef::capture::{self, CaptureItem};
 use georef::daemon::serial::pty::SymlinkedPty;
@@ -29,22 +32,7 @@ struct Streams {
 
 fn simulate(dir: &Path) -> PathBuf {
     let out = dir.join("demo.mcap");
-    let st = Command::new(env!("CARGO_BIN_EXE_georef"))
-        .args([
-            "simulate",
-            "--scenario",
-            "demo",
-            "--no-camera",
-            "--duration",
-        ])
-        .arg(DURATION_S.to_string())
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .unwrap();
-    assert!(st.success());
+    cli::simulate_demo(&out, DURATION_S);
     out
 }
 

@@ -16,6 +16,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+#[path = "common/cli.rs"]
+mod cli;
+use cli::figure;
+
 use georef::app::capture_replay::{CaptureRun, capture_aiding, decode, replay_capture};
 use georef::app::capture_sim::{CaptureSimOptions, simulate_capture};
 use georef::app::replay::ReplayOptions;
@@ -602,21 +606,6 @@ fn device_silence_dmi_and_gps() {
     assert!(m.contains(&NavMode::DeadReckoning) && m.contains(&NavMode::Recovery));
     assert_eq!(m.last(), Some(&NavMode::GnssAided));
     assert_invariants("silence", &c);
-}
-
-/// The number after `key` in `text`.
-fn figure(text: &str, key: &str) -> f64 {
-    let at = text
-        .find(key)
-        .unwrap_or_else(|| panic!("`{key}` in {text}"))
-        + key.len();
-    text[at..]
-        .trim_start()
-        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap()
 }
 
 /// Camera faults on an 8 s rendered drive (`tests/fixtures/vo-short-drive.toml`,

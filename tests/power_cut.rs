@@ -23,6 +23,9 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+#[path = "common/cli.rs"]
+mod cli;
+
 use georef::bus::{Bus, NavMsg, Topic};
 use georef::capture::{self, CaptureItem, ReadEnd};
 use georef::daemon::recorder::{RecorderCounters, RecorderOptions, spawn_recorder_to};
@@ -41,22 +44,7 @@ const MAX_LOSS_NS: i64 = 1_000_000_000;
 /// The device bytes of a short simulated run: (log time ns, is IMU, bytes).
 fn simulated_streams(dir: &Path, duration_s: f64) -> Vec<(i64, bool, Vec<u8>)> {
     let out = dir.join("sim.mcap");
-    let st = Command::new(env!("CARGO_BIN_EXE_georef"))
-        .args([
-            "simulate",
-            "--scenario",
-            "demo",
-            "--no-camera",
-            "--duration",
-        ])
-        .arg(duration_s.to_string())
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .unwrap();
-    assert!(st.success());
+    cli::simulate_demo(&out, duration_s);
     let mut msgs = Vec::new();
     for item in capture::open(&out).unwrap() {
         if let CaptureItem::Message(m) = item.unwrap() {

@@ -396,13 +396,7 @@ fn make_regression_capture() {
                 let ch = match channels.get(topic) {
                     Some(c) => *c,
                     None => {
-                        let meta = &m.channel.metadata;
-                        let c = match m.channel.message_encoding.as_str() {
-                            "json" => w.add_json_channel(topic, meta),
-                            "protobuf" => w.add_location_fix_channel(topic, meta),
-                            enc => w.add_raw_channel(topic, enc, meta),
-                        }
-                        .unwrap();
+                        let c = w.add_channel_like(&m.channel).unwrap();
                         channels.insert(topic.to_owned(), c);
                         c
                     }

@@ -5,6 +5,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+#[path = "common/cli.rs"]
+mod cli;
+use cli::figure;
+
 use std::path::Path;
 use std::process::Command;
 
@@ -24,21 +28,6 @@ fn vo(dataset: &Path, format: &str, stride: u32, out: &Path) -> String {
         String::from_utf8_lossy(&o.stderr)
     );
     stdout
-}
-
-/// The number after `key` in `text`.
-fn figure(text: &str, key: &str) -> f64 {
-    let at = text
-        .find(key)
-        .unwrap_or_else(|| panic!("`{key}` in {text}"))
-        + key.len();
-    text[at..]
-        .trim_start()
-        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap()
 }
 
 #[test]

@@ -170,6 +170,20 @@ impl<W: Write + Seek> CaptureWriter<W> {
         self.channel(topic, schema, "protobuf", metadata)
     }
 
+    /// A channel like `c` (a channel read from another capture): same topic,
+    /// encoding, schema and metadata. For tools that copy or transform captures.
+    pub fn add_channel_like(
+        &mut self,
+        c: &super::reader::ChannelInfo,
+    ) -> Result<ChannelId, CaptureError> {
+        match c.schema_name.as_str() {
+            "foxglove.RawImage" => self.add_raw_image_channel(&c.topic, &c.metadata),
+            "foxglove.LocationFix" => self.add_location_fix_channel(&c.topic, &c.metadata),
+            _ if c.message_encoding == "json" => self.add_json_channel(&c.topic, &c.metadata),
+            _ => self.add_raw_channel(&c.topic, &c.message_encoding, &c.metadata),
+        }
+    }
+
     /// Writes one message. `log_time_ns` is the host receive time (ns since the Unix
     /// epoch); `publish_time_ns` the device's own time of the data where it has one
     /// (exposure time of a frame), else the receive time.

@@ -168,7 +168,7 @@ pub fn inject(
                     let Some(info) = infos.get(&msg.topic) else {
                         continue;
                     };
-                    let c = add_channel(&mut w, info)?;
+                    let c = w.add_channel_like(info)?;
                     channels.insert(msg.topic.clone(), c);
                     c
                 }
@@ -179,18 +179,6 @@ pub fn inject(
     }
     w.finish()?;
     Ok(report)
-}
-
-fn add_channel<W: std::io::Write + std::io::Seek>(
-    w: &mut CaptureWriter<W>,
-    c: &capture::ChannelInfo,
-) -> Result<ChannelId, CaptureError> {
-    match c.schema_name.as_str() {
-        "foxglove.RawImage" => w.add_raw_image_channel(&c.topic, &c.metadata),
-        "foxglove.LocationFix" => w.add_location_fix_channel(&c.topic, &c.metadata),
-        _ if c.message_encoding == "json" => w.add_json_channel(&c.topic, &c.metadata),
-        _ => w.add_raw_channel(&c.topic, &c.message_encoding, &c.metadata),
-    }
 }
 
 /// Per-fault memory (a message kept for a resend, a repeat done, DMI counts).
