@@ -451,7 +451,8 @@ fn check_decoded(d: &Decoded) {
     for l in &d.laser {
         assert!(l.t.is_finite());
     }
-    assert_eq!(d.ln200.samples, d.imu.len() as u64);
+    // Every sample decoded is integrated or refused (time not after the previous).
+    assert_eq!(d.ln200.samples, d.imu.len() as u64 + d.imu_refused);
     assert_eq!(d.dmi_stats.frames, d.dmi.len() as u64);
     assert_eq!(d.event_stats.events, d.events.len() as u64);
     for c in &d.channels {
