@@ -7,6 +7,7 @@
 
 #[path = "common/cli.rs"]
 mod cli;
+use cli::free_port;
 
 use georef::bus::{Bus, HealthMsg, Topic};
 use georef::capture::{self, CaptureItem};
@@ -62,14 +63,6 @@ fn streams(path: &Path) -> Streams {
         truth: d.truth,
         week: d.week.unwrap(),
     }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 struct Daemon {

@@ -25,6 +25,7 @@
 
 #[path = "common/cli.rs"]
 mod cli;
+use cli::free_port;
 
 use georef::bus::{Bus, NavMsg, Topic};
 use georef::capture::{self, CaptureItem, ReadEnd};
@@ -56,14 +57,6 @@ fn simulated_streams(dir: &Path, duration_s: f64) -> Vec<(i64, bool, Vec<u8>)> {
         }
     }
     msgs
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 fn signal(child: &Child, sig: rustix::process::Signal) {

@@ -40,3 +40,12 @@ pub fn simulate_demo(out: &Path, duration_s: f64) {
         .unwrap();
     assert!(st.success(), "georef simulate failed");
 }
+
+/// A loopback TCP port free at the time of asking.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
