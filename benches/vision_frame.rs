@@ -16,8 +16,6 @@
 //! correspondences, outside it; "rest" is the whole minus their sum.
 
 use criterion::{BatchSize, Criterion, criterion_group};
-use georef::sim::camera::{CameraMount, Renderer, Scene, SceneParams, camera_pose};
-use georef::sim::{Route, generate};
 use georef::vision::motion::degeneracy::{fit_homography, fit_rotation};
 use georef::vision::motion::geometry::{best_decomposition, eight_point, to_c0_c1};
 use georef::vision::motion::ransac::{RansacParams, ransac_essential};
@@ -25,8 +23,6 @@ use georef::vision::motion::refine::refine;
 use georef::vision::motion::{MotionOptions, estimate_motion};
 use georef::vision::{CameraModel, Tracker, TrackerConfig, bayer_rggb_to_gray_u8};
 use nalgebra::Vector2;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -86,29 +82,16 @@ struct Sequence {
     camera: CameraModel,
 }
 
+#[path = "common/highway.rs"]
+mod highway;
+
 fn render_sequence() -> Sequence {
-    let route = match Route::shipped("highway-a") {
-        Some(r) => r.unwrap_or_else(|e| panic!("route: {e}")),
-        None => panic!("highway-a is not shipped"),
-    };
-    let traj = generate(&route, 200.0, 356_400.0).unwrap_or_else(|e| panic!("trajectory: {e}"));
-    let params = SceneParams::default();
-    let scene = Scene::from_trajectory(&traj, &params, 1).unwrap_or_else(|e| panic!("scene: {e}"));
-    let mount = CameraMount::survey_van(params.imu_height_m);
-    let camera = CameraModel::dvc1310c();
-    let mut renderer = Renderer::new(camera);
-    let mut rng = ChaCha8Rng::seed_from_u64(9);
-    let mosaics = (0..WARM + TIMED)
-        .map(|i| {
-            let k = traj
-                .epoch_index(traj.t0_sow + 100.0 + i as f64 / FPS)
-                .unwrap_or_else(|| panic!("no epoch for frame {i}"));
-            let s = &traj.truth[k];
-            let pose = camera_pose(s, &mount, &scene.frame);
-            renderer.render(&scene, &pose, s.t, &mut rng).to_vec()
-        })
-        .collect();
-    Sequence { mosaics, camera }
+    let times: Vec<f64> = (0..WARM + TIMED).map(|i| 100.0 + i as f64 / FPS).collect();
+    let (frames, camera) = highway::frames(&times, 9);
+    Sequence {
+        mosaics: frames.into_iter().map(|f| f.1).collect(),
+        camera,
+    }
 }
 
 /// The pair `georef vo` estimates once frame `k` is in (lookahead `MIN_TRACK_LEN − 1`).

@@ -13,12 +13,18 @@ use std::path::Path;
 use std::process::Command;
 
 fn vo(dataset: &Path, format: &str, stride: u32, out: &Path) -> String {
+    vo_with(dataset, format, stride, out, &[])
+}
+
+/// [`vo`] with more arguments.
+fn vo_with(dataset: &Path, format: &str, stride: u32, out: &Path, extra: &[&Path]) -> String {
     let o = Command::new(env!("CARGO_BIN_EXE_georef"))
         .args(["vo", "--format", format, "--stride", &stride.to_string()])
         .arg("--dataset")
         .arg(dataset)
         .arg("--out")
         .arg(out)
+        .args(extra)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
@@ -137,8 +143,8 @@ fn georef(args: &[&str]) -> String {
     stdout
 }
 
-#[test]
-fn capture_of_a_simulated_drive_matches_the_renderers_truth() {
+/// A temporary folder with the short drive simulated into `short.mcap`.
+fn short_drive_capture() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
     std::fs::write(p("short.toml"), SHORT_DRIVE).unwrap();
@@ -151,6 +157,13 @@ fn capture_of_a_simulated_drive_matches_the_renderers_truth() {
         "--out",
         &p("short.mcap"),
     ]);
+    dir
+}
+
+#[test]
+fn capture_of_a_simulated_drive_matches_the_renderers_truth() {
+    let dir = short_drive_capture();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
     let run = |extra: &[&str], out: &str| {
         let mut args = vec!["vo", "--format", "capture", "--dataset"];
         let (cap, out) = (p("short.mcap"), p(out));
@@ -185,5 +198,102 @@ fn capture_of_a_simulated_drive_matches_the_renderers_truth() {
             figure(&report, "translation direction median") <= 0.5,
             "{extra:?}: {report}"
         );
+    }
+}
+
+/// The report section of one feature set (`features: NAME …` up to the next).
+fn section<'a>(report: &'a str, name: &str) -> &'a str {
+    let key = format!("features: {name}");
+    let at = report
+        .find(&key)
+        .unwrap_or_else(|| panic!("`{key}` in {report}"));
+    let rest = &report[at + key.len()..];
+    &rest[..rest.find("features: ").unwrap_or(rest.len())]
+}
+
+#[test]
+fn lines_and_points_jointly_are_no_worse_than_points_and_plots_are_drawn() {
+    let dir = short_drive_capture();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
+    let report = georef(&[
+        "vo",
+        "--format",
+        "capture",
+        "--dataset",
+        &p("short.mcap"),
+        "--no-gyro-prior",
+        "--features",
+        "both",
+        "--plot",
+        &p("plots"),
+        "--out",
+        &p("rel.csv"),
+    ]);
+    eprintln!("{report}");
+    let (both, points, lines) = (
+        section(&report, "both"),
+        section(&report, "points"),
+        section(&report, "lines"),
+    );
+    let median = |s: &str| figure(s, "rotation error median");
+    // Measured: see the README's line-feature table for this drive.
+    assert!(median(both) <= 1.1 * median(points), "{report}");
+    assert!(
+        median(lines) <= LINES_SHORT_DRIVE_MEDIAN_MAX_DEG,
+        "{report}"
+    );
+    for f in [
+        "rotations.png",
+        "rotations_filtered.png",
+        "rotation_errors.png",
+    ] {
+        let bytes = std::fs::read(dir.path().join("plots").join(f)).unwrap();
+        assert_eq!(&bytes[..4], b"\x89PNG", "{f}");
+    }
+    // rel.csv is the chosen set's (both): one row per pair, as with points.
+    let csv = std::fs::read_to_string(p("rel.csv")).unwrap();
+    assert!(csv.lines().count() >= 11, "{csv}");
+}
+
+/// The lines-alone median rotation error on the short drive must stay below this
+/// [deg] (measured value in the README).
+const LINES_SHORT_DRIVE_MEDIAN_MAX_DEG: f64 = 0.3;
+
+#[test]
+fn kitti_lines_alone_and_both_reach_what_they_reach() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-odom-a");
+    if !data.is_dir() {
+        eprintln!("skipped: {} is absent", data.display());
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for stride in [1u32, 3] {
+        let plots = dir.path().join(format!("plots-{stride}"));
+        let report = vo_with(
+            &data,
+            "kitti",
+            stride,
+            &dir.path().join("rel.csv"),
+            &[Path::new("--plot"), &plots],
+        );
+        eprintln!("{report}");
+        // On the measured reference (frames 12–50).
+        let measured = |name: &str| {
+            let s = section(&report, name);
+            let at = s.find("(measured reference only)").unwrap();
+            (
+                figure(&s[at..], "rotation error median"),
+                figure(&s[at..], "p90"),
+            )
+        };
+        let (points, lines, both) = (measured("points"), measured("lines"), measured("both"));
+        if stride == 1 {
+            assert!(lines.0 <= 0.1, "{report}");
+        } else {
+            // Points struggle most at stride 3: both cuts their p90 by ≥ 20 %
+            // without worsening the median.
+            assert!(both.1 <= 0.8 * points.1, "{report}");
+            assert!(both.0 <= points.0, "{report}");
+        }
     }
 }

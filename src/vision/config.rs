@@ -1,6 +1,7 @@
 //! The `[vision]` section of the configuration: tracker, track rule, covariance floor
 //! and the image mask (the vehicle's hood or dashboard), in image pixels.
 
+use super::lines::detect::LineDetectorConfig;
 use super::track::{MaskRegion, TrackerConfig};
 use crate::config::ConfigError;
 use serde::{Deserialize, Serialize};
@@ -26,6 +27,34 @@ pub fn resolve_bin(bin: usize, width: usize, height: usize) -> usize {
         0 if width.min(height) >= AUTO_BIN_MIN_SIDE_PX => 2,
         0 => 1,
         b => b,
+    }
+}
+
+/// Which correspondences the relative motion is estimated from.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Features {
+    /// Tracked points, two views (`vision::motion`).
+    Points,
+    /// Line segments over three views (`vision::lines`); the points still guide the
+    /// matching and start the estimate.
+    Lines,
+    /// Lines and points jointly over three views.
+    #[default]
+    Both,
+}
+
+impl Features {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Points => "points",
+            Self::Lines => "lines",
+            Self::Both => "both",
+        }
+    }
+
+    pub fn uses_lines(self) -> bool {
+        self != Self::Points
     }
 }
 
@@ -56,6 +85,10 @@ pub struct VisionConfig {
     /// `{ rect = [x0, y0, x1, y1] }` (x0 ≤ x < x1, y0 ≤ y < y1) or
     /// `{ polygon = [[x, y], …] }` (three or more vertices, even-odd rule).
     pub mask: Vec<MaskConfig>,
+    /// Correspondences the motion comes from: `points`, `lines` or `both`.
+    pub features: Features,
+    /// The line-segment detector (`features` = `lines` or `both`).
+    pub lines: LineDetectorConfig,
 }
 
 /// One mask region of [`VisionConfig::mask`].
@@ -79,6 +112,8 @@ impl Default for VisionConfig {
             rotation_floor_px: ROTATION_FLOOR_PX,
             bin: 0,
             mask: Vec::new(),
+            features: Features::default(),
+            lines: LineDetectorConfig::default(),
         }
     }
 }
@@ -143,6 +178,9 @@ impl VisionConfig {
                 }
             }
         }
+        self.lines
+            .validate()
+            .map_err(|e| ConfigError::Invalid(format!("vision.lines: {e}")))?;
         Ok(())
     }
 

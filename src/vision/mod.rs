@@ -7,6 +7,7 @@ pub mod calibration;
 pub mod camera_model;
 pub mod config;
 pub mod corners;
+pub mod lines;
 pub mod local_filter;
 pub mod motion;
 pub mod track;

@@ -11,12 +11,18 @@
 pub mod capture;
 pub mod dataset;
 pub mod gyro;
+pub mod lines;
+pub mod plot;
 
 use crate::sim::target::read_gray_png;
 use crate::vision::bayer_rggb_to_gray_u8;
+use crate::vision::lines::detect::LineDetectorConfig;
+use crate::vision::lines::matching::LineFeature;
 use crate::vision::motion::{MotionOptions, estimate_motion};
 use crate::vision::{CameraModel, Tracker, TrackerConfig};
 use anyhow::{Context, Result, bail};
+pub use lines::Features;
+use lines::{LineFront, LinePathOptions, PointPair};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -71,6 +77,15 @@ pub struct VoArgs {
     /// [default: the configuration's `vision.rotation_floor_px`, 0.15].
     #[arg(long)]
     pub rotation_floor_px: Option<f64>,
+    /// Correspondences the motion comes from [default: the configuration's
+    /// `vision.features`, `both`].
+    #[arg(long, value_enum)]
+    pub features: Option<Features>,
+    /// Folder for the rotation plots (the seed's Figs. 49–50: points, lines and both
+    /// against the reference, raw and median + moving-average filtered); all three
+    /// feature sets are then estimated and reported.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -268,6 +283,9 @@ pub fn run(a: VoArgs) -> Result<()> {
     if let Some(b) = a.bin {
         vision.bin = b;
     }
+    if let Some(f) = a.features {
+        vision.features = f;
+    }
     vision
         .validate()
         .map_err(|e| anyhow::anyhow!("{e} (from --config or the command line)"))?;
@@ -303,8 +321,10 @@ pub fn run(a: VoArgs) -> Result<()> {
         .skip(a.start)
         .step_by(a.stride)
         .take(a.count.unwrap_or(usize::MAX));
-    let settings = VoSettings::from_config(&vision, if a.no_gyro_prior { None } else { ds.gyro });
-    let rows = estimate(frames, &camera, &settings)?;
+    let mut settings =
+        VoSettings::from_config(&vision, if a.no_gyro_prior { None } else { ds.gyro });
+    settings.compare = a.plot.is_some();
+    let (rows, compared) = estimate_compared(frames, &camera, &settings)?;
     if rows.is_empty() {
         bail!("fewer than 2 frames selected");
     }
@@ -326,7 +346,18 @@ pub fn run(a: VoArgs) -> Result<()> {
         quantile(&mags, 1.0)
     );
     if let Some(reference) = reference {
+        println!("features: {}", settings.features.as_str());
         report(&rows, reference.as_ref(), a.errors.as_deref())?;
+        for (f, alt) in &compared {
+            if *f != settings.features {
+                println!("features: {} (for comparison)", f.as_str());
+                report(alt, reference.as_ref(), None)?;
+            }
+        }
+        if let Some(dir) = &a.plot {
+            plot::rotation_figures(dir, &compared, reference.as_ref())?;
+            println!("rotation plots written to {}", dir.display());
+        }
     }
     Ok(())
 }
@@ -432,6 +463,12 @@ pub struct VoSettings {
     /// Track on the full image (1), on 2×2 bins (2), or choose by size (0, see
     /// [`crate::vision::config::resolve_bin`]).
     pub bin: usize,
+    /// Correspondences the motion comes from.
+    pub features: Features,
+    /// The line-segment detector (`features` lines or both).
+    pub lines: LineDetectorConfig,
+    /// Estimate all three feature sets for every pair (for the comparison plots).
+    pub compare: bool,
 }
 
 impl Default for VoSettings {
@@ -443,6 +480,9 @@ impl Default for VoSettings {
             gyro: None,
             rotation_floor_px: ROTATION_FLOOR_PX,
             bin: 0,
+            features: Features::default(),
+            lines: LineDetectorConfig::default(),
+            compare: false,
         }
     }
 }
@@ -459,6 +499,8 @@ impl VoSettings {
             gyro,
             rotation_floor_px: vision.rotation_floor_px,
             bin: vision.bin,
+            features: vision.features,
+            lines: vision.lines,
             ..Self::default()
         }
     }
@@ -471,13 +513,33 @@ pub fn estimate(
     camera: &CameraModel,
     s: &VoSettings,
 ) -> Result<Vec<RelRow>> {
+    Ok(estimate_compared(frames, camera, s)?.0)
+}
+
+/// The rows of every feature set estimated, by feature set.
+pub type ComparedRows = Vec<(Features, Vec<RelRow>)>;
+
+/// [`estimate`], and with `s.compare` the rows of every feature set.
+pub fn estimate_compared(
+    frames: impl Iterator<Item = Result<RawFrame>>,
+    camera: &CameraModel,
+    s: &VoSettings,
+) -> Result<(Vec<RelRow>, ComparedRows)> {
     let mut vo = VoStream::new(camera, s);
     let mut rows = Vec::new();
     for f in frames {
         rows.extend(vo.push(&f?)?);
     }
     rows.extend(vo.finish());
-    Ok(rows)
+    Ok((rows, vo.take_compared()))
+}
+
+/// The rows of one pair for every feature set computed.
+#[derive(Debug, Clone)]
+struct PairRows {
+    points: RelRow,
+    lines: Option<RelRow>,
+    both: Option<RelRow>,
 }
 
 /// Visual odometry one frame at a time: [`VoStream::push`] tracks a frame and returns
@@ -496,9 +558,17 @@ pub struct VoStream<'a> {
     to_sensor: (f64, f64),
     /// (data-set index, time) of the frames from sequence number `seen_base` on.
     seen: std::collections::VecDeque<(usize, f64)>,
+    /// The line segments of the same frames (when lines are used).
+    line_features: std::collections::VecDeque<Vec<LineFeature>>,
+    line_front: Option<LineFront>,
     seen_base: usize,
     /// Frames pushed.
     count: usize,
+    /// The point pair last estimated (a window's second pair is the next window's
+    /// first).
+    point_cache: Option<(usize, PointPair)>,
+    /// Every feature set's rows, with `s.compare`.
+    compared: Vec<PairRows>,
 }
 
 impl<'a> VoStream<'a> {
@@ -511,8 +581,12 @@ impl<'a> VoStream<'a> {
             tracker: None,
             to_sensor: (1.0, 0.0),
             seen: std::collections::VecDeque::new(),
+            line_features: std::collections::VecDeque::new(),
+            line_front: None,
             seen_base: 0,
             count: 0,
+            point_cache: None,
+            compared: Vec::new(),
         }
     }
 
@@ -548,12 +622,20 @@ impl<'a> VoStream<'a> {
         });
         self.to_sensor = (img.scale, img.offset);
         t.process(&img.data, img.width, img.height);
+        if s.features.uses_lines() || s.compare {
+            let front = match &mut self.line_front {
+                Some(f) => f,
+                None => self.line_front.insert(LineFront::new(&s.lines)?),
+            };
+            self.line_features.push_back(front.features(camera, &img));
+        }
         self.seen.push_back((f.index, f.t));
         let k = self.count;
         self.count += 1;
         // Only the frames of pairs still to come are kept.
         while self.seen.len() > self.lookahead + 2 {
             self.seen.pop_front();
+            self.line_features.pop_front();
             self.seen_base += 1;
         }
         // Pair (j, j+1) once `lookahead` frames after j+1 are in.
@@ -571,42 +653,211 @@ impl<'a> VoStream<'a> {
             .collect()
     }
 
-    /// The pair of frames number `k` and `k + 1`.
-    fn pair(&self, k: usize) -> RelRow {
-        let (s, camera, to_sensor) = (self.s, self.camera, self.to_sensor);
+    /// Every feature set's rows so far (with `compare`), by feature set.
+    pub fn take_compared(&mut self) -> ComparedRows {
+        let rows = std::mem::take(&mut self.compared);
+        if rows.is_empty() {
+            return Vec::new();
+        }
+        let mut out = vec![(
+            Features::Points,
+            rows.iter().map(|r| r.points.clone()).collect(),
+        )];
+        for (f, pick) in [
+            (
+                Features::Lines,
+                (|r: &PairRows| r.lines.clone()) as fn(&PairRows) -> Option<RelRow>,
+            ),
+            (Features::Both, |r: &PairRows| r.both.clone()),
+        ] {
+            let v: Vec<RelRow> = rows.iter().filter_map(pick).collect();
+            if !v.is_empty() {
+                out.push((f, v));
+            }
+        }
+        out
+    }
+
+    /// Ideal normalised coordinates of a tracker pixel.
+    fn normalized(&self, p: &Vector2<f64>) -> Vector2<f64> {
+        let camera = self.camera;
+        let sensor = p * self.to_sensor.0 + Vector2::repeat(self.to_sensor.1);
+        camera.undistort(camera.pixel_to_normalized(sensor))
+    }
+
+    /// (data-set index, time) of frame number `k`.
+    fn frame_at(&self, k: usize) -> (usize, f64) {
+        self.seen[k - self.seen_base]
+    }
+
+    /// Point correspondences and motion of frames number `k` and `k + 1`.
+    fn point_pair(&mut self, k: usize) -> PointPair {
+        if let Some((j, p)) = &self.point_cache
+            && *j == k
+        {
+            return p.clone();
+        }
+        let s = self.s;
         let Some(tracker) = &self.tracker else {
             unreachable!("pairs only after a frame")
         };
-        let ((i0, t0), (i1, t1)) = (
-            self.seen[k - self.seen_base],
-            self.seen[k + 1 - self.seen_base],
-        );
+        let ((_, t0), (_, t1)) = (self.frame_at(k), self.frame_at(k + 1));
         let (pa, pb, _) = tracker.correspondences(k as u64, k as u64 + 1, s.min_track_len);
         // Ideal (undistorted) normalized coordinates: the epipolar geometry holds
         // for those, not for the distorted ones the pixels give directly.
-        let norm = |p: &Vector2<f64>| {
-            let sensor = p * to_sensor.0 + Vector2::repeat(to_sensor.1);
-            camera.undistort(camera.pixel_to_normalized(sensor))
-        };
-        let x0: Vec<Vector2<f64>> = pa.iter().map(norm).collect();
-        let x1: Vec<Vector2<f64>> = pb.iter().map(norm).collect();
+        let x0: Vec<Vector2<f64>> = pa.iter().map(|p| self.normalized(p)).collect();
+        let x1: Vec<Vector2<f64>> = pb.iter().map(|p| self.normalized(p)).collect();
         let mut opts = s.motion.clone();
-        opts.rotation_sigma_floor = s.rotation_floor_px / camera.fx;
-        if let Some(g) = &s.gyro {
-            opts.rotation_prior = g.prior(t0, t1);
-        }
-        let m = estimate_motion(&x0, &x1, &opts);
-        RelRow {
+        opts.rotation_sigma_floor = s.rotation_floor_px / self.camera.fx;
+        let prior = s.gyro.as_ref().and_then(|g| g.prior(t0, t1));
+        opts.rotation_prior = prior;
+        let motion = estimate_motion(&x0, &x1, &opts);
+        let p = PointPair {
+            x0,
+            x1,
+            motion,
+            prior,
+            t0,
+            t1,
+        };
+        self.point_cache = Some((k, p.clone()));
+        p
+    }
+
+    /// Normalised positions in frames `w`, `w+1`, `w+2` of the tracks seen in all
+    /// three (and in at least `min_track_len` frames).
+    fn track_triples(&self, w: usize) -> Vec<[Vector2<f64>; 3]> {
+        let Some(tracker) = &self.tracker else {
+            return Vec::new();
+        };
+        let k = w as u64;
+        tracker
+            .tracks()
+            .iter()
+            .filter(|t| t.age >= self.s.min_track_len)
+            .filter_map(|t| {
+                Some([
+                    self.normalized(&t.position(k)?),
+                    self.normalized(&t.position(k + 1)?),
+                    self.normalized(&t.position(k + 2)?),
+                ])
+            })
+            .collect()
+    }
+
+    /// The pair of frames number `k` and `k + 1`, from the feature set in force.
+    fn pair(&mut self, k: usize) -> RelRow {
+        let ((i0, t0), (i1, t1)) = (self.frame_at(k), self.frame_at(k + 1));
+        let p = self.point_pair(k);
+        let row = |q: UnitQuaternion<f64>,
+                   t: Vector3<f64>,
+                   inliers: usize,
+                   status: String,
+                   cov: Matrix3<f64>| RelRow {
             frame0: i0,
             frame1: i1,
             t0,
             t1,
-            q_c0_c1: m.q_c0_c1,
-            t_c0: m.t_c0.into_inner(),
-            inliers: m.n_inliers,
-            status: m.status.to_string(),
-            rot_cov: m.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
+            q_c0_c1: q,
+            t_c0: t,
+            inliers,
+            status,
+            rot_cov: cov,
+        };
+        let m = &p.motion;
+        let points = row(
+            m.q_c0_c1,
+            m.t_c0.into_inner(),
+            m.n_inliers,
+            m.status.to_string(),
+            m.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
+        );
+        let want = self.s.features;
+        if !want.uses_lines() && !self.s.compare {
+            return points;
         }
+        // The window of three frames: (k, k+1, k+2) while k+2 is in, else
+        // (k−1, k, k+1) at the end of the data.
+        let (w, second) = if k + 2 < self.count {
+            (k, false)
+        } else if k > self.seen_base {
+            (k - 1, true)
+        } else {
+            return points;
+        };
+        let (p01, p12) = if second {
+            (self.point_pair(w), p)
+        } else {
+            let p12 = self.point_pair(w + 1);
+            (p, p12)
+        };
+        let tracks = self.track_triples(w);
+        let b = w - self.seen_base;
+        let f = [
+            &self.line_features[b][..],
+            &self.line_features[b + 1][..],
+            &self.line_features[b + 2][..],
+        ];
+        let o = LinePathOptions {
+            matching: Default::default(),
+            motion: crate::vision::lines::motion::LineMotionOptions {
+                rotation_sigma_floor: self.s.rotation_floor_px / self.camera.fx,
+                ..Default::default()
+            },
+            focal_px: self.camera.fx,
+        };
+        let est = |with_points: bool| {
+            lines::estimate_window(f, &p01, &p12, &tracks, with_points, &o).map(|e| {
+                tracing::debug!(
+                    "pair {i0}-{i1} window {w} ({}): segments {} / {} / {}, matched {}, line inliers {}, rms {:.2} px, status {}",
+                    if with_points { "both" } else { "lines" },
+                    f[0].len(),
+                    f[1].len(),
+                    f[2].len(),
+                    e.n_matched,
+                    e.motion.line_inliers.iter().filter(|x| **x).count(),
+                    e.motion.rms_line * self.camera.fx,
+                    e.motion.status
+                );
+                let (q, t, cov) = if second { e.motion.pair_12() } else { e.motion.pair_01() };
+                let n = e.motion.line_inliers.iter().filter(|x| **x).count()
+                    + if with_points {
+                        let pts = if second { &e.motion.point_inliers_12 } else { &e.motion.point_inliers_01 };
+                        pts.iter().filter(|x| **x).count()
+                    } else {
+                        0
+                    };
+                row(
+                    q,
+                    t.into_inner(),
+                    n,
+                    e.motion.status.to_string(),
+                    cov.fixed_view::<3, 3>(0, 0).into_owned(),
+                )
+            })
+        };
+        let compare = self.s.compare;
+        let lines_row = (compare || want == Features::Lines)
+            .then(|| est(false))
+            .flatten();
+        let both_row = (compare || want == Features::Both)
+            .then(|| est(true))
+            .flatten();
+        // Without a prediction (points and gyro both failed) the line path has
+        // nothing to match under: the points' row, with its failure status, stands.
+        let chosen = match want {
+            Features::Points => points.clone(),
+            Features::Lines => lines_row.clone().unwrap_or_else(|| points.clone()),
+            Features::Both => both_row.clone().unwrap_or_else(|| points.clone()),
+        };
+        if compare {
+            self.compared.push(PairRows {
+                points,
+                lines: lines_row,
+                both: both_row,
+            });
+        }
+        chosen
     }
 }
 

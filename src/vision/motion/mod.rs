@@ -138,6 +138,10 @@ pub enum MotionStatus {
     Planar,
     /// Not enough correspondences or inliers.
     TooFewInliers,
+    /// Three-view line motion: the inlier lines leave a rotation unobserved (all
+    /// parallel in 3-D, or all in one plane through the cameras) and the points do
+    /// not make up for it; the pose is reported with its (large) covariance.
+    DegenerateLines,
 }
 
 impl MotionStatus {
@@ -148,6 +152,7 @@ impl MotionStatus {
             Self::NoTranslation => "no translation",
             Self::Planar => "planar",
             Self::TooFewInliers => "too few inliers",
+            Self::DegenerateLines => "degenerate lines",
         }
     }
 }

@@ -120,6 +120,11 @@ pub fn road_points<R: Rng>(
 
 /// A random rotation with angle uniform in `[0, max_angle]` about a random axis.
 pub fn random_rotation<R: Rng>(rng: &mut R, max_angle: f64) -> Matrix3<f64> {
+    *rotation_between(rng, 0.0, max_angle).matrix()
+}
+
+/// A rotation with angle uniform in `[min_angle, max_angle]` about a random axis.
+pub fn rotation_between<R: Rng>(rng: &mut R, min_angle: f64, max_angle: f64) -> Rotation3<f64> {
     let axis = Vector3::new(
         rng.random_range(-1.0..1.0),
         rng.random_range(-1.0..1.0),
@@ -130,5 +135,5 @@ pub fn random_rotation<R: Rng>(rng: &mut R, max_angle: f64) -> Matrix3<f64> {
     } else {
         Vector3::z()
     };
-    *Rotation3::from_scaled_axis(axis * rng.random_range(0.0..=max_angle)).matrix()
+    Rotation3::from_scaled_axis(axis * rng.random_range(min_angle..=max_angle))
 }
