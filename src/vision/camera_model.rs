@@ -185,11 +185,11 @@ impl CameraModel {
         p + self.correction(p)
     }
 
-    /// Solves `p + D(p) = target` for p: Newton's method started at the target and
+    /// Solves `p + D(p) = target` for p: Newton's method started at `start` and
     /// damped so a step never increases the residual. `None` if it does not converge
     /// to 1e-12 (the point lies outside the region where the model is invertible).
-    fn invert(&self, target: Vector2<f64>) -> Option<Vector2<f64>> {
-        let mut p = target;
+    fn invert(&self, target: Vector2<f64>, start: Vector2<f64>) -> Option<Vector2<f64>> {
+        let mut p = start;
         let mut res = self.closed_form(p) - target;
         for _ in 0..50 {
             if res.norm() < 1e-12 {
@@ -221,7 +221,7 @@ impl CameraModel {
         match self.lens {
             LensModel::Inverse => self.closed_form(d),
             LensModel::Forward => self
-                .invert(d)
+                .invert(d, d)
                 .unwrap_or_else(|| Vector2::new(f64::NAN, f64::NAN)),
         }
     }
@@ -230,8 +230,16 @@ impl CameraModel {
     /// (`None` where it does not converge: outside the invertible region); closed
     /// form for [`LensModel::Forward`].
     pub fn distort(&self, ideal: Vector2<f64>) -> Option<Vector2<f64>> {
+        self.distort_near(ideal, ideal)
+    }
+
+    /// [`CameraModel::distort`] with Newton started at `guess` (a neighbouring
+    /// point's answer converges in one or two steps instead of four or five: maps
+    /// over every pixel use it). The result does not depend on `guess` beyond the
+    /// 1e-12 tolerance, as long as it lies in the invertible region.
+    pub fn distort_near(&self, ideal: Vector2<f64>, guess: Vector2<f64>) -> Option<Vector2<f64>> {
         match self.lens {
-            LensModel::Inverse => self.invert(ideal),
+            LensModel::Inverse => self.invert(ideal, guess),
             LensModel::Forward => Some(self.closed_form(ideal)),
         }
     }

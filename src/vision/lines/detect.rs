@@ -194,6 +194,8 @@ pub struct LineDetector {
     state: Vec<u8>,
     /// Pixels whose 3×3 neighbourhood is valid (only with a validity mask).
     pix_ok: Vec<u8>,
+    /// The validity mask `pix_ok` was eroded from.
+    mask_src: Vec<u8>,
     row_tmp: Vec<u8>,
     order: Vec<u32>,
     bins: Vec<u32>,
@@ -215,6 +217,7 @@ impl LineDetector {
             uy: Vec::new(),
             state: Vec::new(),
             pix_ok: Vec::new(),
+            mask_src: Vec::new(),
             row_tmp: Vec::new(),
             order: Vec::new(),
             bins: Vec::new(),
@@ -252,51 +255,74 @@ impl LineDetector {
     fn prepare(&mut self, gray: &[u8], w: usize, h: usize, valid: Option<&[u8]>) {
         let n = w * h;
         for b in [&mut self.mag, &mut self.ux, &mut self.uy] {
-            b.clear();
             b.resize(n, 0.0);
         }
-        // The image's outer ring has no full 3×3 support.
-        self.state.clear();
         self.state.resize(n, MASKED);
-        if let Some(m) = valid {
-            erode3(m, w, h, &mut self.row_tmp, &mut self.pix_ok);
+        match valid {
+            // The mask is the undistortion's, the same every frame: eroded once.
+            Some(m) if self.mask_src[..] != m[..n] || self.pix_ok.len() != n => {
+                self.mask_src.clear();
+                self.mask_src.extend_from_slice(&m[..n]);
+                erode3(m, w, h, &mut self.row_tmp, &mut self.pix_ok);
+            }
+            None if !self.mask_src.is_empty() || self.pix_ok.len() != n => {
+                self.mask_src.clear();
+                self.pix_ok.clear();
+                self.pix_ok.resize(n, 1);
+            }
+            _ => {}
         }
-        let thr2 = self.cfg.min_gradient * self.cfg.min_gradient;
-        let mut max_mag = 0.0f32;
+        // Sobel in integers (exact), the threshold on its square: 64 = 8² for the ÷ 8.
+        let thr2 = (64.0 * self.cfg.min_gradient * self.cfg.min_gradient).ceil() as i32;
+        let mut max_m2 = 0i32;
+        // The image's outer ring has no full 3×3 support: masked, and so never in a
+        // region, which lets region growing skip bounds checks.
+        self.state[..w].fill(MASKED);
+        self.state[(h - 1) * w..].fill(MASKED);
         for y in 1..h - 1 {
             let r0 = &gray[(y - 1) * w..y * w];
             let r1 = &gray[y * w..(y + 1) * w];
             let r2 = &gray[(y + 1) * w..(y + 2) * w];
-            let o = y * w;
+            let row = y * w..(y + 1) * w;
+            let (st, mag) = (&mut self.state[row.clone()], &mut self.mag[row.clone()]);
+            let (ux, uy) = (&mut self.ux[row.clone()], &mut self.uy[row.clone()]);
+            let ok = &self.pix_ok[row];
+            st[0] = MASKED;
+            st[w - 1] = MASKED;
+            // Branch-free, so that it vectorises: every cell is written (no clearing
+            // pass), under-threshold cells with a zero direction (never aligned in
+            // `rect_nfa`).
             for x in 1..w - 1 {
-                let i = o + x;
-                if valid.is_some() && self.pix_ok[i] == 0 {
-                    continue;
-                }
-                let f = |r: &[u8], k: usize| r[k] as f32;
-                // Sobel ÷ 8: grey levels per pixel.
-                let gx = 0.125
-                    * (f(r0, x + 1) - f(r0, x - 1)
-                        + 2.0 * (f(r1, x + 1) - f(r1, x - 1))
-                        + f(r2, x + 1)
-                        - f(r2, x - 1));
-                let gy = 0.125
-                    * (f(r2, x - 1) - f(r0, x - 1) + 2.0 * (f(r2, x) - f(r0, x)) + f(r2, x + 1)
-                        - f(r0, x + 1));
+                let f = |r: &[u8], k: usize| i32::from(r[k]);
+                let gx =
+                    f(r0, x + 1) - f(r0, x - 1) + 2 * (f(r1, x + 1) - f(r1, x - 1)) + f(r2, x + 1)
+                        - f(r2, x - 1);
+                let gy = f(r2, x - 1) - f(r0, x - 1) + 2 * (f(r2, x) - f(r0, x)) + f(r2, x + 1)
+                    - f(r0, x + 1);
                 let m2 = gx * gx + gy * gy;
-                if m2 >= thr2 {
-                    let m = m2.sqrt();
-                    self.mag[i] = m;
-                    // Level-line direction (g.y, −g.x): the brighter side on its right.
-                    self.ux[i] = gy / m;
-                    self.uy[i] = -gx / m;
-                    self.state[i] = FREE;
-                    max_mag = max_mag.max(m);
+                let on = (m2 >= thr2) & (ok[x] != 0);
+                max_m2 = max_m2.max(if on { m2 } else { 0 });
+                // Grey levels per pixel (÷ 8).
+                let m = 0.125 * (m2 as f32).sqrt();
+                let inv = if on { 0.125 / m } else { 0.0 };
+                mag[x] = m;
+                // Level-line direction (g.y, −g.x): the brighter side on its right.
+                ux[x] = gy as f32 * inv;
+                uy[x] = -(gx as f32) * inv;
+                st[x] = if ok[x] == 0 {
+                    MASKED
+                } else if on {
+                    FREE
                 } else {
-                    self.state[i] = NONE;
-                }
+                    NONE
+                };
             }
         }
+        let max_mag = if max_m2 >= thr2 {
+            0.125 * (max_m2 as f32).sqrt()
+        } else {
+            0.0
+        };
         // Counting sort of the candidates by magnitude bin, strongest first.
         self.bins.clear();
         self.bins.resize(BINS + 1, 0);
@@ -339,11 +365,11 @@ impl LineDetector {
             if self.state[seed] != FREE {
                 continue;
             }
-            self.grow(seed, gw, gh, tau.cos() as f32);
+            self.grow(seed, gw, tau.cos() as f32);
             if self.region.len() < min_region {
                 continue;
             }
-            let Some(rect) = self.fit_density(seed, gw, gh, tau, min_region) else {
+            let Some(rect) = self.fit_density(seed, gw, tau, min_region) else {
                 continue;
             };
             // The refined segment spans the rectangle's cells ± about one pixel.
@@ -361,46 +387,48 @@ impl LineDetector {
     }
 
     /// Region growing from `seed` with tolerance cos τ = `cos_tol`, into `self.region`.
-    fn grow(&mut self, seed: usize, gw: usize, gh: usize, cos_tol: f32) {
+    fn grow(&mut self, seed: usize, gw: usize, cos_tol: f32) {
         self.region.clear();
         self.region.push(seed as u32);
         self.state[seed] = USED;
         let (mut sx, mut sy) = (self.ux[seed], self.uy[seed]);
         let (mut dx, mut dy) = (sx, sy);
+        // Region cells are never on the image's outer ring (masked in `prepare`), so
+        // all eight neighbours exist.
+        let neighbours = [
+            -(gw as isize) - 1,
+            -(gw as isize),
+            -(gw as isize) + 1,
+            -1,
+            1,
+            gw as isize - 1,
+            gw as isize,
+            gw as isize + 1,
+        ];
         let mut i = 0;
         while i < self.region.len() {
             let c = self.region[i] as usize;
             i += 1;
-            let (x, y) = (c % gw, c / gw);
-            for yy in y.saturating_sub(1)..(y + 2).min(gh) {
-                for xx in x.saturating_sub(1)..(x + 2).min(gw) {
-                    let j = yy * gw + xx;
-                    if self.state[j] != FREE {
-                        continue;
-                    }
-                    let (ax, ay) = (self.ux[j], self.uy[j]);
-                    if ax * dx + ay * dy >= cos_tol {
-                        self.state[j] = USED;
-                        self.region.push(j as u32);
-                        sx += ax;
-                        sy += ay;
-                        let n = (sx * sx + sy * sy).sqrt().max(1e-12);
-                        (dx, dy) = (sx / n, sy / n);
-                    }
+            for off in neighbours {
+                let j = c.wrapping_add_signed(off);
+                if self.state[j] != FREE {
+                    continue;
+                }
+                let (ax, ay) = (self.ux[j], self.uy[j]);
+                if ax * dx + ay * dy >= cos_tol {
+                    self.state[j] = USED;
+                    self.region.push(j as u32);
+                    sx += ax;
+                    sy += ay;
+                    let n = (sx * sx + sy * sy).sqrt().max(1e-12);
+                    (dx, dy) = (sx / n, sy / n);
                 }
             }
         }
     }
 
     /// The region's rectangle (step 4), with LSD's two density fixes.
-    fn fit_density(
-        &mut self,
-        seed: usize,
-        gw: usize,
-        gh: usize,
-        tau: f64,
-        min_region: usize,
-    ) -> Option<Rect> {
+    fn fit_density(&mut self, seed: usize, gw: usize, tau: f64, min_region: usize) -> Option<Rect> {
         let rect = self.region_rect(gw)?;
         if self.density(&rect) >= self.cfg.min_density {
             return Some(rect);
@@ -410,7 +438,7 @@ impl LineDetector {
         for &c in &self.region {
             self.state[c as usize] = FREE;
         }
-        self.grow(seed, gw, gh, (0.5 * tau).cos() as f32);
+        self.grow(seed, gw, (0.5 * tau).cos() as f32);
         if self.region.len() < min_region {
             return None;
         }
@@ -592,9 +620,10 @@ impl LineDetector {
         for p in &self.points {
             let (lx, ly) = (p.x - so * nx, p.y - so * ny);
             let (rx, ry) = (p.x + so * nx, p.y + so * ny);
-            if let (Some(vl), Some(vr)) =
-                (bilinear(gray, w, h, lx, ly), bilinear(gray, w, h, rx, ry))
-            {
+            if let (Some(vl), Some(vr)) = (
+                bilinear(gray, None, w, h, lx, ly),
+                bilinear(gray, None, w, h, rx, ry),
+            ) {
                 gl += vl as f64;
                 gr += vr as f64;
                 gc += p.peak as f64;
@@ -635,26 +664,14 @@ impl LineDetector {
         // No weaker than the threshold of region pixels (a 2×2 gradient of g is a
         // 1-px difference of about g).
         let min_peak = 0.5 * self.cfg.min_gradient;
+        let mask = masked.then_some(&self.pix_ok[..]);
         for i in 0..ns {
             let s = s0 + i as f64 * step;
             let (qx, qy) = (o.0 + s * d.0, o.1 + s * d.1);
             let mut inside = true;
             for j in 0..=2 * m {
                 let t = j as f64 - m as f64;
-                let (x, y) = (qx + t * nx, qy + t * ny);
-                if masked {
-                    let (xi, yi) = (x.floor(), y.floor());
-                    if xi < 0.0
-                        || yi < 0.0
-                        || xi as usize >= w
-                        || yi as usize >= h
-                        || self.pix_ok[yi as usize * w + xi as usize] == 0
-                    {
-                        inside = false;
-                        break;
-                    }
-                }
-                match bilinear(gray, w, h, x, y) {
+                match bilinear(gray, mask, w, h, qx + t * nx, qy + t * ny) {
                     Some(v) => self.profile[j] = v,
                     None => {
                         inside = false;
@@ -690,6 +707,13 @@ impl LineDetector {
                 continue;
             }
             let t = std_ / sd;
+            // A step edge's centroid lies inside its window; outside it, the
+            // differences change sign (a thin line, not an edge) and the ratio is
+            // meaningless (it reached thousands of pixels).
+            let lo = jb as f64 - m as f64 - 1.5;
+            if !(t >= lo && t <= lo + 4.0) {
+                continue;
+            }
             self.points.push(EdgePoint {
                 x: qx + t * nx,
                 y: qy + t * ny,
@@ -780,8 +804,9 @@ impl LineDetector {
     }
 }
 
-/// Bilinear sample at (x, y) (pixel centres at integers), `None` outside.
-fn bilinear(img: &[u8], w: usize, h: usize, x: f64, y: f64) -> Option<f32> {
+/// Bilinear sample at (x, y) (pixel centres at integers), `None` outside the image
+/// or where `mask` (if any) is 0 at the top-left tap.
+fn bilinear(img: &[u8], mask: Option<&[u8]>, w: usize, h: usize, x: f64, y: f64) -> Option<f32> {
     if !(x >= 0.0 && y >= 0.0) {
         return None;
     }
@@ -789,8 +814,11 @@ fn bilinear(img: &[u8], w: usize, h: usize, x: f64, y: f64) -> Option<f32> {
     if x0 + 1 >= w || y0 + 1 >= h {
         return None;
     }
-    let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
     let i = y0 * w + x0;
+    if mask.is_some_and(|m| m[i] == 0) {
+        return None;
+    }
+    let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
     let (a, b, c, d) = (
         img[i] as f32,
         img[i + 1] as f32,
@@ -1101,6 +1129,43 @@ pub(crate) mod tests {
         // ...and neither the straight nor the curved border with it.
         assert!(det.detect(&half, w, h, Some(&mask_half)).is_empty());
         assert!(det.detect(&img, w, h, Some(&mask)).is_empty());
+    }
+
+    #[test]
+    fn a_ridge_gives_no_edge_point_off_the_profile() {
+        // Columns: dark, a one-pixel bright ridge (or not), then a slightly brighter
+        // plateau. Across the ridge the differences rise and fall: their sum over the
+        // centroid window is small and positive, and the ratio once put "edge points"
+        // many pixels off the line (hundreds on real frames), which wrecked the fit.
+        let (w, h) = (40, 30);
+        let image = |ridge: u8| -> Vec<u8> {
+            (0..w * h)
+                .map(|i| match i % w {
+                    x if x < 20 => 10,
+                    20 => ridge,
+                    _ => 22,
+                })
+                .collect()
+        };
+        let mut det = detector();
+        det.profile
+            .resize(2 * det.cfg.profile_half_width_px + 1, 0.0);
+        let m = det.cfg.profile_half_width_px as f64;
+        // Sampling down the column x = 19.7, the profile running along +x.
+        let mut points = |img: &[u8]| {
+            det.sample_edge(img, w, h, false, (19.7, 5.0), (0.0, -1.0), (-20.0, 0.0));
+            det.points.iter().map(|p| p.x).collect::<Vec<_>>()
+        };
+        // The plain step: its edge points, at the step (x = 19.5).
+        let step = points(&image(22));
+        assert!(step.len() >= 15, "{step:?}");
+        assert!(step.iter().all(|x| (x - 19.5).abs() < 0.05), "{step:?}");
+        for x in points(&image(200)) {
+            assert!(
+                (x - 19.7).abs() <= m,
+                "edge point at x {x}, off the profile"
+            );
+        }
     }
 
     #[test]
