@@ -6,9 +6,11 @@
 //! estimate (twice: matched again under the first estimate).
 //!
 //! `cargo bench --bench vo_lines`: prints the thread CPU time per frame of each
-//! feature set, their difference to `points` against the 20 ms budget and the ratio
-//! to the baseline, then criterion times each. `VO_LINES_RUNS` (default 3) sets the
-//! repetitions of the printed figures.
+//! feature set in the steady state (every frame gives a pair, as in a long run),
+//! its difference to `points` against the 20 ms budget and the ratio to the
+//! baseline, with the first frame (per-run set-up: the undistortion map) and the
+//! whole run's mean beside; then criterion times whole runs. `VO_LINES_RUNS`
+//! (default 3) sets the repetitions of the printed figures.
 
 use criterion::{Criterion, criterion_group};
 use georef::app::vo::{Features, RawFrame, RawImage, VoSettings, VoStream};
@@ -60,6 +62,40 @@ fn run(frames: &[RawFrame], camera: &CameraModel, s: &VoSettings) -> usize {
     n + vo.finish().len()
 }
 
+/// Thread CPU [ms] of one run: the first frame (it builds the per-run state, such
+/// as the undistortion map), the frames from the first pair out on (each gives
+/// one pair: a long run's steady state), and the whole run.
+struct RunCost {
+    first: f64,
+    steady: Vec<f64>,
+    total: f64,
+}
+
+fn run_timed(frames: &[RawFrame], camera: &CameraModel, s: &VoSettings) -> RunCost {
+    let t0 = cpu();
+    let mut vo = VoStream::new(camera, s);
+    let mut cost = RunCost {
+        first: 0.0,
+        steady: Vec::new(),
+        total: 0.0,
+    };
+    let mut paired = false;
+    for (k, f) in frames.iter().enumerate() {
+        let c0 = cpu();
+        let out = vo.push(f).unwrap_or_else(|e| panic!("{e}"));
+        let ms = (cpu() - c0) * 1e3;
+        paired |= out.is_some();
+        if k == 0 {
+            cost.first = ms;
+        } else if paired {
+            cost.steady.push(ms);
+        }
+    }
+    black_box(vo.finish());
+    cost.total = (cpu() - t0) * 1e3;
+    cost
+}
+
 fn settings(f: Features) -> VoSettings {
     VoSettings {
         features: f,
@@ -74,26 +110,36 @@ fn bench(c: &mut Criterion) {
         .and_then(|s| s.parse().ok())
         .unwrap_or(3);
     let sets = [Features::Points, Features::Lines, Features::Both];
+    // Per set: first frame, steady-state frames, whole run per frame [ms].
+    let mut first = [0.0f64; 3];
+    let mut steady: [Vec<f64>; 3] = Default::default();
     let mut per_frame = [0.0f64; 3];
     for _ in 0..runs {
         // Interleaved, so that load on the shared machine hits every set alike.
         for (k, f) in sets.iter().enumerate() {
-            let s = settings(*f);
-            let c0 = cpu();
-            black_box(run(&frames, &camera, &s));
-            per_frame[k] += (cpu() - c0) * 1e3 / (FRAMES * runs) as f64;
+            let c = run_timed(&frames, &camera, &settings(*f));
+            first[k] += c.first / runs as f64;
+            steady[k].extend(c.steady);
+            per_frame[k] += c.total / (FRAMES * runs) as f64;
         }
     }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     println!(
-        "vo_lines: {FRAMES} DVC-1310C frames (1300×1030 Bayer, highway-a, 3 frames/s), one thread, thread CPU per frame, mean of {runs} runs"
+        "vo_lines: {FRAMES} DVC-1310C frames (1300×1030 Bayer, highway-a, 3 frames/s), one thread, thread CPU, mean of {runs} runs"
     );
+    println!(
+        "  steady: the frames from the first pair out on (one pair each, as in a long run); first frame: builds the per-run state"
+    );
+    let base = mean(&steady[0]);
     for (k, f) in sets.iter().enumerate() {
-        let added = per_frame[k] - per_frame[0];
+        let st = mean(&steady[k]);
+        let added = st - base;
         println!(
-            "  {:<6} {:6.2} ms/frame  ({:.2} × points){}",
+            "  {:<6} steady {:6.2} ms/frame over {} frames ({:.2} × points){}; first frame {:6.2} ms; whole run {:6.2} ms/frame",
             f.as_str(),
-            per_frame[k],
-            per_frame[k] / per_frame[0],
+            st,
+            steady[k].len() / runs,
+            st / base,
             if k == 0 {
                 String::new()
             } else {
@@ -101,7 +147,9 @@ fn bench(c: &mut Criterion) {
                     ", added {added:.2} ms = {:.2} × the {BUDGET_MS} ms budget",
                     added / BUDGET_MS
                 )
-            }
+            },
+            first[k],
+            per_frame[k],
         );
     }
     let mut g = c.benchmark_group("vo_lines");

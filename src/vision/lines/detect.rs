@@ -189,8 +189,9 @@ pub struct LineDetector {
     cfg: LineDetectorConfig,
     /// Gradient grid (cell (x, y) at pixel position (x + ½, y + ½)), (w−1)·(h−1).
     mag: Vec<f32>,
-    ux: Vec<f32>,
-    uy: Vec<f32>,
+    /// Unit level-line direction per cell, x and y side by side (region growing
+    /// reads both: one cache line instead of two).
+    dir: Vec<[f32; 2]>,
     state: Vec<u8>,
     /// Pixels whose 3×3 neighbourhood is valid (only with a validity mask).
     pix_ok: Vec<u8>,
@@ -213,8 +214,7 @@ impl LineDetector {
         Ok(Self {
             cfg,
             mag: Vec::new(),
-            ux: Vec::new(),
-            uy: Vec::new(),
+            dir: Vec::new(),
             state: Vec::new(),
             pix_ok: Vec::new(),
             mask_src: Vec::new(),
@@ -254,9 +254,8 @@ impl LineDetector {
     /// Steps 1–2: gradient grid, states, pseudo-ordering.
     fn prepare(&mut self, gray: &[u8], w: usize, h: usize, valid: Option<&[u8]>) {
         let n = w * h;
-        for b in [&mut self.mag, &mut self.ux, &mut self.uy] {
-            b.resize(n, 0.0);
-        }
+        self.mag.resize(n, 0.0);
+        self.dir.resize(n, [0.0; 2]);
         self.state.resize(n, MASKED);
         match valid {
             // The mask is the undistortion's, the same every frame: eroded once.
@@ -285,7 +284,7 @@ impl LineDetector {
             let r2 = &gray[(y + 1) * w..(y + 2) * w];
             let row = y * w..(y + 1) * w;
             let (st, mag) = (&mut self.state[row.clone()], &mut self.mag[row.clone()]);
-            let (ux, uy) = (&mut self.ux[row.clone()], &mut self.uy[row.clone()]);
+            let dir = &mut self.dir[row.clone()];
             let ok = &self.pix_ok[row];
             st[0] = MASKED;
             st[w - 1] = MASKED;
@@ -307,8 +306,7 @@ impl LineDetector {
                 let inv = if on { 0.125 / m } else { 0.0 };
                 mag[x] = m;
                 // Level-line direction (g.y, −g.x): the brighter side on its right.
-                ux[x] = gy as f32 * inv;
-                uy[x] = -(gx as f32) * inv;
+                dir[x] = [gy as f32 * inv, -(gx as f32) * inv];
                 st[x] = if ok[x] == 0 {
                     MASKED
                 } else if on {
@@ -391,7 +389,7 @@ impl LineDetector {
         self.region.clear();
         self.region.push(seed as u32);
         self.state[seed] = USED;
-        let (mut sx, mut sy) = (self.ux[seed], self.uy[seed]);
+        let [mut sx, mut sy] = self.dir[seed];
         let (mut dx, mut dy) = (sx, sy);
         // Region cells are never on the image's outer ring (masked in `prepare`), so
         // all eight neighbours exist.
@@ -414,7 +412,7 @@ impl LineDetector {
                 if self.state[j] != FREE {
                     continue;
                 }
-                let (ax, ay) = (self.ux[j], self.uy[j]);
+                let [ax, ay] = self.dir[j];
                 if ax * dx + ay * dy >= cos_tol {
                     self.state[j] = USED;
                     self.region.push(j as u32);
@@ -479,29 +477,30 @@ impl LineDetector {
     /// Magnitude-weighted centroid and principal axis of the region.
     fn region_rect(&self, gw: usize) -> Option<Rect> {
         let pos = |c: u32| ((c as usize % gw) as f64, (c as usize / gw) as f64);
+        // Moments about the region's first pixel in one pass (about a nearby point,
+        // so the raw second moments do not cancel).
+        let (ox, oy) = pos(*self.region.first()?);
         let (mut sw, mut sx, mut sy, mut dirx, mut diry) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
         for &c in &self.region {
             let m = self.mag[c as usize] as f64;
             let (x, y) = pos(c);
+            let (x, y) = (x - ox, y - oy);
             sw += m;
             sx += m * x;
             sy += m * y;
-            dirx += self.ux[c as usize] as f64;
-            diry += self.uy[c as usize] as f64;
+            sxx += m * x * x;
+            sxy += m * x * y;
+            syy += m * y * y;
+            dirx += self.dir[c as usize][0] as f64;
+            diry += self.dir[c as usize][1] as f64;
         }
         if sw <= 0.0 {
             return None;
         }
-        let (cx, cy) = (sx / sw, sy / sw);
-        let (mut cxx, mut cxy, mut cyy) = (0.0, 0.0, 0.0);
-        for &c in &self.region {
-            let m = self.mag[c as usize] as f64;
-            let (x, y) = pos(c);
-            let (ex, ey) = (x - cx, y - cy);
-            cxx += m * ex * ex;
-            cxy += m * ex * ey;
-            cyy += m * ey * ey;
-        }
+        let (mx, my) = (sx / sw, sy / sw);
+        let (cxx, cxy, cyy) = (sxx - sw * mx * mx, sxy - sw * mx * my, syy - sw * my * my);
+        let (cx, cy) = (mx + ox, my + oy);
         let th = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
         let (mut dx, mut dy) = (th.cos(), th.sin());
         // A region thinner than it is long has a well-defined axis; a round blob's
@@ -576,7 +575,7 @@ impl LineDetector {
                     continue;
                 }
                 n += 1;
-                if self.ux[i] * dx + self.uy[i] * dy >= cos_p {
+                if self.dir[i][0] * dx + self.dir[i][1] * dy >= cos_p {
                     k += 1;
                 }
             }

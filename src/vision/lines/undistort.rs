@@ -61,8 +61,8 @@ impl UndistortMap {
         m.frac = vec![[0, 0]; w * h];
         m.mask = vec![0; w * h];
         for v in 0..h {
-            // Newton from the previous pixel's answer (3× fewer steps than from the
-            // ideal point): the map is built per run, over every pixel.
+            // Newton from the previous pixel's answer, not from the ideal point: it
+            // converges in fewer steps (the map is built per run, over every pixel).
             let mut guess: Option<Vector2<f64>> = None;
             for u in 0..w {
                 let i = v * w + u;
