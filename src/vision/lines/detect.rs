@@ -187,7 +187,8 @@ struct EdgePoint {
 #[derive(Debug, Clone)]
 pub struct LineDetector {
     cfg: LineDetectorConfig,
-    /// Gradient grid (cell (x, y) at pixel position (x + ½, y + ½)), (w−1)·(h−1).
+    /// Sobel gradient magnitude ÷ 8 per pixel (centred on it), w·h; meaningful only
+    /// where the state is not `MASKED`.
     mag: Vec<f32>,
     /// Unit level-line direction per cell, x and y side by side (region growing
     /// reads both: one cache line instead of two).
