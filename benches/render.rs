@@ -3,34 +3,22 @@
 //! check. `cargo bench --bench render`; frames/s = 1 / (time per iteration).
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use georef::sim::camera::{CameraModel, CameraMount, Renderer, Scene, SceneParams, camera_pose};
-use georef::sim::{Route, generate};
+use georef::sim::camera::{CameraModel, Renderer};
 use georef::vision::{GoodFeatures, ShiTomasi, bayer_rggb_to_gray};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 
+#[path = "common/highway.rs"]
+mod highway;
+
 fn bench(c: &mut Criterion) {
-    let route = match Route::shipped("highway-a") {
-        Some(r) => r.unwrap_or_else(|e| panic!("route: {e}")),
-        None => panic!("highway-a is not shipped"),
-    };
-    let traj = generate(&route, 200.0, 356_400.0).unwrap_or_else(|e| panic!("trajectory: {e}"));
-    let params = SceneParams::default();
-    let scene = Scene::from_trajectory(&traj, &params, 1).unwrap_or_else(|e| panic!("scene: {e}"));
-    let mount = CameraMount::survey_van(params.imu_height_m);
+    let hw = highway::Highway::new();
+    let scene = &hw.scene;
     let mut renderer = Renderer::new(CameraModel::dvc1310c());
     // 3 frames per second (the thesis's camera rate) from t = 100 s on.
     let poses: Vec<_> = (0..30)
-        .map(|i| {
-            let k = traj
-                .epoch_index(traj.t0_sow + 100.0 + i as f64 / 3.0)
-                .unwrap_or_else(|| panic!("no epoch {i}"));
-            (
-                camera_pose(&traj.truth[k], &mount, &scene.frame),
-                traj.truth[k].t,
-            )
-        })
+        .map(|i| hw.pose_at(100.0 + i as f64 / 3.0))
         .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut g = c.benchmark_group("camera");
@@ -41,7 +29,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             let (pose, t) = &poses[i % poses.len()];
             i += 1;
-            black_box(renderer.render(&scene, pose, *t, &mut rng)[0])
+            black_box(renderer.render(scene, pose, *t, &mut rng)[0])
         })
     });
     let mut gray = Vec::new();
