@@ -172,7 +172,10 @@ fn prior_errors_deg(g: &GyroPrior, truth: &TruthReference, times: &[f64]) -> Vec
         .filter_map(|w| {
             let r_gyro = g.rotation(w[0], w[1])?;
             let (r_truth, _) = truth.relative_at(w[0], w[1])?;
-            Some(rotation_angle(&(r_gyro.transpose() * r_truth)).to_degrees())
+            let r = r_gyro.transpose() * r_truth;
+            r.iter()
+                .all(|v| v.is_finite())
+                .then(|| rotation_angle(&r).to_degrees())
         })
         .collect()
 }
@@ -209,7 +212,10 @@ impl TruthReference {
         let p1 = camera_pose(&self.truth.at(t1)?, &self.mount, &self.frame);
         // c_lc: camera → local, so c_lc0ᵀ c_lc1 maps camera-1 into camera-0 coordinates.
         let r_c0_c1 = p0.c_lc.transpose() * p1.c_lc;
-        Some((r_c0_c1, p0.to_camera(&p1.p_l)))
+        let c1_c0 = p0.to_camera(&p1.p_l);
+        // A capture's truth is outside input: a non-finite one is no reference (and
+        // would stall nalgebra's rotation projection in the evaluation).
+        (r_c0_c1.iter().chain(c1_c0.iter()).all(|v| v.is_finite())).then_some((r_c0_c1, c1_c0))
     }
 }
 

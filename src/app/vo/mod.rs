@@ -912,6 +912,15 @@ pub fn read_kitti_poses(path: &Path) -> Result<Vec<(Matrix3<f64>, Vector3<f64>)>
                 v.len()
             );
         }
+        // `parse` takes "nan" and "inf"; a non-finite pose would also stall the
+        // evaluation (nalgebra's rotation projection does not converge on it).
+        if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+            bail!(
+                "{} line {}: {x} is not a finite number",
+                path.display(),
+                n + 1
+            );
+        }
         let r = Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]);
         out.push((r, Vector3::new(v[3], v[7], v[11])));
     }
@@ -1098,6 +1107,21 @@ mod tests {
         let e = evaluate(&[off], &poses, &[]);
         assert!((e.rot_deg[0] - 0.001f64.to_degrees()).abs() < 1e-9);
         assert!((e.dir_deg[0] - 0.1f64.to_degrees()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn kitti_poses_with_a_non_finite_number_are_an_error_naming_the_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("poses.txt");
+        let good = "1 0 0 0 0 1 0 0 0 0 1 0\n";
+        std::fs::write(&path, format!("{good}{good}")).unwrap();
+        assert_eq!(read_kitti_poses(&path).unwrap().len(), 2);
+        std::fs::write(&path, format!("{good}1 0 0 0 0 NaN 0 0 0 0 1 0\n")).unwrap();
+        let e = read_kitti_poses(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("line 2") && e.contains("NaN is not a finite number"),
+            "{e}"
+        );
     }
 
     #[test]
