@@ -94,9 +94,12 @@ impl GyroPrior {
 
     /// `R_c0_c1` (camera-1 coordinates into camera-0 coordinates) between two frame
     /// times: `R_bcᵀ R_b0_b1 R_bc`.
+    /// `None` where the samples give no finite rotation (a capture is outside
+    /// input; nalgebra's rotation projection in `prior` loops on non-finite input).
     pub fn rotation(&self, t0: f64, t1: f64) -> Option<Matrix3<f64>> {
         let r = self.body_rotation(t0, t1)?;
         Some(self.r_body_cam.transpose() * r.matrix() * self.r_body_cam)
+            .filter(|m| m.iter().all(|v| v.is_finite()))
     }
 
     /// The rotation prior for [`crate::vision::motion::MotionOptions::rotation_prior`].
