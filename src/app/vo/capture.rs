@@ -172,10 +172,7 @@ fn prior_errors_deg(g: &GyroPrior, truth: &TruthReference, times: &[f64]) -> Vec
         .filter_map(|w| {
             let r_gyro = g.rotation(w[0], w[1])?;
             let (r_truth, _) = truth.relative_at(w[0], w[1])?;
-            let r = r_gyro.transpose() * r_truth;
-            r.iter()
-                .all(|v| v.is_finite())
-                .then(|| rotation_angle(&r).to_degrees())
+            Some(rotation_angle(&(r_gyro.transpose() * r_truth)).to_degrees())
         })
         .collect()
 }
