@@ -545,22 +545,17 @@ impl LineDetector {
         let (l0, l1, w0, w1) = (r.l0 - 0.5, r.l1 + 0.5, r.w0 - 0.5, r.w1 + 0.5);
         let corners = [(l0, w0), (l0, w1), (l1, w0), (l1, w1)]
             .map(|(l, wv)| (r.cx + l * r.dx - wv * r.dy, r.cy + l * r.dy + wv * r.dx));
-        let xmin = corners
-            .iter()
-            .map(|c| c.0)
-            .fold(f64::MAX, f64::min)
-            .floor()
-            .max(0.0) as usize;
-        let xmax =
-            (corners.iter().map(|c| c.0).fold(f64::MIN, f64::max).ceil() as usize).min(gw - 1);
-        let ymin = corners
-            .iter()
-            .map(|c| c.1)
-            .fold(f64::MAX, f64::min)
-            .floor()
-            .max(0.0) as usize;
-        let ymax =
-            (corners.iter().map(|c| c.1).fold(f64::MIN, f64::max).ceil() as usize).min(gh - 1);
+        // The pixel range the corners span along one axis, clipped to the image.
+        let span = |coord: fn(&(f64, f64)) -> f64, size: usize| {
+            let lo = corners.iter().map(coord).fold(f64::MAX, f64::min);
+            let hi = corners.iter().map(coord).fold(f64::MIN, f64::max);
+            (
+                lo.floor().max(0.0) as usize,
+                (hi.ceil() as usize).min(size - 1),
+            )
+        };
+        let (xmin, xmax) = span(|c| c.0, gw);
+        let (ymin, ymax) = span(|c| c.1, gh);
         let (dx, dy) = (r.dx as f32, r.dy as f32);
         let (mut n, mut k) = (0u64, 0u64);
         for y in ymin..=ymax {
