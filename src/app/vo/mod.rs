@@ -18,7 +18,8 @@ use crate::sim::target::read_gray_png;
 use crate::vision::bayer_rggb_to_gray_u8;
 use crate::vision::lines::detect::LineDetectorConfig;
 use crate::vision::lines::matching::LineFeature;
-use crate::vision::motion::{MotionOptions, estimate_motion};
+use crate::vision::lines::motion::fuse_pair_estimates;
+use crate::vision::motion::{MotionOptions, MotionStatus, estimate_motion};
 use crate::vision::{CameraModel, Tracker, TrackerConfig};
 use anyhow::{Context, Result, bail};
 pub use lines::Features;
@@ -469,6 +470,8 @@ pub struct VoSettings {
     pub lines: LineDetectorConfig,
     /// Estimate all three feature sets for every pair (for the comparison plots).
     pub compare: bool,
+    /// Fuse each pair's two three-view estimates (see [`lines::fuse_pair_estimates`]).
+    pub fuse_windows: bool,
 }
 
 impl Default for VoSettings {
@@ -483,6 +486,7 @@ impl Default for VoSettings {
             features: Features::default(),
             lines: LineDetectorConfig::default(),
             compare: false,
+            fuse_windows: std::env::var_os("GEOREF_NOFUSE").is_none(),
         }
     }
 }
@@ -569,6 +573,16 @@ pub struct VoStream<'a> {
     point_cache: Option<(usize, PointPair)>,
     /// Every feature set's rows, with `s.compare`.
     compared: Vec<PairRows>,
+    /// The three-view estimates of the window last used.
+    window_cache: Option<WindowCache>,
+}
+
+/// The line-path estimates of one window `(w, w+1, w+2)`: it gives pair `(w, w+1)`
+/// now and, fused with the next window's, pair `(w+1, w+2)`.
+struct WindowCache {
+    window: usize,
+    lines: Option<lines::WindowEstimate>,
+    both: Option<lines::WindowEstimate>,
 }
 
 impl<'a> VoStream<'a> {
@@ -587,6 +601,7 @@ impl<'a> VoStream<'a> {
             count: 0,
             point_cache: None,
             compared: Vec::new(),
+            window_cache: None,
         }
     }
 
@@ -791,58 +806,102 @@ impl<'a> VoStream<'a> {
             let p12 = self.point_pair(w + 1);
             (p, p12)
         };
-        let tracks = self.track_triples(w);
-        let b = w - self.seen_base;
-        let f = [
-            &self.line_features[b][..],
-            &self.line_features[b + 1][..],
-            &self.line_features[b + 2][..],
-        ];
-        let o = LinePathOptions {
-            matching: Default::default(),
-            motion: crate::vision::lines::motion::LineMotionOptions {
-                rotation_sigma_floor: self.s.rotation_floor_px / self.camera.fx,
-                ..Default::default()
-            },
-            focal_px: self.camera.fx,
-        };
-        let est = |with_points: bool| {
-            lines::estimate_window(f, &p01, &p12, &tracks, with_points, &o).map(|e| {
-                tracing::debug!(
-                    "pair {i0}-{i1} window {w} ({}): segments {} / {} / {}, matched {}, line inliers {}, rms {:.2} px, status {}",
-                    if with_points { "both" } else { "lines" },
-                    f[0].len(),
-                    f[1].len(),
-                    f[2].len(),
-                    e.n_matched,
-                    e.motion.line_inliers.iter().filter(|x| **x).count(),
-                    e.motion.rms_line * self.camera.fx,
-                    e.motion.status
-                );
-                let (q, t, cov) = if second { e.motion.pair_12() } else { e.motion.pair_01() };
-                let n = e.motion.line_inliers.iter().filter(|x| **x).count()
-                    + if with_points {
-                        let pts = if second { &e.motion.point_inliers_12 } else { &e.motion.point_inliers_01 };
-                        pts.iter().filter(|x| **x).count()
-                    } else {
-                        0
-                    };
-                row(
-                    q,
-                    t.into_inner(),
-                    n,
-                    e.motion.status.to_string(),
-                    cov.fixed_view::<3, 3>(0, 0).into_owned(),
-                )
-            })
-        };
         let compare = self.s.compare;
-        let lines_row = (compare || want == Features::Lines)
-            .then(|| est(false))
-            .flatten();
-        let both_row = (compare || want == Features::Both)
-            .then(|| est(true))
-            .flatten();
+        let need_lines = compare || want == Features::Lines;
+        let need_both = compare || want == Features::Both;
+        // The window before this one estimated this pair as its second pair; at the
+        // end of the data (`second`) this pair's window is the cached one itself.
+        let (same, earlier) = match self.window_cache.take() {
+            Some(c) if c.window == w => (Some(c), None),
+            Some(c) if c.window + 1 == w && !second => (None, Some(c)),
+            _ => (None, None),
+        };
+        let current = match same {
+            Some(c) => c,
+            None => {
+                let tracks = self.track_triples(w);
+                let b = w - self.seen_base;
+                let f = [
+                    &self.line_features[b][..],
+                    &self.line_features[b + 1][..],
+                    &self.line_features[b + 2][..],
+                ];
+                let o = LinePathOptions {
+                    matching: Default::default(),
+                    motion: crate::vision::lines::motion::LineMotionOptions {
+                        rotation_sigma_floor: self.s.rotation_floor_px / self.camera.fx,
+                        ..Default::default()
+                    },
+                    focal_px: self.camera.fx,
+                };
+                let est = |with_points: bool| {
+                    let e = lines::estimate_window(f, &p01, &p12, &tracks, with_points, &o)?;
+                    tracing::debug!(
+                        "window {w} ({}): segments {} / {} / {}, matched {}, line inliers {}, rms {:.2} px, status {}",
+                        if with_points { "both" } else { "lines" },
+                        f[0].len(),
+                        f[1].len(),
+                        f[2].len(),
+                        e.n_matched,
+                        e.motion.line_inliers.iter().filter(|x| **x).count(),
+                        e.motion.rms_line * self.camera.fx,
+                        e.motion.status
+                    );
+                    Some(e)
+                };
+                WindowCache {
+                    window: w,
+                    lines: need_lines.then(|| est(false)).flatten(),
+                    both: need_both.then(|| est(true)).flatten(),
+                }
+            }
+        };
+        let fuse = self.s.fuse_windows;
+        let row_of = |e: &lines::WindowEstimate,
+                      before: Option<&lines::WindowEstimate>,
+                      with_points: bool| {
+            let m = &e.motion;
+            let mut pm = if second { m.pair_12() } else { m.pair_01() };
+            let usable =
+                |s: MotionStatus| matches!(s, MotionStatus::Ok | MotionStatus::NoTranslation);
+            if let Some(b) =
+                before.filter(|b| fuse && usable(m.status) && b.motion.status == m.status)
+            {
+                match fuse_pair_estimates(&pm, &b.motion.pair_12()) {
+                    Some(f) => pm = f,
+                    None => tracing::debug!(
+                        "pair {i0}-{i1}: its two window estimates do not fuse (covariance not positive definite or not finite), the later one stands"
+                    ),
+                }
+            }
+            let n = m.line_inliers.iter().filter(|x| **x).count()
+                + if with_points {
+                    let pts = if second {
+                        &m.point_inliers_12
+                    } else {
+                        &m.point_inliers_01
+                    };
+                    pts.iter().filter(|x| **x).count()
+                } else {
+                    0
+                };
+            row(
+                pm.q_c0_c1,
+                pm.t_c0.into_inner(),
+                n,
+                m.status.to_string(),
+                pm.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
+            )
+        };
+        let lines_row = current
+            .lines
+            .as_ref()
+            .map(|e| row_of(e, earlier.as_ref().and_then(|c| c.lines.as_ref()), false));
+        let both_row = current
+            .both
+            .as_ref()
+            .map(|e| row_of(e, earlier.as_ref().and_then(|c| c.both.as_ref()), true));
+        self.window_cache = Some(current);
         // Without a prediction (points and gyro both failed) the line path has
         // nothing to match under: the points' row, with its failure status, stands.
         let chosen = match want {

@@ -1689,7 +1689,7 @@ impl ThreeViewMotion {
     /// Pair (0,1) and pair (1,2) in exactly the RelativeMotion conventions (q_c0_c1 rotates camera-1 coords into camera-0
     /// coords; unit direction of camera 1's centre in camera 0; 5×5 covariance [δθ; δt] as RelativeMotion documents),
     /// the (1,2) one with its covariance propagated through the Jacobian of the composition.
-    pub fn pair_01(&self) -> (UnitQuaternion<f64>, Unit<Vector3<f64>>, Matrix5<f64>) {
+    pub fn pair_01(&self) -> PairMotion {
         let idx = [0, 1, 2, 6, 7];
         let p = Matrix5::from_fn(|i, j| self.covariance[(idx[i], idx[j])]);
         let t = if self.moved() {
@@ -1697,16 +1697,16 @@ impl ThreeViewMotion {
         } else {
             Unit::new_unchecked(Vector3::z())
         };
-        (
-            UnitQuaternion::from_rotation_matrix(&self.pose.r_c0_c1),
-            t,
-            p,
-        )
+        PairMotion {
+            q_c0_c1: UnitQuaternion::from_rotation_matrix(&self.pose.r_c0_c1),
+            t_c0: t,
+            covariance: p,
+        }
     }
 
     /// See [`Self::pair_01`]: `q_c1_c2` rotates camera-2 coordinates into camera-1
     /// coordinates, the direction is camera 2's centre in camera 1.
-    pub fn pair_12(&self) -> (UnitQuaternion<f64>, Unit<Vector3<f64>>, Matrix5<f64>) {
+    pub fn pair_12(&self) -> PairMotion {
         let s = self.state();
         let (r12, c12) = s.pair12();
         let moved = self.moved() && c12.norm() > 1e-12;
@@ -1745,12 +1745,67 @@ impl ThreeViewMotion {
                 }
             }
         }
-        (
-            UnitQuaternion::from_matrix(&r12),
-            Unit::new_unchecked(t12),
-            (p + p.transpose()) * 0.5,
-        )
+        // Closed form: `from_matrix` iterates, and never ends on a non-finite matrix.
+        let q12 = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r12));
+        PairMotion {
+            q_c0_c1: UnitQuaternion::new_normalize(q12.into_inner()),
+            t_c0: Unit::new_unchecked(t12),
+            covariance: (p + p.transpose()) * 0.5,
+        }
     }
+}
+
+/// One pair's motion in the [`crate::vision::motion::RelativeMotion`] conventions: `q_c0_c1` rotates
+/// camera-1 coordinates into camera-0 coordinates, `t_c0` is the unit direction of
+/// camera 1's centre in camera 0, `covariance` is that of `[δθ; δt]`
+/// ([`crate::vision::motion::pose_error`]'s coordinates at this estimate).
+#[derive(Debug, Clone, Copy)]
+pub struct PairMotion {
+    pub q_c0_c1: UnitQuaternion<f64>,
+    pub t_c0: Unit<Vector3<f64>>,
+    pub covariance: Matrix5<f64>,
+}
+
+/// Fuses two estimates of the same pair: the window `(k−1, k, k+1)` gives pair
+/// `(k, k+1)` as its second pair and the window `(k, k+1, k+2)` as its first.
+/// Their errors are correlated (the windows share frames `k` and `k+1`, so the same
+/// segments and tracks), by an amount nobody knows, so this is covariance
+/// intersection with ω = ½: the information-weighted mean in the tangent space at
+/// `a` (the mean independent errors would give), with covariance `2 (I_a + I_b)⁻¹`,
+/// which is consistent whatever the correlation: the same estimate twice gives its
+/// own `P` back, not `P / 2`. `None` when either covariance
+/// is not positive definite or anything is not finite.
+///
+/// There is no consistency gate: when the two disagree, one window's third frame
+/// went wrong and nothing here tells which. Measured on KITTI stride 3 (lines
+/// alone), a χ²₃ 99.9 % gate on these covariances (NEES mean ≈ 9, overconfident)
+/// refused 3 of 15 pairs and kept the worse estimate in them: max error 2.08°
+/// against 0.36° fused.
+pub fn fuse_pair_estimates(a: &PairMotion, b: &PairMotion) -> Option<PairMotion> {
+    let (ra, rb) = (
+        a.q_c0_c1.to_rotation_matrix(),
+        b.q_c0_c1.to_rotation_matrix(),
+    );
+    let e = pose_error(ra.matrix(), &a.t_c0, rb.matrix(), &b.t_c0);
+    let info_a = a.covariance.cholesky()?.inverse();
+    let info_b = b.covariance.cholesky()?.inverse();
+    let sum = (info_a + info_b).cholesky()?;
+    let d = sum.solve(&(info_b * e));
+    let p = sum.inverse() * 2.0;
+    let (r, c) = crate::vision::motion::refine::retract(ra.matrix(), &a.t_c0, &d);
+    let finite = r
+        .iter()
+        .chain(c.iter())
+        .chain(p.iter())
+        .all(|v| v.is_finite());
+    finite.then(|| PairMotion {
+        // `retract` gives an orthonormal matrix (exp of a finite rotation vector
+        // times a rotation); `from_rotation_matrix` is closed-form, unlike
+        // `from_matrix`, which iterates.
+        q_c0_c1: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+        t_c0: Unit::new_normalize(c),
+        covariance: (p + p.transpose()) * 0.5,
+    })
 }
 
 #[cfg(test)]

@@ -148,8 +148,16 @@ fn angle(a: &Rotation3<f64>, b: &Rotation3<f64>) -> f64 {
 /// Rotation errors [rad] of pairs (0,1), (1,2) and their NEES under the reported
 /// covariances, and the translation-direction errors [rad].
 fn errors(m: &ThreeViewMotion, t: &ThreeViewPose) -> ([f64; 2], [f64; 2], [f64; 2]) {
-    let (q01, d01, p01) = m.pair_01();
-    let (q12, d12, p12) = m.pair_12();
+    let PairMotion {
+        q_c0_c1: q01,
+        t_c0: d01,
+        covariance: p01,
+    } = m.pair_01();
+    let PairMotion {
+        q_c0_c1: q12,
+        t_c0: d12,
+        covariance: p12,
+    } = m.pair_12();
     let r12_true = t.r_c0_c1.inverse() * t.r_c0_c2;
     let c12_true = t.r_c0_c1.inverse() * (t.c2_c0 - t.c1_c0);
     let nees = |q: &UnitQuaternion<f64>, r: &Rotation3<f64>, p: &Matrix5<f64>| {
@@ -357,10 +365,10 @@ fn static_camera_gives_no_translation_and_the_rotation() {
         assert_eq!(m.status, MotionStatus::NoTranslation);
         assert!(angle(&m.pose.r_c0_c1, &metric.r_c0_c1) < 0.05f64.to_radians());
         assert!(angle(&m.pose.r_c0_c2, &metric.r_c0_c2) < 0.05f64.to_radians());
-        let (_, _, p) = m.pair_01();
+        let p = m.pair_01().covariance;
         assert_eq!(p[(3, 3)], UNINFORMATIVE_VARIANCE);
         assert!(p[(0, 0)] < 1e-6);
-        let (_, _, p) = m.pair_12();
+        let p = m.pair_12().covariance;
         assert_eq!(p[(4, 4)], UNINFORMATIVE_VARIANCE);
         assert!(p[(2, 2)] < 1e-6);
     }
@@ -398,7 +406,7 @@ fn points_alone_hold_the_unobserved_scale_and_say_so() {
     let u = (m.pose.c2_c0 - m.pose.c1_c0).normalize();
     let p = m.covariance.fixed_view::<3, 3>(8, 8).into_owned();
     assert!((u.transpose() * p * u)[0] >= UNINFORMATIVE_VARIANCE * 0.99);
-    let (_, _, p12) = m.pair_12();
+    let p12 = m.pair_12().covariance;
     assert!(p12[(3, 3)] < 1e-2 && p12[(4, 4)] < 1e-2);
     let n_in = m.point_inliers_01.iter().filter(|b| **b).count();
     let n_out = c.pts.is_outlier.iter().filter(|b| **b).count();
@@ -538,5 +546,95 @@ fn analytic_jacobians_match_the_numerical_oracle() {
                 off += d;
             }
         }
+    }
+}
+
+fn pair_motion(rv: Vector3<f64>, t: Vector3<f64>, sigma_rot: f64, sigma_dir: f64) -> PairMotion {
+    let mut covariance = Matrix5::zeros();
+    for i in 0..3 {
+        covariance[(i, i)] = sigma_rot * sigma_rot;
+    }
+    for i in 3..5 {
+        covariance[(i, i)] = sigma_dir * sigma_dir;
+    }
+    PairMotion {
+        q_c0_c1: UnitQuaternion::from_scaled_axis(rv),
+        t_c0: Unit::new_normalize(t),
+        covariance,
+    }
+}
+
+#[test]
+fn an_estimate_fused_with_itself_is_itself_with_its_own_covariance() {
+    let a = pair_motion(
+        Vector3::new(0.01, -0.02, 0.003),
+        Vector3::new(0.05, 0.01, 1.0),
+        2e-4,
+        5e-3,
+    );
+    let f = fuse_pair_estimates(&a, &a).unwrap();
+    assert!(f.q_c0_c1.angle_to(&a.q_c0_c1) < 1e-12);
+    assert!((f.t_c0.into_inner() - a.t_c0.into_inner()).norm() < 1e-12);
+    // Covariance intersection: the same information twice is not twice the information.
+    assert!((f.covariance - a.covariance).norm() < 1e-12 * a.covariance.norm());
+}
+
+#[test]
+fn fusion_weights_by_information_and_keeps_the_covariance_conservative() {
+    // b is a's rotation turned by δ about y, with twice a's σ: b's weight is
+    // I_b / (I_a + I_b) = (1/4) / (1 + 1/4) = 0.2.
+    let rv_a = Vector3::new(0.002, 0.03, -0.001);
+    let a = pair_motion(rv_a, Vector3::z(), 1e-4, 1e-2);
+    let delta = Vector3::new(0.0, 5e-4, 0.0);
+    let q_b = UnitQuaternion::from_scaled_axis(delta) * a.q_c0_c1;
+    let b = PairMotion {
+        q_c0_c1: q_b,
+        t_c0: Unit::new_normalize(Vector3::new(0.01, 0.0, 1.0)),
+        covariance: a.covariance * 4.0,
+    };
+    let f = fuse_pair_estimates(&a, &b).unwrap();
+    let moved = (f.q_c0_c1 * a.q_c0_c1.inverse()).scaled_axis();
+    assert!((moved - delta * 0.2).norm() < 1e-9, "{moved}");
+    // The direction moves by the same share towards b's.
+    let dx = f.t_c0.x / f.t_c0.z;
+    assert!((dx - 0.2 * 0.01).abs() < 1e-6, "{dx}");
+    // 2 (I_a + I_b)⁻¹ = 2 σ² / 1.25 = 1.6 σ²: more than a's alone, less than b's.
+    let s2 = 1e-8;
+    assert!(
+        (f.covariance[(1, 1)] - 1.6 * s2).abs() < 1e-12 * s2.max(1.0),
+        "{}",
+        f.covariance[(1, 1)]
+    );
+}
+
+#[test]
+fn fusion_refuses_a_covariance_that_is_not_positive_definite_or_not_finite() {
+    let a = pair_motion(Vector3::zeros(), Vector3::z(), 1e-4, 1e-2);
+    let mut singular = a;
+    singular.covariance[(2, 2)] = 0.0;
+    assert!(fuse_pair_estimates(&a, &singular).is_none());
+    let mut nan = a;
+    nan.covariance[(0, 0)] = f64::NAN;
+    assert!(fuse_pair_estimates(&a, &nan).is_none());
+    assert!(fuse_pair_estimates(&nan, &a).is_none());
+}
+
+proptest! {
+    /// With isotropic covariances the fused rotation lies on the geodesic between
+    /// the two, at the information share from `a`.
+    #[test]
+    fn fused_rotation_lies_between_the_two(
+        ax in -1.0..1.0f64, ay in -1.0..1.0f64, az in -1.0..1.0f64,
+        dx in -0.01..0.01f64, dy in -0.01..0.01f64, dz in -0.01..0.01f64,
+        ratio in 0.1..10.0f64,
+    ) {
+        let a = pair_motion(Vector3::new(ax, ay, az), Vector3::new(0.1, 0.0, 1.0), 1e-4, 1e-2);
+        let q_b = UnitQuaternion::from_scaled_axis(Vector3::new(dx, dy, dz)) * a.q_c0_c1;
+        let b = PairMotion { q_c0_c1: q_b, t_c0: a.t_c0, covariance: a.covariance * ratio };
+        let f = fuse_pair_estimates(&a, &b).unwrap();
+        let (ab, af, fb) = (a.q_c0_c1.angle_to(&q_b), a.q_c0_c1.angle_to(&f.q_c0_c1), f.q_c0_c1.angle_to(&q_b));
+        prop_assert!((af + fb - ab).abs() < 1e-9 + 1e-6 * ab);
+        let share = (1.0 / ratio) / (1.0 + 1.0 / ratio);
+        prop_assert!((af - share * ab).abs() < 1e-9 + 1e-6 * ab);
     }
 }
