@@ -260,7 +260,7 @@ fn lines_and_points_jointly_are_no_worse_than_points_and_plots_are_drawn() {
 const LINES_SHORT_DRIVE_MEDIAN_MAX_DEG: f64 = 0.3;
 
 #[test]
-fn kitti_lines_alone_and_both_reach_what_they_reach() {
+fn kitti_lines_alone_reach_a_tenth_of_a_degree_and_both_beat_points_at_stride_3() {
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-odom-a");
     if !data.is_dir() {
         eprintln!("skipped: {} is absent", data.display());
@@ -287,9 +287,9 @@ fn kitti_lines_alone_and_both_reach_what_they_reach() {
             )
         };
         let (points, lines, both) = (measured("points"), measured("lines"), measured("both"));
-        if stride == 1 {
-            assert!(lines.0 <= 0.1, "{report}");
-        } else {
+        // Lines alone reach 0.1° at both strides (each pair fusing its two windows).
+        assert!(lines.0 <= 0.1, "{report}");
+        if stride == 3 {
             // Points struggle most at stride 3: both cuts their p90 by ≥ 20 %
             // without worsening the median.
             assert!(both.1 <= 0.8 * points.1, "{report}");

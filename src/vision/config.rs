@@ -87,6 +87,10 @@ pub struct VisionConfig {
     pub mask: Vec<MaskConfig>,
     /// Correspondences the motion comes from: `points`, `lines` or `both`.
     pub features: Features,
+    /// With lines: each pair's motion fuses the estimates of the two three-frame
+    /// windows that hold it (covariance intersection), instead of the later
+    /// window's alone.
+    pub fuse_windows: bool,
     /// The line-segment detector (`features` = `lines` or `both`).
     pub lines: LineDetectorConfig,
 }
@@ -113,6 +117,7 @@ impl Default for VisionConfig {
             bin: 0,
             mask: Vec::new(),
             features: Features::default(),
+            fuse_windows: true,
             lines: LineDetectorConfig::default(),
         }
     }

@@ -486,7 +486,7 @@ impl Default for VoSettings {
             features: Features::default(),
             lines: LineDetectorConfig::default(),
             compare: false,
-            fuse_windows: std::env::var_os("GEOREF_NOFUSE").is_none(),
+            fuse_windows: true,
         }
     }
 }
@@ -504,6 +504,7 @@ impl VoSettings {
             rotation_floor_px: vision.rotation_floor_px,
             bin: vision.bin,
             features: vision.features,
+            fuse_windows: vision.fuse_windows,
             lines: vision.lines,
             ..Self::default()
         }
