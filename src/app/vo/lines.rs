@@ -246,20 +246,88 @@ pub fn estimate_window(
             prior_12: p12.prior,
         };
         let est = estimate_three_view(&input, &pose, &o.motion);
-        if est.status == MotionStatus::Ok || est.status == MotionStatus::NoTranslation {
+        if determined(est.status) {
             pose = est.pose;
         }
-        last = Some(WindowEstimate {
-            motion: est,
-            n_matched: lines.len(),
-        });
+        last = Some(later_pass_unless_it_failed(
+            last,
+            WindowEstimate {
+                motion: est,
+                n_matched: lines.len(),
+            },
+        ));
     }
     last
+}
+
+/// The three-view estimate determined the motion (fully, or its rotation with no
+/// translation to see): its pose can guide, be fused and be reported.
+pub fn determined(status: MotionStatus) -> bool {
+    matches!(status, MotionStatus::Ok | MotionStatus::NoTranslation)
+}
+
+/// The estimate a window reports after a second matching pass: the second's,
+/// unless it failed where the first succeeded. With fewer triples inside its
+/// tighter gate, the second pass can end with too few inliers; its fallback pose
+/// is then no better than the first pass's estimate, which is kept. On seed-sr26's
+/// first 199 pairs (lines alone) that was 25 windows, at 0.48° median error.
+fn later_pass_unless_it_failed(
+    first: Option<WindowEstimate>,
+    second: WindowEstimate,
+) -> WindowEstimate {
+    match first {
+        Some(f) if determined(f.motion.status) && !determined(second.motion.status) => f,
+        _ => second,
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn estimate(status: MotionStatus, yaw: f64) -> WindowEstimate {
+        let r = Rotation3::from_euler_angles(0.0, yaw, 0.0);
+        WindowEstimate {
+            motion: ThreeViewMotion {
+                pose: ThreeViewPose {
+                    r_c0_c1: r,
+                    r_c0_c2: r * r,
+                    c1_c0: Vector3::z(),
+                    c2_c0: Vector3::z() * 2.0,
+                },
+                covariance: nalgebra::SMatrix::<f64, 11, 11>::identity() * 1e-8,
+                line_inliers: Vec::new(),
+                point_inliers_01: Vec::new(),
+                point_inliers_12: Vec::new(),
+                status,
+                rms_line: 0.0,
+                iterations: 1,
+            },
+            n_matched: 0,
+        }
+    }
+
+    #[test]
+    fn a_failed_second_pass_keeps_the_first_passs_estimate() {
+        let yaw = |e: &WindowEstimate| e.motion.pose.r_c0_c1.euler_angles().1;
+        let ok = || estimate(MotionStatus::Ok, 0.01);
+        let failed = || estimate(MotionStatus::TooFewInliers, 0.02);
+        let kept = later_pass_unless_it_failed(Some(ok()), failed());
+        assert_eq!((kept.motion.status, yaw(&kept)), (MotionStatus::Ok, 0.01));
+        // Otherwise the later pass stands: it matched under a better prediction.
+        let later =
+            later_pass_unless_it_failed(Some(ok()), estimate(MotionStatus::NoTranslation, 0.03));
+        assert_eq!(later.motion.status, MotionStatus::NoTranslation);
+        let later = later_pass_unless_it_failed(
+            Some(failed()),
+            estimate(MotionStatus::DegenerateLines, 0.03),
+        );
+        assert_eq!(later.motion.status, MotionStatus::DegenerateLines);
+        assert_eq!(
+            later_pass_unless_it_failed(None, failed()).motion.status,
+            MotionStatus::TooFewInliers
+        );
+    }
 
     #[test]
     fn relative_scale_is_recovered_from_projected_points() {

@@ -19,7 +19,7 @@ use crate::vision::bayer_rggb_to_gray_u8;
 use crate::vision::lines::detect::LineDetectorConfig;
 use crate::vision::lines::matching::LineFeature;
 use crate::vision::lines::motion::fuse_pair_estimates;
-use crate::vision::motion::{MotionOptions, MotionStatus, estimate_motion};
+use crate::vision::motion::{MotionOptions, estimate_motion};
 use crate::vision::{CameraModel, Tracker, TrackerConfig};
 use anyhow::{Context, Result, bail};
 pub use lines::Features;
@@ -863,10 +863,8 @@ impl<'a> VoStream<'a> {
                       with_points: bool| {
             let m = &e.motion;
             let mut pm = if second { m.pair_12() } else { m.pair_01() };
-            let usable =
-                |s: MotionStatus| matches!(s, MotionStatus::Ok | MotionStatus::NoTranslation);
-            if let Some(b) =
-                before.filter(|b| fuse && usable(m.status) && b.motion.status == m.status)
+            if let Some(b) = before
+                .filter(|b| fuse && lines::determined(m.status) && b.motion.status == m.status)
             {
                 match fuse_pair_estimates(&pm, &b.motion.pair_12()) {
                     Some(f) => pm = f,
