@@ -164,6 +164,7 @@ fn motion_substages(x0: &[Vector2<f64>], x1: &[Vector2<f64>], opts: &MotionOptio
         confidence: opts.confidence,
         seed: opts.seed,
         solver: opts.solver,
+        direction_gate: None,
     };
     let (rs, w, c) = timed(|| ransac_essential(x0, x1, &valid, &params, None));
     add(&mut t.ransac, (w, c));

@@ -60,6 +60,7 @@ impl Ops {
             confidence: o.confidence,
             seed: o.seed,
             solver: MinimalSolver::FivePoint,
+            direction_gate: None,
         };
         Self {
             s,

@@ -123,12 +123,15 @@ pub mod rel_status {
     /// A planar scene: the pose may be the wrong one of two (not used).
     pub const PLANAR: u32 = 2;
     pub const TOO_FEW_INLIERS: u32 = 3;
+    /// The direction left the cone of the recent ones (not used).
+    pub const INCONSISTENT_DIRECTION: u32 = 4;
 
     pub fn of(s: &str) -> u32 {
         match s {
             "ok" => OK,
             "no translation" => NO_TRANSLATION,
             "planar" => PLANAR,
+            "inconsistent direction" => INCONSISTENT_DIRECTION,
             _ => TOO_FEW_INLIERS,
         }
     }
@@ -138,6 +141,7 @@ pub mod rel_status {
             OK => "ok",
             NO_TRANSLATION => "no translation",
             PLANAR => "planar",
+            INCONSISTENT_DIRECTION => "inconsistent direction",
             _ => "too few inliers",
         }
     }

@@ -87,6 +87,13 @@ pub struct VisionConfig {
     pub mask: Vec<MaskConfig>,
     /// Correspondences the motion comes from: `points`, `lines` or `both`.
     pub features: Features,
+    /// A pair whose translation direction is further than this from the median of
+    /// the last few pairs' is refused (`inconsistent direction`), and RANSAC only
+    /// tries directions inside that cone [deg]. A road vehicle's camera keeps moving
+    /// forward in its own frame (sideslip and the chord of a curve turn it by a few
+    /// degrees); a close moving vehicle's features do not. 0 turns it off (e.g. for
+    /// a hand-held or flying camera).
+    pub max_direction_change_deg: f64,
     /// With lines: each pair's motion fuses the estimates of the two three-frame
     /// windows that hold it (covariance intersection), instead of the later
     /// window's alone.
@@ -117,6 +124,7 @@ impl Default for VisionConfig {
             bin: 0,
             mask: Vec::new(),
             features: Features::default(),
+            max_direction_change_deg: 15.0,
             fuse_windows: true,
             lines: LineDetectorConfig::default(),
         }
@@ -151,6 +159,14 @@ impl VisionConfig {
             return bad(format!(
                 "rotation_floor_px must be ≥ 0, got {}",
                 self.rotation_floor_px
+            ));
+        }
+        if !(self.max_direction_change_deg.is_finite()
+            && (0.0..180.0).contains(&self.max_direction_change_deg))
+        {
+            return bad(format!(
+                "max_direction_change_deg must be 0 (off) up to below 180, got {}",
+                self.max_direction_change_deg
             ));
         }
         if self.bin > 2 {

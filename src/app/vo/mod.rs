@@ -11,6 +11,7 @@
 pub mod capture;
 pub mod dataset;
 pub mod gyro;
+mod heading;
 pub mod lines;
 pub mod plot;
 
@@ -19,9 +20,10 @@ use crate::vision::bayer_rggb_to_gray_u8;
 use crate::vision::lines::detect::LineDetectorConfig;
 use crate::vision::lines::matching::LineFeature;
 use crate::vision::lines::motion::fuse_pair_estimates;
-use crate::vision::motion::{MotionOptions, estimate_motion};
+use crate::vision::motion::{MotionOptions, MotionStatus, estimate_motion};
 use crate::vision::{CameraModel, Tracker, TrackerConfig};
 use anyhow::{Context, Result, bail};
+use heading::DirectionHistory;
 pub use lines::Features;
 use lines::{LineFront, LinePathOptions, PointPair};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
@@ -470,8 +472,10 @@ pub struct VoSettings {
     pub lines: LineDetectorConfig,
     /// Estimate all three feature sets for every pair (for the comparison plots).
     pub compare: bool,
-    /// Fuse each pair's two three-view estimates (see [`lines::fuse_pair_estimates`]).
+    /// Fuse each pair's two three-view estimates (see [`fuse_pair_estimates`]).
     pub fuse_windows: bool,
+    /// See `vision.max_direction_change_deg` [rad]; 0: off.
+    pub max_direction_change: f64,
 }
 
 impl Default for VoSettings {
@@ -487,6 +491,7 @@ impl Default for VoSettings {
             lines: LineDetectorConfig::default(),
             compare: false,
             fuse_windows: true,
+            max_direction_change: 15f64.to_radians(),
         }
     }
 }
@@ -505,6 +510,7 @@ impl VoSettings {
             bin: vision.bin,
             features: vision.features,
             fuse_windows: vision.fuse_windows,
+            max_direction_change: vision.max_direction_change_deg.to_radians(),
             lines: vision.lines,
             ..Self::default()
         }
@@ -576,6 +582,8 @@ pub struct VoStream<'a> {
     compared: Vec<PairRows>,
     /// The three-view estimates of the window last used.
     window_cache: Option<WindowCache>,
+    /// Where the camera has been heading (see [`DirectionHistory`]).
+    heading: DirectionHistory,
 }
 
 /// The line-path estimates of one window `(w, w+1, w+2)`: it gives pair `(w, w+1)`
@@ -603,6 +611,7 @@ impl<'a> VoStream<'a> {
             point_cache: None,
             compared: Vec::new(),
             window_cache: None,
+            heading: DirectionHistory::default(),
         }
     }
 
@@ -727,6 +736,7 @@ impl<'a> VoStream<'a> {
         opts.rotation_sigma_floor = s.rotation_floor_px / self.camera.fx;
         let prior = s.gyro.as_ref().and_then(|g| g.prior(t0, t1));
         opts.rotation_prior = prior;
+        opts.direction_gate = self.heading.gate(s.max_direction_change);
         let motion = estimate_motion(&x0, &x1, &opts);
         let p = PointPair {
             x0,
@@ -761,8 +771,29 @@ impl<'a> VoStream<'a> {
             .collect()
     }
 
-    /// The pair of frames number `k` and `k + 1`, from the feature set in force.
+    /// The pair of frames number `k` and `k + 1`, from the feature set in force,
+    /// refused (`inconsistent direction`) when it heads out of the recent pairs'
+    /// cone.
     fn pair(&mut self, k: usize) -> RelRow {
+        let gate = self.heading.gate(self.s.max_direction_change);
+        let mut row = self.estimate_pair(k);
+        if row.status == MotionStatus::Ok.as_str() && gate.is_some_and(|g| !g.admits(&row.t_c0)) {
+            tracing::debug!(
+                "pair {}-{}: direction {:.3} {:.3} {:.3} outside the recent pairs' cone",
+                row.frame0,
+                row.frame1,
+                row.t_c0.x,
+                row.t_c0.y,
+                row.t_c0.z
+            );
+            row.status = MotionStatus::InconsistentDirection.to_string();
+        }
+        self.heading.record(&row.status, &row.t_c0);
+        row
+    }
+
+    /// See [`Self::pair`].
+    fn estimate_pair(&mut self, k: usize) -> RelRow {
         let ((i0, t0), (i1, t1)) = (self.frame_at(k), self.frame_at(k + 1));
         let p = self.point_pair(k);
         let row = |q: UnitQuaternion<f64>,

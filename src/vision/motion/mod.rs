@@ -36,7 +36,7 @@ pub mod refine;
 pub mod smoothing;
 pub mod synthetic;
 
-pub use ransac::MinimalSolver;
+pub use ransac::{DirectionGate, MinimalSolver};
 pub use refine::{pose_error, translation_tangent_basis};
 
 use degeneracy::{fit_homography, fit_rotation, gric, transfer_error};
@@ -79,6 +79,10 @@ pub struct MotionOptions {
     pub prior_gate_sigmas: f64,
     /// See `prior_gate_sigmas` [rad].
     pub prior_gate_floor_rad: f64,
+    /// Where camera 1's centre is expected (a road vehicle's camera keeps moving
+    /// along its recent direction): RANSAC hypotheses outside the cone are dropped,
+    /// and a refined direction outside it is [`MotionStatus::InconsistentDirection`].
+    pub direction_gate: Option<DirectionGate>,
     /// Seed of the deterministic RANSAC RNG.
     pub seed: u64,
     /// Minimal solver for the RANSAC hypotheses.
@@ -113,6 +117,7 @@ impl Default for MotionOptions {
             rotation_prior: None,
             prior_gate_sigmas: 5.0,
             prior_gate_floor_rad: 0.5f64.to_radians(),
+            direction_gate: None,
             seed: 0x005e_ed0f_e55e,
             solver: MinimalSolver::FivePoint,
             refine: true,
@@ -142,6 +147,10 @@ pub enum MotionStatus {
     /// parallel in 3-D, or all in one plane through the cameras) and the points do
     /// not make up for it; the pose is reported with its (large) covariance.
     DegenerateLines,
+    /// The translation direction is far from where the camera was heading (see
+    /// [`MotionOptions::direction_gate`]): most likely the features of a moving
+    /// object outvoted a thinned-out background. Not to be used.
+    InconsistentDirection,
 }
 
 impl MotionStatus {
@@ -153,6 +162,7 @@ impl MotionStatus {
             Self::Planar => "planar",
             Self::TooFewInliers => "too few inliers",
             Self::DegenerateLines => "degenerate lines",
+            Self::InconsistentDirection => "inconsistent direction",
         }
     }
 }
@@ -392,6 +402,7 @@ pub fn estimate_motion_with_diagnostics(
         confidence: opts.confidence.clamp(0.5, 1.0 - 1e-12),
         seed: opts.seed,
         solver: opts.solver,
+        direction_gate: opts.direction_gate,
     };
     let rprior = prior.map(|p| RansacPrior {
         r_c0_c1: p.r_c0_c1,
@@ -557,6 +568,13 @@ pub fn estimate_motion_with_diagnostics(
         return (fallback(mask), diag);
     }
 
+    if status == MotionStatus::Ok && opts.direction_gate.is_some_and(|g| !g.admits(&c)) {
+        status = MotionStatus::InconsistentDirection;
+    }
+    if !r.iter().chain(c.iter()).all(|v| v.is_finite()) {
+        // `from_matrix` below iterates, and never ends on a non-finite matrix.
+        return (fallback(vec![false; n]), diag);
+    }
     let mut out = RelativeMotion {
         q_c0_c1: UnitQuaternion::from_matrix(&r),
         t_c0: Unit::new_normalize(c),
@@ -570,6 +588,7 @@ pub fn estimate_motion_with_diagnostics(
     {
         let ridx: Vec<usize> = (0..n).filter(|&i| m.inliers[i]).collect();
         let (rr, rc) = refine_rotation(&m.m, x0, x1, &ridx, prior.as_ref())
+            .filter(|(rr, _)| rr.iter().all(|v| v.is_finite()))
             .unwrap_or((m.m, Matrix3::identity() * UNINFORMATIVE_VARIANCE));
         out.q_c0_c1 = UnitQuaternion::from_matrix(&rr);
         let mut p = uninformative_covariance(None);

@@ -2,13 +2,14 @@
 //! essential matrix, with an adaptive iteration count and a seeded deterministic
 //! RNG. Minimal solvers: five-point (default), eight-point, and — when a rotation
 //! prior is given — a two-point translation solver under the prior rotation;
-//! five-point hypotheses whose rotation disagrees with the prior are dropped.
+//! five-point hypotheses whose rotation disagrees with the prior are dropped, and
+//! with a [`DirectionGate`] so are hypotheses whose translation leaves its cone.
 
 use super::five_point::five_point;
 use super::geometry::{
     best_decomposition, eight_point, essential_from_c0_c1, homog, sampson, to_c0_c1,
 };
-use nalgebra::{Matrix3, Rotation3, Vector2};
+use nalgebra::{Matrix3, Rotation3, Vector2, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -44,6 +45,24 @@ pub struct RansacParams {
     pub seed: u64,
     /// Minimal solver.
     pub solver: MinimalSolver,
+    /// Drops hypotheses whose translation direction leaves this cone.
+    pub direction_gate: Option<DirectionGate>,
+}
+
+/// A cone of admitted translation directions: camera 1's centre in camera-0
+/// coordinates within `max_angle_rad` of `c1_c0` (unit).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DirectionGate {
+    pub c1_c0: Vector3<f64>,
+    pub max_angle_rad: f64,
+}
+
+impl DirectionGate {
+    /// `c` (any length > 0) lies inside the cone.
+    pub fn admits(&self, c: &Vector3<f64>) -> bool {
+        let n = c.norm();
+        n > 0.0 && self.c1_c0.dot(c) / n >= self.max_angle_rad.cos()
+    }
 }
 
 /// Best hypothesis found.
@@ -212,23 +231,33 @@ pub fn ransac_essential(
                     hyps.extend(eight_point(&a, &b));
                 }
             }
-            if let Some(pr) = prior {
+            if prior.is_some() || p.direction_gate.is_some() {
                 let sample_idx = idx.clone();
                 hyps.retain(|e| {
                     best_decomposition(e, x0, x1, &sample_idx).is_some_and(|(r10, t1, _)| {
-                        let (r01, _) = to_c0_c1(&r10, &t1);
-                        rotation_angle_between(&r01, &pr.r_c0_c1) <= pr.gate_rad
+                        let (r01, c) = to_c0_c1(&r10, &t1);
+                        prior.is_none_or(|pr| {
+                            rotation_angle_between(&r01, &pr.r_c0_c1) <= pr.gate_rad
+                        }) && p.direction_gate.is_none_or(|g| g.admits(&c))
                     })
                 });
             }
         }
         if let Some(pr) = prior {
             sample(&mut rng, valid, 2, &mut idx);
-            hyps.extend(two_point(
-                &pr.r_c0_c1,
-                [&x0[idx[0]], &x0[idx[1]]],
-                [&x1[idx[0]], &x1[idx[1]]],
-            ));
+            hyps.extend(
+                two_point(
+                    &pr.r_c0_c1,
+                    [&x0[idx[0]], &x0[idx[1]]],
+                    [&x1[idx[0]], &x1[idx[1]]],
+                )
+                .filter(|e| {
+                    p.direction_gate.is_none_or(|g| {
+                        best_decomposition(e, x0, x1, &idx)
+                            .is_some_and(|(r10, t1, _)| g.admits(&to_c0_c1(&r10, &t1).1))
+                    })
+                }),
+            );
         }
         for e in &hyps {
             let (cost, mask, n) = score(e, x0, x1, valid, p.threshold);

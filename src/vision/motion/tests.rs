@@ -493,3 +493,124 @@ fn early_wrong_basin_is_escaped_by_local_optimisation() {
     );
     assert!(recall > 0.95 && fp < 0.05, "recall {recall} fp {fp}");
 }
+
+/// A forward-driving camera whose background is thinned out (45 tracks) while a
+/// close vehicle crossing the view holds more (90): the vehicle's features are
+/// consistent with a camera moving sideways.
+fn scene_with_a_crossing_vehicle() -> Scene {
+    let mut rng = ChaCha8Rng::seed_from_u64(716);
+    let r = Rotation3::from_euler_angles(0.001, 0.004, -0.0005).into_inner();
+    let c = Vector3::new(0.05, -0.01, 1.0).normalize() * 1.2;
+    let pts = frustum_points(&mut rng, 45, 6.0, 60.0, wide_fov());
+    let mut s = project_scene(&mut rng, &pts, &r, &c, SIGMA, 0.0, wide_fov() * 1.3);
+    // The vehicle: 4–6 m ahead, moving left across the view at 1 m per frame
+    // while the camera moves 1.2 m forward, so in the camera its points move by
+    // (+1, 0, −1.2) and the camera seems to head right and forward.
+    let apparent_c = c + Vector3::new(1.0, 0.0, 0.0) * 1.0;
+    let car: Vec<Vector3<f64>> = (0..90)
+        .map(|_| {
+            Vector3::new(
+                rand::Rng::random_range(&mut rng, -1.2..1.2),
+                rand::Rng::random_range(&mut rng, -0.6..0.9),
+                rand::Rng::random_range(&mut rng, 4.0..6.0),
+            )
+        })
+        .collect();
+    let v = project_scene(
+        &mut rng,
+        &car,
+        &r,
+        &apparent_c,
+        SIGMA,
+        0.0,
+        wide_fov() * 1.3,
+    );
+    s.x0.extend(v.x0);
+    s.x1.extend(v.x1);
+    s.is_outlier
+        .extend(std::iter::repeat_n(true, v.is_outlier.len()));
+    s
+}
+
+#[test]
+fn a_direction_gate_keeps_the_background_when_a_moving_vehicle_outnumbers_it() {
+    let s = scene_with_a_crossing_vehicle();
+    let n_car = s.is_outlier.iter().filter(|o| **o).count();
+    assert!(n_car > s.x0.len() - n_car + 20, "{n_car} of {}", s.x0.len());
+    // Without the gate the vehicle's motion wins.
+    let free = estimate_motion(&s.x0, &s.x1, &MotionOptions::default());
+    assert!(t_err_deg(&free, &s) > 15.0, "{free:?}");
+    // With the cone of a forward-driving camera, the background's.
+    let gate = DirectionGate {
+        c1_c0: Vector3::z(),
+        max_angle_rad: 15f64.to_radians(),
+    };
+    let gated = estimate_motion(
+        &s.x0,
+        &s.x1,
+        &MotionOptions {
+            direction_gate: Some(gate),
+            ..Default::default()
+        },
+    );
+    assert_eq!(gated.status, MotionStatus::Ok);
+    // 45 tracks up to 60 m away: a degree or two of direction (the vehicle's is 40° off).
+    assert!(t_err_deg(&gated, &s) < 3.0, "{}", t_err_deg(&gated, &s));
+    // As good as the background alone gives, and far better than the vehicle's.
+    let n_bg = s.x0.len() - n_car;
+    let alone = estimate_motion(&s.x0[..n_bg], &s.x1[..n_bg], &MotionOptions::default());
+    let (e_gated, e_alone, e_free) = (
+        rot_err_deg(&gated, &s),
+        rot_err_deg(&alone, &s),
+        rot_err_deg(&free, &s),
+    );
+    let (recall, fp) = inlier_recovery(&gated, &s);
+    eprintln!(
+        "rotation error: gated {e_gated:.4}°, background alone {e_alone:.4}°, free {e_free:.4}°; recall {recall:.2}, vehicle points accepted {fp:.3}"
+    );
+    // A few vehicle points fall inside the background's epipolar threshold by chance.
+    assert!(
+        e_gated < 2.0 * e_alone + 0.02 && e_gated < 0.1 * e_free,
+        "{e_gated} {e_alone} {e_free}"
+    );
+    assert!(
+        recall > 0.9 && fp < 0.05,
+        "recall {recall}, vehicle points accepted {fp}"
+    );
+}
+
+#[test]
+fn a_motion_outside_the_direction_gate_is_never_reported_ok() {
+    // A cone around the camera's x axis, where this camera did not go: RANSAC
+    // finds nothing inside it, or the refined direction leaves it.
+    let s = general_scene(9, 300, 0.0);
+    let away = Vector3::new(1.0, 0.0, 0.0);
+    let gate = DirectionGate {
+        c1_c0: if s.c1_c0.dot(&away) > 0.0 {
+            -away
+        } else {
+            away
+        },
+        max_angle_rad: 10f64.to_radians(),
+    };
+    let m = estimate_motion(
+        &s.x0,
+        &s.x1,
+        &MotionOptions {
+            direction_gate: Some(gate),
+            ..Default::default()
+        },
+    );
+    assert_ne!(m.status, MotionStatus::Ok, "{m:?}");
+}
+
+#[test]
+fn direction_gate_admits_exactly_its_cone() {
+    let g = DirectionGate {
+        c1_c0: Vector3::z(),
+        max_angle_rad: 15f64.to_radians(),
+    };
+    let at = |deg: f64| Vector3::new(deg.to_radians().sin(), 0.0, deg.to_radians().cos()) * 3.0;
+    assert!(g.admits(&at(0.0)) && g.admits(&at(14.9)) && g.admits(&at(-14.9)));
+    assert!(!g.admits(&at(15.1)) && !g.admits(&at(180.0)) && !g.admits(&Vector3::zeros()));
+}
