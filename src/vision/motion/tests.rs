@@ -545,14 +545,7 @@ fn a_direction_gate_keeps_the_background_when_a_moving_vehicle_outnumbers_it() {
         c1_c0: Vector3::z(),
         max_angle_rad: 15f64.to_radians(),
     };
-    let gated = estimate_motion(
-        &s.x0,
-        &s.x1,
-        &MotionOptions {
-            direction_gate: Some(gate),
-            ..Default::default()
-        },
-    );
+    let gated = gated_motion(&s, gate);
     assert_eq!(gated.status, MotionStatus::Ok);
     // 45 tracks up to 60 m away: a degree or two of direction (the vehicle's is 40° off).
     assert!(t_err_deg(&gated, &s) < 3.0, "{}", t_err_deg(&gated, &s));
@@ -593,15 +586,16 @@ fn a_motion_outside_the_direction_gate_is_never_reported_ok() {
         },
         max_angle_rad: 10f64.to_radians(),
     };
-    let m = estimate_motion(
-        &s.x0,
-        &s.x1,
-        &MotionOptions {
-            direction_gate: Some(gate),
-            ..Default::default()
-        },
-    );
+    let m = gated_motion(&s, gate);
     assert_ne!(m.status, MotionStatus::Ok, "{m:?}");
+}
+
+fn gated_motion(s: &Scene, gate: DirectionGate) -> RelativeMotion {
+    let opts = MotionOptions {
+        direction_gate: Some(gate),
+        ..Default::default()
+    };
+    estimate_motion(&s.x0, &s.x1, &opts)
 }
 
 #[test]
