@@ -257,7 +257,7 @@ fn lines_and_points_jointly_are_no_worse_than_points_and_plots_are_drawn() {
 
 /// The lines-alone median rotation error on the short drive must stay below this
 /// [deg] (measured value in the README).
-const LINES_SHORT_DRIVE_MEDIAN_MAX_DEG: f64 = 0.3;
+const LINES_SHORT_DRIVE_MEDIAN_MAX_DEG: f64 = 0.06;
 
 #[test]
 fn kitti_lines_alone_reach_a_tenth_of_a_degree_and_both_beat_points_at_stride_3() {

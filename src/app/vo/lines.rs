@@ -96,6 +96,11 @@ impl PointPair {
             .unzip()
     }
 
+    /// The points found the camera translating (not at rest, and not failed).
+    fn saw_translation(&self) -> bool {
+        matches!(self.motion.status, MotionStatus::Ok | MotionStatus::Planar)
+    }
+
     /// The pair's rotation (camera 1 → camera 0) and the direction of camera 1's
     /// centre in camera 0 (zero when the points saw no translation). A pair whose
     /// points failed falls back on the gyro rotation and straight-ahead motion.
@@ -244,6 +249,7 @@ pub fn estimate_window(
             },
             prior_01: p01.prior,
             prior_12: p12.prior,
+            translation_seen: p01.saw_translation() && p12.saw_translation(),
         };
         let est = estimate_three_view(&input, &pose, &o.motion);
         if determined(est.status) {

@@ -57,7 +57,14 @@ type Mat11 = SMatrix<f64, 11, 11>;
 pub struct LineMotionOptions {
     /// A transfer whose two back-projected planes meet at less than this sine is
     /// not used (the line lies nearly in the epipolar plane); a triple with no
-    /// usable transfer is left out. Default 0.02 (1.1°).
+    /// usable transfer is left out. Default 5e-3 (0.29°). Above it the whitening
+    /// by `J_o` gives a line the weight its conditioning deserves: lane edges and
+    /// curbs parallel to the motion are the best observers of the rotation a road
+    /// scene has (their images turn with the camera only) and carry the direction
+    /// of travel. A floor of 0.02 left them out: lines alone on seed-sr26's first
+    /// 199 pairs 0.103° → 0.028° median. The matcher's 2e-3 floor does a little
+    /// better on rotation (0.026°) but its near-degenerate transfers leave the
+    /// Monte Carlo NEES above the 3-DOF band; 5e-3 keeps it honest.
     pub min_plane_sin: f64,
     /// Fewer inlier line triples than this (and too few points): status
     /// [`MotionStatus::TooFewInliers`]. Default 8.
@@ -98,7 +105,7 @@ pub struct LineMotionOptions {
 impl Default for LineMotionOptions {
     fn default() -> Self {
         Self {
-            min_plane_sin: 0.02,
+            min_plane_sin: 5e-3,
             min_lines: 8,
             min_points: 15,
             max_iterations: 30,
@@ -122,6 +129,12 @@ pub struct ThreeViewInput<'a> {
     /// Optional rotation priors (gyro): q_c0_c1, q_c1_c2 with 1σ [rad] per axis.
     pub prior_01: Option<(UnitQuaternion<f64>, f64)>,
     pub prior_12: Option<(UnitQuaternion<f64>, f64)>,
+    /// The point estimator found translation in both pairs (its own model
+    /// selection, over hundreds of tracks): the rotation-only model does not
+    /// compete. Lines parallel to the motion fit it as well as the full model, so
+    /// for lines alone GRIC would otherwise count every lane edge as evidence of
+    /// a camera at rest.
+    pub translation_seen: bool,
 }
 
 /// Result of [`estimate_three_view`].
@@ -1450,7 +1463,7 @@ pub fn estimate_three_view(
         let (_, med, _) = q.select_nth_unstable_by(k, f64::total_cmp);
         *med > opts.rotation_model_parallax * f.cov.sigma[1]
     });
-    let rot = if rot_blocks.len() >= 3 && !clearly_moving {
+    let rot = if rot_blocks.len() >= 3 && !clearly_moving && !(input.translation_seen && full.is_some()) {
         robust_fit(&ctx, s0, rot_blocks, Mode::Rotation, opts)
     } else {
         None

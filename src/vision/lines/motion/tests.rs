@@ -85,6 +85,7 @@ fn lines_only(lines: &[LineTriple]) -> ThreeViewInput<'_> {
         points_12: (&[], &[]),
         prior_01: None,
         prior_12: None,
+        translation_seen: false,
     }
 }
 
@@ -137,6 +138,7 @@ fn run_from(c: &Case, u: Use, init: &ThreeViewPose) -> ThreeViewMotion {
         points_12: p12,
         prior_01: None,
         prior_12: None,
+        translation_seen: false,
     };
     estimate_three_view(&input, init, &LineMotionOptions::default())
 }
@@ -425,6 +427,7 @@ fn a_tight_rotation_prior_is_followed() {
         points_12: (&[], &[]),
         prior_01: Some((q, 1e-6)),
         prior_12: None,
+        translation_seen: false,
     };
     let m = estimate_three_view(&input, &forward_init(), &LineMotionOptions::default());
     assert!(angle(&m.pose.r_c0_c1, &q.to_rotation_matrix()) < 1e-5);
@@ -486,6 +489,7 @@ fn analytic_jacobians_match_the_numerical_oracle() {
         points_12: (&c.pts.x1, &c.pts.x2),
         prior_01: None,
         prior_12: None,
+        translation_seen: false,
     };
     let ctx = Ctx {
         input: &input,
