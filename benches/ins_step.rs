@@ -214,6 +214,7 @@ mod ops {
                     &fx.params.gnss_lever_b,
                     black_box(&fx.fix),
                     &fx.params.gnss_sigma_floor,
+                    f.gnss_error_model().as_ref(),
                 );
                 black_box(f.apply(&m, gate).is_ok());
             },

@@ -246,6 +246,13 @@ pub struct GnssConfig {
     /// A receiver's errors are correlated over seconds (multipath, atmosphere, its own
     /// filter), so 10 Hz fixes used as independent make the filter overconfident.
     pub update_interval_s: f64,
+    /// Share c of the reported position variance σ² that is time-correlated (first-order
+    /// Gauss–Markov, estimated as the `GNSS_BIAS` filter states); the rest, (1 − c)σ², is
+    /// white. 0 (the default): all white, no receiver states, the filter as before.
+    /// Must be in [0, 1).
+    pub correlated_fraction: f64,
+    /// Correlation time τ of that part [s] (> 0; used only with `correlated_fraction` > 0).
+    pub correlation_time_s: f64,
 }
 
 impl Default for GnssConfig {
@@ -256,6 +263,8 @@ impl Default for GnssConfig {
             gate_probability: 0.9999,
             max_consecutive_rejections: 5,
             update_interval_s: 0.95,
+            correlated_fraction: 0.0,
+            correlation_time_s: 60.0,
         }
     }
 }
@@ -401,6 +410,8 @@ pub struct FilterParams {
     pub gnss_max_rejections: u32,
     /// Shortest spacing of the GNSS fixes used [s].
     pub gnss_update_interval: f64,
+    /// The receiver's time-correlated error model; `None`: the error is white.
+    pub gnss_error: Option<GnssErrorParams>,
     pub nhc: Option<NhcParams>,
     pub zupt: Option<ZuptParams>,
     pub dmi: Option<DmiParams>,
@@ -410,6 +421,16 @@ pub struct FilterParams {
     pub init_sigma_pos: nalgebra::Vector3<f64>,
     pub init_sigma_vel: nalgebra::Vector3<f64>,
     pub init_sigma_att: nalgebra::Vector3<f64>,
+}
+
+/// The time-correlated part of the GNSS position error (the `GNSS_BIAS` states): per
+/// NED axis `b = √c · σ_fix · g`, `ġ = −g/τ + w`, `g` of unit stationary variance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssErrorParams {
+    /// c, in (0, 1).
+    pub correlated_fraction: f64,
+    /// τ [s].
+    pub correlation_time: f64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -553,6 +574,13 @@ impl Config {
             non_negative("gnss.sigma_floor_m", v)?;
         }
         non_negative("gnss.update_interval_s", self.gnss.update_interval_s)?;
+        let c = self.gnss.correlated_fraction;
+        if !(c.is_finite() && (0.0..1.0).contains(&c)) {
+            return Err(ConfigError::Invalid(format!(
+                "gnss.correlated_fraction must be in [0, 1), got {c}"
+            )));
+        }
+        positive("gnss.correlation_time_s", self.gnss.correlation_time_s)?;
         let p = self.gnss.gate_probability;
         if !(p > 0.5 && p < 1.0) {
             return Err(ConfigError::Invalid(format!(
@@ -648,6 +676,10 @@ impl Config {
             gnss_gate_probability: p,
             gnss_max_rejections: self.gnss.max_consecutive_rejections,
             gnss_update_interval: self.gnss.update_interval_s,
+            gnss_error: (c > 0.0).then_some(GnssErrorParams {
+                correlated_fraction: c,
+                correlation_time: self.gnss.correlation_time_s,
+            }),
             nhc: n.enabled.then(|| NhcParams {
                 interval_s: 1.0 / n.rate_hz,
                 sigma: nalgebra::Vector2::new(n.sigma_mps[0], n.sigma_mps[1]),
@@ -777,6 +809,32 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("gate_probability"), "{e}");
+        for bad in [
+            "correlated_fraction = 1.0",
+            "correlated_fraction = -0.1",
+            "correlated_fraction = nan",
+            "correlation_time_s = 0.0",
+        ] {
+            let e = Config::from_toml(&format!("[gnss]\n{bad}\n"))
+                .and_then(|c| c.params().map(|_| c))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains(bad.split(' ').next().unwrap_or("")),
+                "{bad}: {e}"
+            );
+        }
+        let p = Config::from_toml("[gnss]\ncorrelated_fraction = 0.5\ncorrelation_time_s = 30\n")
+            .and_then(|c| c.params())
+            .expect("valid");
+        assert_eq!(
+            p.gnss_error,
+            Some(GnssErrorParams {
+                correlated_fraction: 0.5,
+                correlation_time: 30.0
+            })
+        );
+        assert_eq!(Config::default().params().expect("valid").gnss_error, None);
         let e = Config::from_toml("[imu]\ngap_degraded_s = 0\n")
             .unwrap_err()
             .to_string();

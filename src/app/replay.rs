@@ -405,6 +405,7 @@ fn smooth_solutions(
                 nav: sol.nav,
                 imu: Default::default(),
                 dmi_scale: 0.0,
+                gnss_bias: Default::default(),
                 clone: None,
                 camera: None,
             };

@@ -13,8 +13,9 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 pub struct ErrorDynamics {
     /// Dense blocks (row offset, column offset, block).
     pub blocks: [(usize, usize, Matrix3<f64>); 12],
-    /// Diagonal blocks `−I/τ` (offset, 1/τ).
-    pub decays: [(usize, f64); 4],
+    /// Diagonal blocks `−I/τ` (offset, 1/τ): the IMU-error Gauss–Markov states and the
+    /// receiver's correlated error.
+    pub decays: [(usize, f64); 5],
     /// Power spectral density of the process noise on each state (diagonal of G Q Gᵀ).
     pub psd: StateVector,
 }
@@ -202,6 +203,30 @@ impl Covariance {
             for b in 0..3 {
                 self.p[(to + a, to + b)] = self.p[(from + a, from + b)];
             }
+        }
+    }
+
+    /// The aligned position came from the receiver, so its error carries the receiver's
+    /// correlated error: with the block `bias` (unit-variance g, estimate 0) and
+    /// `b = k∘g` per axis, the position error `δr ⊇ k∘ḡ` where ḡ is g averaged over
+    /// the fixes used. `var_mean` = var(ḡ)/var(g) and `cov_end` = cov(ḡ, g_now)/var(g)
+    /// (both 1 for a single fix). Adds `k² var(ḡ)` to the position variances and sets
+    /// the cross-covariance `cov(δr, δg) = −k·cov_end` (δg = ĝ − g = −g). P stays
+    /// positive definite when `var_mean ≥ cov_end²` (true of any average).
+    pub fn couple_to_receiver_error(
+        &mut self,
+        pos: usize,
+        bias: usize,
+        k: &Vector3<f64>,
+        var_mean: f64,
+        cov_end: f64,
+    ) {
+        for i in 0..3 {
+            let var_g = self.p[(bias + i, bias + i)];
+            self.p[(pos + i, pos + i)] += k[i] * k[i] * var_mean * var_g;
+            let c = -k[i] * cov_end * var_g;
+            self.p[(pos + i, bias + i)] = c;
+            self.p[(bias + i, pos + i)] = c;
         }
     }
 
@@ -443,7 +468,13 @@ mod tests {
         let blocks = offs.map(|(r, c)| (r, c, blk()));
         ErrorDynamics {
             blocks,
-            decays: [(9, 0.01), (12, 0.02), (15, 0.001), (18, 0.003)],
+            decays: [
+                (9, 0.01),
+                (12, 0.02),
+                (15, 0.001),
+                (18, 0.003),
+                (29, 0.0167),
+            ],
             psd: StateVector::from_element(1e-6),
         }
     }

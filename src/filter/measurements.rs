@@ -5,7 +5,7 @@
 use super::PoseClone;
 use super::covariance::Measurement;
 use super::layout::{
-    ATT, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, N, POS, VEL,
+    ATT, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, GNSS_BIAS, N, POS, VEL,
 };
 use crate::attitude::skew;
 use crate::earth;
@@ -13,13 +13,39 @@ use crate::ins::NavState;
 use crate::measurement::GnssFix;
 use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 
+/// The receiver's time-correlated error as the filter models it (`GNSS_BIAS`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssCorrelatedError {
+    /// Share c of the reported variance that is correlated, in (0, 1).
+    pub fraction: f64,
+    /// Estimate ĝ of the normalised error (NED, units of `√c · σ_fix`).
+    pub g_hat: Vector3<f64>,
+}
+
 /// GNSS antenna position. The antenna sits at `lever_b` (body frame) from the IMU:
 /// r_ant = r + C_nb·l, so δr_ant = δr + [(C_nb l)×] φ.
+///
+/// With `correlated` (c > 0) the fix is modelled as `z = r_ant + b + v` per NED axis,
+/// `b = √c·σ∘g` the receiver's correlated error and `v ~ N(0, (1 − c)σ²)` white, σ the
+/// 1σ the fix reports (floored). The predicted measurement adds `b̂ = √c·σ∘ĝ`, and
+/// `δz` gains `√c·σ∘δg` (H on `GNSS_BIAS` is `diag(√c·σ)`). With g at its stationary
+/// variance 1 the fix's total variance is σ², what the receiver reports, so per-epoch
+/// gates are unchanged.
+///
+/// Why g is normalised by the reported σ and not a bias in metres: a receiver's
+/// correlated errors (multipath, atmosphere, its own tracking filter) live in the
+/// range domain and reach the position through the geometry, so they scale with the
+/// DOP the receiver reports, as the simulator's receiver model does too
+/// (`sim::nmea`: a unit Gauss–Markov process times each epoch's σ). A metre-valued
+/// state with a fixed stationary variance c·σ_open² would under-state the correlated
+/// error fourfold where σ rises, i.e. at the edges of outages, where the recovery
+/// matters most. The price: when the reported σ steps, the modelled b steps with it.
 pub fn gnss_position(
     nav: &NavState,
     lever_b: &Vector3<f64>,
     fix: &GnssFix,
     floor: &Vector3<f64>,
+    correlated: Option<&GnssCorrelatedError>,
 ) -> Measurement<3> {
     let lever_n = nav.q_nb * lever_b;
     let predicted = nav.pos.offset_ned(&lever_n);
@@ -28,10 +54,21 @@ pub fn gnss_position(
         .copy_from(&Matrix3::identity());
     h.fixed_view_mut::<3, 3>(0, ATT).copy_from(&skew(&lever_n));
     let sigma = fix.sigma_ned.sup(floor);
+    let var = sigma.component_mul(&sigma);
+    let Some(gm) = correlated else {
+        return Measurement {
+            dz: predicted.ned_from(&fix.pos),
+            h,
+            r: Matrix3::from_diagonal(&var),
+        };
+    };
+    let k = sigma * gm.fraction.sqrt();
+    h.fixed_view_mut::<3, 3>(0, GNSS_BIAS)
+        .copy_from(&Matrix3::from_diagonal(&k));
     Measurement {
-        dz: predicted.ned_from(&fix.pos),
+        dz: predicted.ned_from(&fix.pos) + k.component_mul(&gm.g_hat),
         h,
-        r: Matrix3::from_diagonal(&sigma.component_mul(&sigma)),
+        r: Matrix3::from_diagonal(&(var * (1.0 - gm.fraction))),
     }
 }
 

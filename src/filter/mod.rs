@@ -18,8 +18,8 @@ use crate::attitude::quat_from_rotvec;
 use crate::config::FilterParams;
 use crate::ins::{ImuSample, NavState, Strapdown};
 use layout::{
-    ATT, BA, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, POS, SA, SG,
-    StateVector, VEL,
+    ATT, BA, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, GNSS_BIAS, POS, SA,
+    SG, StateVector, VEL,
 };
 use nalgebra::Vector3;
 
@@ -111,6 +111,9 @@ pub struct NavFilter {
     params: FilterParams,
     /// DMI scale-factor estimate k̂ (distance = ticks · m_per_tick · (1 + k̂)).
     dmi_scale: f64,
+    /// Estimate ĝ of the receiver's normalised correlated error (NED; see
+    /// [`layout`]); stays zero when the GNSS error is modelled as white.
+    gnss_bias: Vector3<f64>,
     /// Nominal pose of the clone states (`None` until the first clone).
     clone: Option<PoseClone>,
     /// The camera–IMU calibration in use (configured, refined by the `CAM_*` states
@@ -123,7 +126,8 @@ pub struct NavFilter {
     /// Corrected mean rates of the last interval (for measurement models).
     last_w_ib_b: Vector3<f64>,
     last_f_b: Vector3<f64>,
-    bias_decay: (f64, f64, f64),
+    /// Cached decay factors for the last `dt`: (dt, gyro bias, accel bias, receiver).
+    bias_decay: (f64, f64, f64, f64),
 }
 
 impl NavFilter {
@@ -142,12 +146,13 @@ impl NavFilter {
             cov,
             params,
             dmi_scale: 0.0,
+            gnss_bias: Vector3::zeros(),
             clone: None,
             log: None,
             dmi_span: None,
             last_w_ib_b: Vector3::zeros(),
             last_f_b: Vector3::zeros(),
-            bias_decay: (f64::NAN, 1.0, 1.0),
+            bias_decay: (f64::NAN, 1.0, 1.0, 1.0),
         }
     }
 
@@ -191,6 +196,16 @@ impl NavFilter {
         s.fixed_rows_mut::<3>(CAM_ATT).fill(s_mount);
         s.fixed_rows_mut::<3>(CAM_LEVER).fill(s_lever);
         s[CAM_DT] = s_dt;
+        // The receiver's correlated error starts at its stationary prior (unit
+        // variance, normalised). Not modelled: negligible like the other unused states
+        // (never touched; a unit variance would change the smoother's regularisation,
+        // which scales with the largest variance).
+        s.fixed_rows_mut::<3>(GNSS_BIAS)
+            .fill(if params.gnss_error.is_some() {
+                1.0
+            } else {
+                1e-9
+            });
         // The clone starts as a copy of the initial position and attitude (re-cloned
         // at the first camera frame).
         s.fixed_rows_mut::<3>(CLONE_POS).copy_from(pos);
@@ -216,6 +231,7 @@ impl NavFilter {
             nav: *self.ins.nav(),
             imu: self.imu_errors,
             dmi_scale: self.dmi_scale,
+            gnss_bias: self.gnss_bias,
             clone: self.clone,
             camera: self.camera,
         }
@@ -257,6 +273,47 @@ impl NavFilter {
     /// DMI scale-factor estimate k̂ [–].
     pub fn dmi_scale(&self) -> f64 {
         self.dmi_scale
+    }
+
+    /// Estimate ĝ of the receiver's normalised correlated error (NED; zero when not
+    /// modelled). In metres it is `√c · σ_fix ∘ ĝ` for a fix of 1σ `σ_fix`.
+    pub fn gnss_bias(&self) -> &Vector3<f64> {
+        &self.gnss_bias
+    }
+
+    /// The receiver's correlated-error model for [`measurements::gnss_position`]
+    /// (`None`: the GNSS error is white).
+    pub fn gnss_error_model(&self) -> Option<measurements::GnssCorrelatedError> {
+        self.params
+            .gnss_error
+            .map(|g| measurements::GnssCorrelatedError {
+                fraction: g.correlated_fraction,
+                g_hat: self.gnss_bias,
+            })
+    }
+
+    /// After an alignment whose position came from GNSS fixes of 1σ `fix_sigma`
+    /// averaged over `window` seconds (0: one fix): the position error then contains
+    /// the receiver's correlated error, which the covariance is told (see
+    /// [`Covariance::couple_to_receiver_error`]). For a unit Gauss–Markov g of time
+    /// constant τ averaged over T: var(ḡ) = 2(τ/T)²(T/τ − 1 + e^{−T/τ}) and
+    /// cov(ḡ, g(T)) = (τ/T)(1 − e^{−T/τ}). Nothing when the error is white.
+    pub fn couple_alignment_to_receiver_error(&mut self, fix_sigma: &Vector3<f64>, window: f64) {
+        let Some(g) = self.params.gnss_error else {
+            return;
+        };
+        let x = window.max(0.0) / g.correlation_time;
+        let (var_mean, cov_end) = if x < 1e-6 {
+            (1.0, 1.0)
+        } else {
+            (
+                2.0 * (x - 1.0 + (-x).exp()) / (x * x),
+                (1.0 - (-x).exp()) / x,
+            )
+        };
+        let k = fix_sigma.sup(&self.params.gnss_sigma_floor) * g.correlated_fraction.sqrt();
+        self.cov
+            .couple_to_receiver_error(POS, GNSS_BIAS, &k, var_mean, cov_end);
     }
 
     /// The cloned pose (the last camera frame epoch), if any.
@@ -345,7 +402,8 @@ impl NavFilter {
     }
 
     /// The Gauss–Markov states revert to zero mean; propagating the nominal estimates the
-    /// same way keeps the error state's dynamics exactly −δx/τ.
+    /// same way keeps the error state's dynamics exactly −δx/τ. The receiver's
+    /// correlated error decays to its prior the same way (during an outage too).
     fn decay_imu_errors(&mut self, dt: f64) {
         if dt != self.bias_decay.0 {
             let p = &self.params;
@@ -353,6 +411,8 @@ impl NavFilter {
                 dt,
                 (-dt / p.gyro_bias_tau).exp(),
                 (-dt / p.accel_bias_tau).exp(),
+                p.gnss_error
+                    .map_or(1.0, |g| (-dt / g.correlation_time).exp()),
             );
         }
         let s = (-dt / self.params.scale_tau).exp();
@@ -360,6 +420,9 @@ impl NavFilter {
         self.imu_errors.b_a *= self.bias_decay.2;
         self.imu_errors.s_g *= s;
         self.imu_errors.s_a *= s;
+        if self.params.gnss_error.is_some() {
+            self.gnss_bias *= self.bias_decay.3;
+        }
     }
 
     /// Runs a measurement update (optionally gated) and feeds the estimate back.
@@ -415,6 +478,9 @@ impl NavFilter {
         self.imu_errors.s_g -= dx.fixed_rows::<3>(SG);
         self.imu_errors.s_a -= dx.fixed_rows::<3>(SA);
         self.dmi_scale -= dx[DMI_SCALE];
+        if self.params.gnss_error.is_some() {
+            self.gnss_bias -= dx.fixed_rows::<3>(GNSS_BIAS);
+        }
         self.cov.reset_attitude(&dphi);
         if let Some(cam) = self.camera.as_mut() {
             // Exactly zero unless the camera states are estimated (no measurement
@@ -436,7 +502,11 @@ impl NavFilter {
     }
 
     /// Scales the position, velocity and attitude covariance by `factor` (recovery when
-    /// fixes keep contradicting the state).
+    /// fixes keep contradicting the state). The receiver's correlated-error block is
+    /// left alone: fixes that contradict the state after an outage say the INS drifted,
+    /// and the receiver's error cannot exceed its stationary prior, to which the
+    /// block has been decaying meanwhile (its correlations with the navigation states
+    /// are scaled with them, so the correlation coefficients are kept).
     pub fn inflate_navigation(&mut self, factor: f64) {
         self.cov.inflate(POS..ATT + 3, factor);
     }

@@ -10,7 +10,7 @@
 //! (2g/R understates the free-air gradient by 0.4 %).
 
 use super::covariance::ErrorDynamics;
-use super::layout::{ATT, BA, BG, N, POS, SA, SG, StateVector, VEL};
+use super::layout::{ATT, BA, BG, GNSS_BIAS, N, POS, SA, SG, StateVector, VEL};
 use crate::attitude::skew;
 use crate::config::FilterParams;
 use crate::earth::{self, OMEGA_IE, Radii};
@@ -112,6 +112,13 @@ pub fn error_dynamics(
             0.0
         };
     }
+    // The receiver's correlated error: ġ = −g/τ + w with PSD 2/τ, so that g's
+    // stationary variance is 1 (its scale √c·σ_fix is in the measurement). Off: no
+    // dynamics and no noise, the block stays decoupled.
+    let gnss_decay = params.gnss_error.map_or(0.0, |g| 1.0 / g.correlation_time);
+    for k in 0..3 {
+        psd[GNSS_BIAS + k] = 2.0 * gnss_decay;
+    }
     debug_assert_eq!(psd.len(), N);
 
     ErrorDynamics {
@@ -134,6 +141,7 @@ pub fn error_dynamics(
             (BA, 1.0 / params.accel_bias_tau),
             (SG, 1.0 / params.scale_tau),
             (SA, 1.0 / params.scale_tau),
+            (GNSS_BIAS, gnss_decay),
         ],
         psd,
     }

@@ -9,14 +9,16 @@
 //! the forward prediction at k+1 against the smoothed state there, and
 //! `P_s,k = P_{k|k} + A_k (P_s,k+1 − P_{k+1|k}) A_kᵀ`. The clone (and its copy at each
 //! frame epoch) is part of the state, so relative-pose updates are smoothed exactly;
-//! the clone's copy is a row operation on Φ.
+//! the clone's copy is a row operation on Φ. The receiver's correlated-error states
+//! (`GNSS_BIAS`) are in Φ with the forward pass's own decay (`I + F dt` per step), so
+//! the backward pass carries them exactly as the filter propagated them.
 //!
-//! Memory: three 35×35 matrices and two nominal states per logged epoch, about 30 kB;
+//! Memory: three 38×38 matrices and two nominal states per logged epoch, about 30 kB;
 //! at the default 10 Hz NHC, 5 Hz DMI and 3 Hz camera ≈ 0.6 MB per second of run.
 
 use super::layout::{
-    ATT, BA, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, POS, SA, SG,
-    StateMatrix, StateVector, VEL,
+    ATT, BA, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, GNSS_BIAS, POS, SA,
+    SG, StateMatrix, StateVector, VEL,
 };
 use super::{ImuErrors, PoseClone};
 use crate::attitude::{quat_from_rotvec, rotvec_from_quat};
@@ -29,6 +31,8 @@ pub struct Nominal {
     pub nav: NavState,
     pub imu: ImuErrors,
     pub dmi_scale: f64,
+    /// The receiver's normalised correlated error ĝ (zero when not modelled).
+    pub gnss_bias: Vector3<f64>,
     pub clone: Option<PoseClone>,
     pub camera: Option<super::measurements::CameraExtrinsics>,
 }
@@ -47,6 +51,7 @@ impl Nominal {
         n.imu.s_g -= dx.fixed_rows::<3>(SG);
         n.imu.s_a -= dx.fixed_rows::<3>(SA);
         n.dmi_scale -= dx[DMI_SCALE];
+        n.gnss_bias -= dx.fixed_rows::<3>(GNSS_BIAS);
         if let Some(c) = n.clone.as_mut() {
             c.pos = c.pos.offset_ned(&(-dx.fixed_rows::<3>(CLONE_POS)));
             let dphi_c: Vector3<f64> = dx.fixed_rows::<3>(CLONE_ATT).into_owned();
@@ -80,6 +85,8 @@ impl Nominal {
         e.fixed_rows_mut::<3>(SA)
             .copy_from(&(self.imu.s_a - reference.imu.s_a));
         e[DMI_SCALE] = self.dmi_scale - reference.dmi_scale;
+        e.fixed_rows_mut::<3>(GNSS_BIAS)
+            .copy_from(&(self.gnss_bias - reference.gnss_bias));
         if let (Some(a), Some(b)) = (&self.clone, &reference.clone) {
             e.fixed_rows_mut::<3>(CLONE_POS)
                 .copy_from(&a.pos.ned_from(&b.pos));
@@ -346,12 +353,14 @@ mod tests {
         b.nav.q_nb = quat_from_rotvec(&Vector3::new(1e-4, -2e-4, 3e-4)) * b.nav.q_nb;
         b.imu.b_g += Vector3::repeat(1e-6);
         b.dmi_scale += 1e-3;
+        b.gnss_bias += Vector3::new(0.3, -0.4, 1.2);
         let e = b.error_from(&a);
         let back = b.corrected(&e);
         assert!(back.nav.pos.ned_from(&a.nav.pos).norm() < 1e-6);
         assert!((back.nav.v_n - a.nav.v_n).norm() < 1e-12);
         assert!(back.nav.q_nb.angle_to(&a.nav.q_nb) < 1e-9);
         assert!((back.dmi_scale - a.dmi_scale).abs() < 1e-15);
+        assert!((back.gnss_bias - a.gnss_bias).norm() < 1e-15);
         let (cb, ca) = (back.camera.expect("camera"), a.camera.expect("camera"));
         assert!((cb.c_bc - ca.c_bc).norm() < 1e-12, "{}", cb.c_bc - ca.c_bc);
         assert!((cb.lever_b - ca.lever_b).norm() < 1e-15);

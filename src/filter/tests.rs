@@ -168,13 +168,59 @@ fn measurement_jacobians_match_finite_differences() {
     };
     let floor = Vector3::zeros();
 
-    let m = measurements::gnss_position(&truth, &lever, &fix, &floor);
+    let m = measurements::gnss_position(&truth, &lever, &fix, &floor, None);
     check_jacobian(
         "gnss position",
         &truth,
-        |n, _| measurements::gnss_position(n, &lever, &fix, &floor).dz,
+        |n, _| measurements::gnss_position(n, &lever, &fix, &floor, None).dz,
         &m.h,
     );
+    assert_eq!(m.h.fixed_columns::<3>(GNSS_BIAS).norm(), 0.0);
+
+    // With the receiver's correlated error modelled: the same navigation columns, and
+    // the `GNSS_BIAS` columns against central differences in ĝ (δg = ĝ − g).
+    let fix_gm = crate::measurement::GnssFix::position(
+        0.0,
+        truth.pos.offset_ned(&Vector3::new(0.4, -0.2, 0.7)),
+        Vector3::new(0.6, 0.5, 1.4),
+    );
+    let g0 = Vector3::new(0.3, -1.1, 0.8);
+    let model = |g_hat: Vector3<f64>| measurements::GnssCorrelatedError {
+        fraction: 0.5,
+        g_hat,
+    };
+    let m = measurements::gnss_position(&truth, &lever, &fix_gm, &floor, Some(&model(g0)));
+    check_jacobian(
+        "gnss position (correlated)",
+        &truth,
+        |n, _| measurements::gnss_position(n, &lever, &fix_gm, &floor, Some(&model(g0))).dz,
+        &m.h,
+    );
+    for i in 0..3 {
+        let eps = 1e-3;
+        let mut d = Vector3::zeros();
+        d[i] = eps;
+        let dz = |g: Vector3<f64>| {
+            measurements::gnss_position(&truth, &lever, &fix_gm, &floor, Some(&model(g))).dz
+        };
+        let num = (dz(g0 + d) - dz(g0 - d)) / (2.0 * eps);
+        let col = m.h.column(GNSS_BIAS + i);
+        assert!(
+            (num - col).norm() <= 1e-9 * col.norm() + 1e-12,
+            "gnss position: GNSS_BIAS column {i} numeric {} vs H {}",
+            num.transpose(),
+            col.transpose()
+        );
+        // √c·σ on its own axis: 0.5^½ · (0.6, 0.5, 1.4).
+        assert!((col[i] - 0.5f64.sqrt() * fix_gm.sigma_ned[i]).abs() < 1e-12);
+    }
+    // The white part carries (1 − c) of the reported variance.
+    assert!((m.r[(2, 2)] - 0.5 * 1.4 * 1.4).abs() < 1e-12);
+    // Every other column of H is untouched by the model.
+    let white = measurements::gnss_position(&truth, &lever, &fix_gm, &floor, None);
+    let mut h_rest = m.h;
+    h_rest.fixed_columns_mut::<3>(GNSS_BIAS).fill(0.0);
+    assert_eq!(h_rest, white.h);
 
     // The models neglect the gyro scale factor in the lever-arm rotation terms
     // (ω ≈ 0.2 rad/s, s ≈ 1e-4: below 1e-5 m/s), so the non-linear side sees only biases.
@@ -292,6 +338,7 @@ fn check_full_jacobian<const M: usize>(
             CAM_ATT..CAM_LEVER => 1e-5,
             CAM_LEVER..CAM_DT => 1e-3,
             CAM_DT => 1e-4,
+            GNSS_BIAS..CLONE_POS => 1e-3,
             CLONE_POS..CLONE_ATT => 0.05,
             CLONE_ATT.. => 1e-5,
             _ => scales[i / 3],
@@ -556,4 +603,101 @@ fn a_non_finite_innovation_is_refused_not_applied() {
     assert!(r.dx.is_none());
     assert_eq!(f.nav(), &truth);
     assert!(f.check().is_ok());
+}
+
+/// The receiver's correlated-error block without measurements: its variance follows the
+/// first-order Gauss–Markov solution P(t) = σ² + (P0 − σ²)·e^{−2t/τ} (σ² = 1, the block
+/// being normalised) over many 5 ms steps of the filter's own propagation, and the
+/// estimate ĝ decays as e^{−t/τ}; with the model off the block does not move.
+#[test]
+fn receiver_error_variance_follows_the_gauss_markov_solution() {
+    let mut cfg = Config::default();
+    cfg.gnss.correlated_fraction = 0.5;
+    cfg.gnss.correlation_time_s = 60.0;
+    let p = cfg.params().expect("valid");
+    let tau = 60.0;
+    let nav = moving_state();
+    let run = |p: crate::config::FilterParams, p0: f64| {
+        let mut sig = StateVector::from_element(1e-3);
+        sig.fixed_rows_mut::<3>(POS).fill(1.0);
+        sig.fixed_rows_mut::<3>(GNSS_BIAS)
+            .copy_from(&Vector3::new(p0.sqrt(), 0.1, 2.0));
+        let mut f = NavFilter::new(nav, ImuErrors::default(), Covariance::from_sigmas(&sig), p);
+        f.gnss_bias = Vector3::new(1.0, -2.0, 0.5);
+        let dt = 0.005;
+        let mut out = Vec::new();
+        for k in 1..=36_000 {
+            f.propagate(&ImuSample {
+                t: k as f64 * dt,
+                dt,
+                dtheta_b: Vector3::new(0.0, 0.0, 1e-3) * dt,
+                dvel_b: Vector3::new(0.0, 0.0, -9.79) * dt,
+            });
+            if k % 6000 == 0 {
+                out.push((
+                    k as f64 * dt,
+                    f.covariance().block3(GNSS_BIAS, GNSS_BIAS),
+                    f.gnss_bias,
+                ));
+            }
+        }
+        out
+    };
+    for (t, blk, g) in run(p.clone(), 0.04) {
+        let e = (-2.0 * t / tau).exp();
+        for (i, p0) in [0.04, 0.01, 4.0].into_iter().enumerate() {
+            let expect = 1.0 + (p0 - 1.0) * e;
+            // First-order Φ = 1 − dt/τ: the discrete steady state is 1/(1 − dt/2τ).
+            assert!(
+                (blk[(i, i)] - expect).abs() < 1e-4 * expect,
+                "t = {t} axis {i}: P = {} vs {expect}",
+                blk[(i, i)]
+            );
+        }
+        assert!(blk[(0, 1)].abs() < 1e-15 && blk[(1, 2)].abs() < 1e-15);
+        let decay = (-t / tau).exp();
+        assert!(
+            (g - Vector3::new(1.0, -2.0, 0.5) * decay).norm() < 1e-12,
+            "{t}: {g}"
+        );
+    }
+    // Off: no dynamics, no noise, the estimate stays.
+    for (_, blk, g) in run(params(), 0.04) {
+        assert_eq!(
+            blk.diagonal(),
+            Vector3::new(0.04f64, 0.01, 4.0).map(|v| v.sqrt().powi(2))
+        );
+        assert_eq!(g, Vector3::new(1.0, -2.0, 0.5));
+    }
+}
+
+/// After an alignment from one fix the position error is the receiver's correlated
+/// error plus the rest: the covariance gets the cross terms and stays positive definite.
+#[test]
+fn alignment_couples_the_position_to_the_receiver_error() {
+    let mut cfg = Config::default();
+    cfg.gnss.correlated_fraction = 0.5;
+    let p = cfg.params().expect("valid");
+    let cov = NavFilter::initial_covariance(
+        &p,
+        &Vector3::repeat(0.5),
+        &Vector3::repeat(0.1),
+        &Vector3::repeat(0.01),
+    );
+    let mut f = NavFilter::new(moving_state(), ImuErrors::default(), cov, p);
+    let s = Vector3::new(0.6, 0.6, 1.4);
+    f.couple_alignment_to_receiver_error(&s, 0.0);
+    let c = f.covariance();
+    for i in 0..3 {
+        let k = 0.5f64.sqrt() * s[i];
+        assert!((c.matrix()[(POS + i, POS + i)] - (0.25 + k * k)).abs() < 1e-12);
+        assert!((c.matrix()[(POS + i, GNSS_BIAS + i)] + k).abs() < 1e-12);
+    }
+    assert!(f.check().is_ok(), "{:?}", f.check());
+    // Averaged over a window the cross term shrinks (var ḡ ≥ cov² keeps P definite).
+    let mut g = f.clone();
+    g.couple_alignment_to_receiver_error(&s, 60.0);
+    let r = g.covariance().matrix()[(POS, GNSS_BIAS)] / f.covariance().matrix()[(POS, GNSS_BIAS)];
+    assert!((r - (1.0 - (-1f64).exp())).abs() < 1e-12, "{r}");
+    assert!(g.check().is_ok());
 }

@@ -132,12 +132,11 @@ pub fn from_motion(params: &FilterParams, older: &GnssFix, newer: &GnssFix) -> O
         &vel_sigma,
         &att_sigma,
     );
-    Some(NavFilter::new(
-        nav,
-        ImuErrors::default(),
-        cov,
-        params.clone(),
-    ))
+    let mut f = NavFilter::new(nav, ImuErrors::default(), cov, params.clone());
+    // The position is the newer fix's: its error includes the receiver's correlated
+    // error at that epoch.
+    f.couple_alignment_to_receiver_error(&newer.sigma_ned, 0.0);
+    Some(f)
 }
 
 /// Builds the filter from a known state (a navigation file or the truth).

@@ -509,6 +509,7 @@ impl Navigator {
             &self.params.gnss_lever_b,
             fix,
             &self.params.gnss_sigma_floor,
+            filter.gnss_error_model().as_ref(),
         );
         // After a run of rejections the state, not the receiver, is suspect: inflate the
         // navigation covariance until the fix is consistent with it, then let it in.
@@ -856,6 +857,11 @@ impl Navigator {
             filter.covariance().clone(),
             self.params.clone(),
         );
+        // The averaged fixes share the receiver's correlated error (about the last
+        // `static_acc.time` seconds of fixes were averaged).
+        if let Some(last) = self.fixes[1] {
+            filter.couple_alignment_to_receiver_error(&last.sigma_ned, self.static_acc.time);
+        }
         let e = crate::attitude::Euler::from_quaternion(&nav.q_nb);
         log_event!(
             self,

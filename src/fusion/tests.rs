@@ -168,3 +168,145 @@ fn outage_then_recovery_modes_and_a_jumping_fix_is_gated() {
         assert_eq!(nav.mode(), expect, "after {} good fixes", i + 1);
     }
 }
+
+/// Position NEES of a Monte Carlo of GNSS/INS runs on the straight line whose fixes
+/// carry the receiver model of `sim::nmea` (per NED axis a white part (1 − c)σ² and a
+/// unit Gauss–Markov part scaled by √c·σ, τ = 60 s), c = 0.5; IMU errors drawn from the
+/// filter's own model (turn-on biases, white ARW/VRW), initial errors from the initial
+/// σ. Returns, per fix epoch after the first minute, the NEES averaged over the runs.
+fn correlated_gnss_monte_carlo(
+    model_fraction: f64,
+    model_tau: f64,
+    fix_interval: f64,
+    update_interval: f64,
+    runs: u64,
+) -> Vec<f64> {
+    use crate::attitude::quat_from_rotvec;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let (c, tau, duration): (f64, f64, f64) = (0.5, 60.0, 400.0);
+    let mut cfg = Config::default();
+    cfg.nhc.enabled = false;
+    cfg.gnss.correlated_fraction = model_fraction;
+    cfg.gnss.correlation_time_s = model_tau;
+    cfg.gnss.update_interval_s = update_interval;
+    let params = cfg.params().expect("valid");
+    let sigma = Vector3::new(0.6, 0.6, 1.0);
+    let dt = 0.005;
+    let per_fix = (fix_interval / dt).round() as usize;
+    let mut sums: Vec<f64> = Vec::new();
+    for seed in 0..runs {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1000 + seed);
+        let mut n3 = || {
+            Vector3::from_fn(|_, _| {
+                <StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut rng)
+            })
+        };
+        let truth0 = start();
+        let mut est0 = truth0;
+        est0.pos = truth0
+            .pos
+            .offset_ned(&n3().component_mul(&params.init_sigma_pos));
+        est0.v_n += n3().component_mul(&params.init_sigma_vel);
+        est0.q_nb = quat_from_rotvec(&n3().component_mul(&params.init_sigma_att)) * truth0.q_nb;
+        let b_g = n3() * params.gyro_bias_sigma;
+        let b_a = n3() * params.accel_bias_sigma;
+        let mut nav = Navigator::with_initial_state(params.clone(), est0);
+        let mut truth = crate::ins::Strapdown::new(truth0);
+        let mut g = n3();
+        let phi = (-fix_interval / tau).exp();
+        let mut epoch = 0;
+        let steps = (duration / dt) as usize;
+        for k in 0..steps {
+            let perfect = sample(k, true);
+            truth.step(&perfect);
+            let noisy = ImuSample {
+                dtheta_b: perfect.dtheta_b + b_g * dt + n3() * (params.arw * dt.sqrt()),
+                dvel_b: perfect.dvel_b + b_a * dt + n3() * (params.vrw * dt.sqrt()),
+                ..perfect
+            };
+            nav.push_imu(&noisy);
+            if (k + 1) % per_fix != 0 {
+                continue;
+            }
+            g = g * phi + n3() * (1.0 - phi * phi).sqrt();
+            let err = (n3() * (1.0 - c).sqrt() + g * c.sqrt()).component_mul(&sigma);
+            let t = truth.nav().t;
+            nav.push_gnss(&GnssFix::position(
+                t,
+                truth.nav().pos.offset_ned(&err),
+                sigma,
+            ));
+            if t < 60.0 || (k + 1) % (per_fix * (1.0 / fix_interval).round() as usize) != 0 {
+                continue;
+            }
+            let s = nav.solution().expect("navigating");
+            let e = s.nav.pos.ned_from(&truth.nav().pos);
+            let nees = e.dot(&(s.pos_cov_ned.try_inverse().expect("P definite") * e));
+            if sums.len() <= epoch {
+                sums.push(0.0);
+            }
+            sums[epoch] += nees;
+            epoch += 1;
+        }
+        assert_eq!(nav.stats.covariance_faults, 0);
+    }
+    sums.iter().map(|s| s / runs as f64).collect()
+}
+
+/// Share of epochs whose run-averaged NEES is inside the 95 % band of χ²(3R)/R, and the
+/// mean over the epochs.
+fn nees_summary(avg: &[f64], runs: u64) -> (f64, f64, (f64, f64)) {
+    use statrs::distribution::{ChiSquared, ContinuousCDF};
+    let dof = 3.0 * runs as f64;
+    let chi = ChiSquared::new(dof).expect("dof");
+    let band = (
+        chi.inverse_cdf(0.025) / runs as f64,
+        chi.inverse_cdf(0.975) / runs as f64,
+    );
+    let inside = avg
+        .iter()
+        .filter(|v| **v >= band.0 && **v <= band.1)
+        .count();
+    let mean = avg.iter().sum::<f64>() / avg.len() as f64;
+    (inside as f64 / avg.len() as f64, mean, band)
+}
+
+/// With half the receiver's error variance correlated over 60 s, a filter that treats
+/// it as white is overconfident (its NEES far above 3); with the `GNSS_BIAS` states it
+/// is consistent, at 1 fix/s and with every fix of a 10 Hz receiver.
+#[test]
+fn correlated_receiver_error_states_make_the_position_nees_consistent() {
+    let runs = 12;
+    let off = nees_summary(
+        &correlated_gnss_monte_carlo(0.0, 60.0, 1.0, 0.95, runs),
+        runs,
+    );
+    let on = nees_summary(
+        &correlated_gnss_monte_carlo(0.5, 60.0, 1.0, 0.95, runs),
+        runs,
+    );
+    let on10 = nees_summary(
+        &correlated_gnss_monte_carlo(0.5, 60.0, 0.1, 0.0, runs),
+        runs,
+    );
+    eprintln!(
+        "position NEES over {runs} runs (band {:.2}–{:.2}): white model mean {:.2} ({:.0} % in band); \
+         GM states 1 Hz mean {:.2} ({:.0} %); GM states 10 Hz mean {:.2} ({:.0} %)",
+        on.2.0,
+        on.2.1,
+        off.1,
+        off.0 * 100.0,
+        on.1,
+        on.0 * 100.0,
+        on10.1,
+        on10.0 * 100.0
+    );
+    assert!(off.1 > 2.0 * off.2.1 && off.0 < 0.2, "white model: {off:?}");
+    for (name, r) in [("1 Hz", on), ("10 Hz", on10)] {
+        assert!(
+            r.0 >= 0.8 && (2.4..=3.6).contains(&r.1),
+            "GM states {name}: {r:?}"
+        );
+    }
+}
