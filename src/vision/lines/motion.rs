@@ -1463,7 +1463,12 @@ pub fn estimate_three_view(
         let (_, med, _) = q.select_nth_unstable_by(k, f64::total_cmp);
         *med > opts.rotation_model_parallax * f.cov.sigma[1]
     });
-    let rot = if rot_blocks.len() >= 3 && !clearly_moving && !(input.translation_seen && full.is_some()) {
+    // Nor when the point estimator saw translation (`translation_seen`): lines
+    // parallel to the motion would otherwise vote for a camera at rest.
+    let rot = if rot_blocks.len() >= 3
+        && !clearly_moving
+        && !(input.translation_seen && full.is_some())
+    {
         robust_fit(&ctx, s0, rot_blocks, Mode::Rotation, opts)
     } else {
         None
