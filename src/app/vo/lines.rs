@@ -7,7 +7,8 @@
 //! the point-based motions of the two pairs, their relative scale from the tracks
 //! seen in all three frames — and the three-view motion is estimated from the lines
 //! alone or jointly with the point correspondences, then matched and estimated once
-//! more under that estimate with a tighter gate.
+//! more with a tighter gate (under that estimate, or for lines alone under the
+//! points' prediction again).
 
 use super::TrackerImage;
 use crate::vision::CameraModel;
@@ -210,7 +211,8 @@ pub struct WindowEstimate {
 
 /// Matches the lines of a window and estimates its motion from them (`with_points`:
 /// jointly with the inlier point correspondences of both pairs). Matching is guided
-/// by the points' prediction, then repeated under the first estimate.
+/// by the points' prediction, then repeated with a tighter gate under the first
+/// estimate (`with_points`) or under the points' prediction again (lines alone).
 pub fn estimate_window(
     features: [&[LineFeature]; 3],
     p01: &PointPair,
@@ -228,12 +230,23 @@ pub fn estimate_window(
     let none: &[Vector2<f64>] = &[];
     let mut pose = guess;
     let mut last = None;
-    for gate_px in [FIRST_GATE_PX, SECOND_GATE_PX] {
+    for (pass, gate_px) in [FIRST_GATE_PX, SECOND_GATE_PX].into_iter().enumerate() {
         let mo = MatchOptions {
             gate: gate_px / o.focal_px,
             ..o.matching
         };
-        let m = match_three(features, &pose, &mo);
+        // Lines alone: the second pass is matched under the points' prediction
+        // again, not under the first lines-only estimate. That estimate carries the
+        // model errors of the triples it was fitted to (in seed-sr26's curves a roll
+        // bias of up to 0.1° whose sign follows the curve), and matching under it
+        // keeps the triples that agree with them. With the points in, the joint
+        // estimate is the better guide.
+        let match_pose = if pass == 1 && !with_points {
+            guess
+        } else {
+            pose
+        };
+        let m = match_three(features, &match_pose, &mo);
         let lines = triples(features, &m);
         let input = ThreeViewInput {
             lines: &lines,
