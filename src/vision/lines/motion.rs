@@ -63,8 +63,9 @@ pub struct LineMotionOptions {
     /// scene has (their images turn with the camera only) and carry the direction
     /// of travel. A floor of 0.02 left them out: lines alone on seed-sr26's first
     /// 199 pairs 0.103° → 0.028° median. The matcher's 2e-3 floor does a little
-    /// better on rotation (0.026°) but its near-degenerate transfers leave the
-    /// Monte Carlo NEES above the 3-DOF band; 5e-3 keeps it honest.
+    /// better on rotation (0.026°) but its near-degenerate transfers lift the
+    /// Monte Carlo NEES of points and lines jointly to 4.26, out of the test's
+    /// 2.2–4.2 band (5e-3: 4.12, still overconfident; 0.02: 3.23).
     pub min_plane_sin: f64,
     /// Fewer inlier line triples than this (and too few points): status
     /// [`MotionStatus::TooFewInliers`]. Default 8.
