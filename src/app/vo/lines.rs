@@ -228,6 +228,7 @@ pub fn estimate_window(
     let (a0, a1) = p01.inliers();
     let (b0, b1) = p12.inliers();
     let none: &[Vector2<f64>] = &[];
+    let translation_seen = p01.saw_translation() && p12.saw_translation();
     let mut pose = guess;
     let mut last = None;
     for (pass, gate_px) in [FIRST_GATE_PX, SECOND_GATE_PX].into_iter().enumerate() {
@@ -262,7 +263,7 @@ pub fn estimate_window(
             },
             prior_01: p01.prior,
             prior_12: p12.prior,
-            translation_seen: p01.saw_translation() && p12.saw_translation(),
+            translation_seen,
         };
         let est = estimate_three_view(&input, &pose, &o.motion);
         if determined(est.status) {
