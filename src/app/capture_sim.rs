@@ -595,11 +595,18 @@ pub fn device_config(s: &Scenario, mount: &CameraMount) -> capture::devices::Dev
     d
 }
 
-/// The navigation configuration for this installation (IMU rate, antenna lever arm).
+/// The navigation configuration for this installation: IMU rate, antenna lever arm,
+/// and the receiver's error model (the time-correlated share of its reported σ²),
+/// which a crew sets from the receiver's characterisation as it sets the IMU's noise
+/// from the LN-200 datasheet.
 pub fn installation_toml(s: &Scenario) -> String {
     let mut cfg = crate::config::Config::default();
     cfg.imu.rate_hz = s.ln200.rate_hz;
     cfg.gnss.lever_arm_m = s.gps.lever_b_m;
+    if s.gps.correlated_fraction > 0.0 {
+        cfg.gnss.correlated_fraction = s.gps.correlated_fraction;
+        cfg.gnss.correlation_time_s = s.gps.correlation_time_s;
+    }
     format!(
         "# Navigation configuration matching the simulated installation.\n{}",
         toml::to_string(&cfg).unwrap_or_default()
@@ -637,4 +644,27 @@ fn simulator_metadata(
         m.insert("imu_errors".into(), format!("{e:?}"));
     }
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The capture's configuration describes the simulated receiver: a correlated
+    /// receiver (seed-i4) gets the receiver-error states, a white one (seed-sr26)
+    /// keeps the default white model, and both configurations validate.
+    #[test]
+    fn installation_config_carries_the_receiver_error_model() {
+        for (name, c) in [("seed-i4", 0.5), ("seed-sr26", 0.0)] {
+            let s = Scenario::shipped(name).unwrap().unwrap();
+            assert_eq!(s.gps.correlated_fraction, c, "{name}");
+            let cfg = crate::config::Config::from_toml(&installation_toml(&s)).unwrap();
+            assert_eq!(cfg.gnss.correlated_fraction, c, "{name}");
+            assert_eq!(
+                cfg.gnss.correlation_time_s, s.gps.correlation_time_s,
+                "{name}"
+            );
+            assert_eq!(cfg.gnss.lever_arm_m, s.gps.lever_b_m, "{name}");
+        }
+    }
 }

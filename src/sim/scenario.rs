@@ -219,6 +219,13 @@ impl Scenario {
                 "scenario: give GPS outages as [[outages]] (seconds from the start), not gps.outages".into(),
             ));
         }
+        let (c, tau) = (self.gps.correlated_fraction, self.gps.correlation_time_s);
+        if !((0.0..1.0).contains(&c) && tau > 0.0 && tau.is_finite()) {
+            return Err(SimError::Invalid(format!(
+                "scenario gps: correlated_fraction in [0, 1) and correlation_time_s > 0 required, \
+                 got {c} and {tau}"
+            )));
+        }
         for o in &self.outages {
             if !(o.start_s >= 0.0
                 && o.duration_s > 0.0
@@ -300,6 +307,13 @@ mod tests {
         let e =
             Scenario::from_toml_str(&format!("{base}\n[ln200]\nrate_hz = 100.0\n")).unwrap_err();
         assert!(e.to_string().contains("200 or 400"), "{e}");
+        let e =
+            Scenario::from_toml_str(&base.replacen("[gps]", "[gps]\ncorrelated_fraction = 1.0", 1))
+                .unwrap_err();
+        assert!(
+            e.to_string().contains("correlated_fraction in [0, 1)"),
+            "{e}"
+        );
         let e = Scenario::from_toml_str(&format!("bogus = 1\n{base}")).unwrap_err();
         assert!(e.to_string().contains("bogus"), "{e}");
     }
