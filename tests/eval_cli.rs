@@ -156,6 +156,24 @@ fn eval_prints_the_table_and_writes_every_report_file() {
     assert!((col("h_rms_m") - 5.0).abs() < 1e-3);
     assert!((col("end2_yaw_deg") - 0.5).abs() < 1e-6);
     assert!((col("outage_epochs") - 202.0).abs() < 0.5);
+    // Heading when each outage began; the IMU-only file has no σ, so those cells are empty.
+    assert!((col("start1_yaw_deg") - 0.5).abs() < 1e-6);
+    let cell = |r: &[&str], n: &str| r[names.iter().position(|x| *x == n).unwrap()].to_string();
+    assert_eq!(cell(&row, "end1_yaw_sigma_deg"), "");
+    assert_eq!(cell(&row, "start2_yaw_sigma_deg"), "");
+    // The file with σ: 0.001 rad of heading σ at both ends of both outages.
+    let vis_row: Vec<&str> = lines.next().unwrap().split(',').collect();
+    for n in ["end1_yaw_sigma_deg", "start2_yaw_sigma_deg"] {
+        let v: f64 = cell(&vis_row, n).parse().unwrap();
+        assert!((v - 0.001f64.to_degrees()).abs() < 1e-6, "{n} {v}");
+    }
+    assert!(
+        cell(&vis_row, "start1_yaw_deg")
+            .parse::<f64>()
+            .unwrap()
+            .abs()
+            < 1e-9
+    );
 
     let md = std::fs::read_to_string(report.join("summary.md")).unwrap();
     assert!(

@@ -432,6 +432,11 @@ pub fn csv(r: &EvalReport) -> String {
         ]
         .map(String::from),
     );
+    for k in 1..=r.outages.len() {
+        head.push(format!("end{k}_yaw_sigma_deg"));
+        head.push(format!("start{k}_yaw_deg"));
+        head.push(format!("start{k}_yaw_sigma_deg"));
+    }
     let f = |x: f64| format!("{x:.6}");
     let d = |x: f64| format!("{:.6}", x.to_degrees());
     let opt = |x: Option<String>| x.unwrap_or_default();
@@ -475,6 +480,11 @@ pub fn csv(r: &EvalReport) -> String {
         let with = w.nees_epochs > 0;
         c.push(opt(with.then(|| f(w.mean_pos_nees))));
         c.push(opt(with.then(|| f(w.within_3sigma))));
+        for o in &e.row.outage_ends {
+            c.push(opt(o.and_then(|o| o.yaw_sigma).map(d)));
+            c.push(opt(o.and_then(|o| o.start_yaw).map(|(y, _)| d(y))));
+            c.push(opt(o.and_then(|o| o.start_yaw?.1).map(d)));
+        }
         s.push_str(&c.join(","));
         s.push('\n');
     }

@@ -64,6 +64,8 @@ pub struct EpochError {
     pub att_ned: Vector3<f64>,
     /// 1σ of the position from the filter, NED [m].
     pub sigma_pos_ned: Vector3<f64>,
+    /// 1σ of the heading from the filter [rad], when the solution has it.
+    pub sigma_yaw: Option<f64>,
     /// Position NEES eᵀP⁻¹e (3 degrees of freedom), when a covariance is known.
     pub pos_nees: Option<f64>,
 }
@@ -80,6 +82,7 @@ pub fn state_error(
     truth: &NavState,
     pos_cov: Option<&Matrix3<f64>>,
     sigma: Vector3<f64>,
+    sigma_yaw: Option<f64>,
 ) -> EpochError {
     let pos_ned = est.pos.ned_from(&truth.pos);
     let ee = Euler::from_quaternion(&est.q_nb);
@@ -98,6 +101,7 @@ pub fn state_error(
         ),
         att_ned: -rotvec_from_quat(&(est.q_nb * truth.q_nb.inverse())),
         sigma_pos_ned: sigma,
+        sigma_yaw,
         pos_nees,
     }
 }
@@ -107,9 +111,11 @@ pub fn solution_errors(solutions: &[Solution], reference: &Reference) -> Vec<Epo
     solutions
         .iter()
         .filter_map(|s| {
-            reference
-                .at(s.nav.t)
-                .map(|r| state_error(&s.nav, &r, Some(&s.pos_cov_ned), s.sigma.pos_ned))
+            reference.at(s.nav.t).map(|r| {
+                // The attitude error about down is the heading error when level.
+                let sigma_yaw = Some(s.sigma.att_ned.z);
+                state_error(&s.nav, &r, Some(&s.pos_cov_ned), s.sigma.pos_ned, sigma_yaw)
+            })
         })
         .collect()
 }
@@ -130,6 +136,7 @@ pub fn track_errors(epochs: &[input::TrackEpoch], reference: &Reference) -> Vec<
                 &r,
                 cov.as_ref(),
                 s.sigma_pos_ned.unwrap_or_else(Vector3::zeros),
+                s.sigma_rpy.map(|r| r.z),
             ))
         })
         .collect()
@@ -239,6 +246,7 @@ mod tests {
             &mid,
             Some(&Matrix3::identity()),
             Vector3::repeat(1.0),
+            Some(0.01),
         );
         assert!((e.pos_ned.x - 1.0).abs() < 1e-6);
         assert!((e.rpy.z - 0.05).abs() < 1e-12);
@@ -252,7 +260,7 @@ mod tests {
     fn yaw_error_wraps() {
         let a = st(0.0, 0.0, 3.1);
         let b = st(0.0, 0.0, -3.1);
-        let e = state_error(&a, &b, None, Vector3::zeros());
+        let e = state_error(&a, &b, None, Vector3::zeros(), None);
         assert!((e.rpy.z - (6.2 - std::f64::consts::TAU)).abs() < 1e-12);
     }
 }

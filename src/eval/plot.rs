@@ -540,6 +540,7 @@ mod tests {
             rpy: Vector3::zeros(),
             att_ned: Vector3::zeros(),
             sigma_pos_ned: Vector3::repeat(0.5 + 0.01 * t),
+            sigma_yaw: None,
             pos_nees: None,
         }
     }

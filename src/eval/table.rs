@@ -17,6 +17,12 @@ pub struct OutageEnd {
     pub down: f64,
     /// Heading (yaw) error [rad] (signed, wrapped).
     pub yaw: f64,
+    /// The solution's own 1σ of that heading [rad], when it has one.
+    pub yaw_sigma: Option<f64>,
+    /// Heading error [rad] and its 1σ when the outage began (the last epoch at or
+    /// before `start`): what the aided stretch before the outage left, which no
+    /// relative measurement inside it can correct.
+    pub start_yaw: Option<(f64, Option<f64>)>,
 }
 
 /// A solution's line of the table.
@@ -79,6 +85,8 @@ pub fn solution_row(label: &str, errors: &[EpochError], outages: &[(f64, f64)]) 
                     horizontal: e.horizontal(),
                     down: e.pos_ned.z,
                     yaw: e.rpy.z,
+                    yaw_sigma: e.sigma_yaw,
+                    start_yaw: error_at(errors, start).map(|s| (s.rpy.z, s.sigma_yaw)),
                 })
             })
             .collect(),
