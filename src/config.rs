@@ -498,7 +498,72 @@ pub struct DetectorParams {
     pub accel_mean_change: f64,
 }
 
+/// One command-line override of a configuration value, `section.key=value`
+/// (`georef replay --set gnss.correlated_fraction=0.5`). The value is TOML (`0.5`,
+/// `true`, `[0.0, 0.0, -1.5]`, `"seed"`); a bare word that is not TOML is taken as a
+/// string, so `--set vision_aiding.formulation=seed` works unquoted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigOverride {
+    /// The dotted key, split: `["gnss", "correlated_fraction"]`.
+    pub key: Vec<String>,
+    pub value: toml::Value,
+}
+
+impl std::str::FromStr for ConfigOverride {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (key, value) = s
+            .split_once('=')
+            .ok_or_else(|| format!("`{s}`: expected section.key=value"))?;
+        let key: Vec<String> = key.trim().split('.').map(|k| k.trim().to_owned()).collect();
+        if key.iter().any(String::is_empty) {
+            return Err(format!("`{s}`: empty part in the key"));
+        }
+        let value = value.trim();
+        // A TOML value is parsed as the right-hand side of a one-key document.
+        let value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
+            Ok(mut t) => t
+                .remove("v")
+                .unwrap_or(toml::Value::String(value.to_owned())),
+            Err(_) => toml::Value::String(value.to_owned()),
+        };
+        Ok(Self { key, value })
+    }
+}
+
 impl Config {
+    /// This configuration with `overrides` applied in order, validated as a file
+    /// would be: an unknown key or a bad value is an error naming it.
+    pub fn with_overrides(&self, overrides: &[ConfigOverride]) -> Result<Self, ConfigError> {
+        if overrides.is_empty() {
+            return Ok(self.clone());
+        }
+        let invalid = |e: &dyn std::fmt::Display| ConfigError::Invalid(e.to_string());
+        let mut table = toml::Table::try_from(self).map_err(|e| invalid(&e))?;
+        for o in overrides {
+            let name = o.key.join(".");
+            let (last, sections) = o.key.split_last().ok_or_else(|| invalid(&"empty key"))?;
+            let mut t = &mut table;
+            for k in sections {
+                t = t
+                    .entry(k.clone())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                    .as_table_mut()
+                    .ok_or_else(|| invalid(&format!("--set {name}: `{k}` is not a section")))?;
+            }
+            t.insert(last.clone(), o.value.clone());
+        }
+        let text = toml::to_string(&table).map_err(|e| invalid(&e))?;
+        Self::from_toml(&text).map_err(|e| match e {
+            ConfigError::Parse { source, .. } => ConfigError::Parse {
+                path: "--set".into(),
+                source,
+            },
+            other => other,
+        })
+    }
+
     /// Reads and validates a TOML file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
@@ -843,6 +908,44 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("unknown field"), "{e}");
+    }
+
+    #[test]
+    fn overrides_change_only_their_keys_and_are_validated() {
+        let base = Config::from_toml("[gnss]\nlever_arm_m = [0.0, 0.0, -1.5]\n").unwrap();
+        let o = |s: &str| s.parse::<ConfigOverride>().unwrap();
+        let cfg = base
+            .with_overrides(&[
+                o("gnss.correlated_fraction=0.5"),
+                o("vision_aiding.formulation = seed"),
+                o("nhc.sigma_mps=[0.1, 0.2]"),
+                o("vision_aiding.mount_rpy_deg=[1.9, -0.6, 4.7]"),
+            ])
+            .unwrap();
+        assert_eq!(cfg.gnss.correlated_fraction, 0.5);
+        assert_eq!(cfg.gnss.lever_arm_m, [0.0, 0.0, -1.5], "the rest is kept");
+        assert_eq!(cfg.vision_aiding.formulation, VisionFormulation::Seed);
+        assert_eq!(cfg.nhc.sigma_mps, [0.1, 0.2]);
+        assert_eq!(cfg.vision_aiding.mount_rpy_deg, Some([1.9, -0.6, 4.7]));
+        let mut expect = base.clone();
+        expect.gnss.correlated_fraction = 0.5;
+        expect.vision_aiding.formulation = VisionFormulation::Seed;
+        expect.nhc.sigma_mps = [0.1, 0.2];
+        expect.vision_aiding.mount_rpy_deg = Some([1.9, -0.6, 4.7]);
+        assert_eq!(cfg, expect);
+        assert_eq!(base.with_overrides(&[]).unwrap(), base);
+        for (bad, says) in [
+            ("gnss.correlated_fraction=1.5", "gnss.correlated_fraction"),
+            ("gnss.corelated_fraction=0.5", "unknown field"),
+            ("gnss.lever_arm_m.x=1", "not a section"),
+            ("imu.rate_hz=fast", "invalid type"),
+        ] {
+            let e = base.with_overrides(&[o(bad)]).unwrap_err().to_string();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
+        for bad in ["gnss.correlated_fraction", "=1", "gnss..x=1"] {
+            assert!(bad.parse::<ConfigOverride>().is_err(), "{bad}");
+        }
     }
 
     #[test]

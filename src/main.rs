@@ -212,9 +212,14 @@ struct ReplayArgs {
     start: Option<f64>,
     #[arg(long)]
     end: Option<f64>,
-    /// Configuration file (TOML); defaults are the LN-200 land-vehicle setup.
+    /// Configuration file (TOML); defaults are the LN-200 land-vehicle setup (for a
+    /// capture: the configuration it carries).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Change one configuration value, on top of --config (or the capture's own
+    /// configuration): `--set gnss.correlated_fraction=0.5` (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    set: Vec<georef::config::ConfigOverride>,
     /// Solution file (default for a capture: FILE with extension .nav).
     #[arg(long, required_unless_present = "capture")]
     out: Option<PathBuf>,
@@ -569,13 +574,14 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
     // A config error is reported once (the error's own text already includes its
     // source, which `{:#}` would print a second time) and names the file, which
     // validation errors (a value out of range) do not do by themselves.
-    let mut cfg = load_config(a.config.as_deref()).map_err(|e| {
+    let cfg = load_config(a.config.as_deref()).map_err(|e| {
         let msg = e.to_string();
         match a.config.as_deref().map(|p| p.display().to_string()) {
             Some(path) if !msg.contains(&path) => anyhow::anyhow!("{path}: {msg}"),
             _ => anyhow::anyhow!(msg),
         }
     })?;
+    let mut cfg = cfg.with_overrides(&a.set)?;
     let default_rate = match a.imu_format {
         ImuFormat::Kitti00 => Some(datasets::KITTI00_IMU_RATE_HZ),
         _ => None,
@@ -776,6 +782,21 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
     let cfg = match &a.config {
         Some(p) => Some(Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?),
         None => None,
+    };
+    // Overrides apply to the configuration that would be in force: the file, else the
+    // capture's own, else the defaults.
+    let cfg = if a.set.is_empty() {
+        cfg
+    } else {
+        let base = match cfg {
+            Some(c) => c,
+            None => match georef::capture::read_config_toml(file)? {
+                Some(t) => Config::from_toml(&t)
+                    .map_err(|e| anyhow::anyhow!("{}: its configuration: {e}", file.display()))?,
+                None => Config::default(),
+            },
+        };
+        Some(base.with_overrides(&a.set)?)
     };
     let direct_only = !a.outage.is_empty()
         || a.start.is_some()

@@ -22,6 +22,18 @@ fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// Runs georef with info logging; returns the log (stderr).
+fn ok_log(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_georef"))
+        .args(args)
+        .env("GEOREF_LOG", "info")
+        .output()
+        .unwrap_or_else(|e| panic!("running georef: {e}"));
+    let log = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "georef {args:?} failed: {log}");
+    log
+}
+
 fn s(p: &Path) -> &str {
     p.to_str().unwrap_or_else(|| panic!("non-UTF-8 path {p:?}"))
 }
@@ -92,6 +104,48 @@ fn simulate_info_export_replay() {
     let a = std::fs::read_to_string(&nav).unwrap_or_default();
     let b = std::fs::read_to_string(dir.path().join("cap.nav")).unwrap_or_default();
     assert_eq!(a.lines().count(), b.lines().count());
+    // `--set` changes one value of the capture's own configuration: setting a value
+    // to what it is changes nothing (so the antenna lever arm of the capture is
+    // kept), and it is logged with the rest of the configuration in force.
+    let set = dir.path().join("set.nav");
+    let log = ok_log(&[
+        "replay",
+        s(&cap),
+        "--direct",
+        "--no-dmi",
+        "--set",
+        "zupt.rate_hz=10.0",
+        "--out",
+        s(&set),
+    ]);
+    assert!(log.contains("gnss.lever_arm_m = [0.0, 0.0, -1.5]"), "{log}");
+    assert_eq!(std::fs::read_to_string(&set).unwrap_or_default(), b);
+    let set = dir.path().join("set-nhc.nav");
+    let log = ok_log(&[
+        "replay",
+        s(&cap),
+        "--direct",
+        "--no-dmi",
+        "--set",
+        "nhc.enabled=false",
+        "--out",
+        s(&set),
+    ]);
+    assert!(log.contains("nhc.enabled = false"), "{log}");
+    ok(&[
+        "replay",
+        s(&cap),
+        "--direct",
+        "--no-dmi",
+        "--no-nhc",
+        "--out",
+        s(&dir.path().join("no-nhc.nav")),
+    ]);
+    assert_eq!(
+        std::fs::read_to_string(&set).unwrap_or_default(),
+        std::fs::read_to_string(dir.path().join("no-nhc.nav")).unwrap_or_default()
+    );
+    assert_ne!(std::fs::read_to_string(&set).unwrap_or_default(), b);
     let eu = dir.path().join("eu");
     let text = ok(&["capture", "export", s(&cap), "--to", "euroc", s(&eu)]);
     assert!(text.contains("14000 IMU samples"), "{text}");
@@ -119,4 +173,25 @@ fn bad_inputs_give_clear_errors() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no-such-scenario"), "{err}");
+    // A --set naming no configuration key, or a malformed one, is refused by name
+    // (before the capture is read).
+    let cfg = dir.path().join("ok.toml");
+    std::fs::write(&cfg, "[nhc]\nenabled = true\n").unwrap_or_else(|e| panic!("{e}"));
+    for (set, says) in [
+        ("gnss.corelated_fraction=0.5", "unknown field"),
+        ("gnss.correlated_fraction", "section.key=value"),
+    ] {
+        let out = georef(&[
+            "replay",
+            s(&junk),
+            "--direct",
+            "--config",
+            s(&cfg),
+            "--set",
+            set,
+        ]);
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{set}: {err}");
+    }
 }

@@ -92,7 +92,13 @@ fn monte_carlo(params: &georef::config::FilterParams, runs: usize) -> NeesResult
             if k.is_multiple_of(100)
                 && let Some(truth) = reference.at(s.nav.t)
             {
-                let e = state_error(&s.nav, &truth, Some(&s.pos_cov_ned), s.sigma.pos_ned);
+                let e = state_error(
+                    &s.nav,
+                    &truth,
+                    Some(&s.pos_cov_ned),
+                    s.sigma.pos_ned,
+                    Some(s.sigma.att_ned.z),
+                );
                 if nees_sum.len() <= idx {
                     nees_sum.push(0.0);
                     times.push(s.nav.t - t0);

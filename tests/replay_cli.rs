@@ -399,6 +399,9 @@ fn a_config_file_is_used() {
         "config not logged/used:\n{stderr}"
     );
     assert!(georef::datasets::read_kfgins_nav(&out).is_ok_and(|r| !r.is_empty()));
+    // The same value given by `--set` instead of a file: the same solution.
+    let set = replay_to("set.nav", &["--set", "nhc.enabled=false"]);
+    assert_eq!(read_text(&set), read_text(&out));
 }
 
 /// An IMU file at a rate other than the configured one: without `--imu-rate` the file's

@@ -76,6 +76,8 @@ pub fn replay_capture(
     };
     // The IMU rate is the link's, whatever the navigation config says.
     config.imu.rate_hz = decoded.devices.ln200.rate_hz;
+    tracing::info!(source = ?config_source, "navigation configuration in force");
+    config.log();
     let params = config.params()?;
     let mut solutions = Vec::new();
     let report = replay(&decoded.imu, &decoded.gnss, &params, opts, |s| {

@@ -93,5 +93,21 @@ pub fn open(path: &Path) -> Result<CaptureReader<std::io::BufReader<std::fs::Fil
     CaptureReader::new(std::io::BufReader::with_capacity(1 << 20, f))
 }
 
+/// The navigation configuration a capture carries (`georef.config` metadata), read
+/// from the records before its first message, where our writers put metadata.
+pub fn read_config_toml(path: &Path) -> Result<Option<String>, CaptureError> {
+    let mut reader = open(path)?;
+    while let Some(item) = reader.next_item()? {
+        match item {
+            CaptureItem::Metadata { name, mut entries } if name == META_CONFIG => {
+                return Ok(entries.remove("toml"));
+            }
+            CaptureItem::Metadata { .. } => {}
+            CaptureItem::Message(_) => break,
+        }
+    }
+    Ok(None)
+}
+
 #[cfg(test)]
 mod tests;

@@ -146,6 +146,8 @@ where
         (None, None) => (Config::default(), ConfigSource::Default),
     };
     config.imu.rate_hz = devices.ln200.rate_hz;
+    tracing::info!(source = ?config_source, "navigation configuration in force");
+    config.log();
     let mut params = config.params()?;
     let plan = if opts.no_aiding {
         params.dmi = None;
