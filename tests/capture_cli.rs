@@ -107,45 +107,22 @@ fn simulate_info_export_replay() {
     // `--set` changes one value of the capture's own configuration: setting a value
     // to what it is changes nothing (so the antenna lever arm of the capture is
     // kept), and it is logged with the rest of the configuration in force.
-    let set = dir.path().join("set.nav");
-    let log = ok_log(&[
-        "replay",
-        s(&cap),
-        "--direct",
-        "--no-dmi",
-        "--set",
-        "zupt.rate_hz=10.0",
-        "--out",
-        s(&set),
-    ]);
+    let replay_direct = |extra: &[&str], name: &str| -> (String, String) {
+        let out = dir.path().join(name);
+        let mut args = vec!["replay", s(&cap), "--direct", "--no-dmi"];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["--out", s(&out)]);
+        let log = ok_log(&args);
+        (log, std::fs::read_to_string(&out).unwrap_or_default())
+    };
+    let (log, same) = replay_direct(&["--set", "zupt.rate_hz=10.0"], "set.nav");
     assert!(log.contains("gnss.lever_arm_m = [0.0, 0.0, -1.5]"), "{log}");
-    assert_eq!(std::fs::read_to_string(&set).unwrap_or_default(), b);
-    let set = dir.path().join("set-nhc.nav");
-    let log = ok_log(&[
-        "replay",
-        s(&cap),
-        "--direct",
-        "--no-dmi",
-        "--set",
-        "nhc.enabled=false",
-        "--out",
-        s(&set),
-    ]);
+    assert_eq!(same, b);
+    let (log, set_nhc) = replay_direct(&["--set", "nhc.enabled=false"], "set-nhc.nav");
     assert!(log.contains("nhc.enabled = false"), "{log}");
-    ok(&[
-        "replay",
-        s(&cap),
-        "--direct",
-        "--no-dmi",
-        "--no-nhc",
-        "--out",
-        s(&dir.path().join("no-nhc.nav")),
-    ]);
-    assert_eq!(
-        std::fs::read_to_string(&set).unwrap_or_default(),
-        std::fs::read_to_string(dir.path().join("no-nhc.nav")).unwrap_or_default()
-    );
-    assert_ne!(std::fs::read_to_string(&set).unwrap_or_default(), b);
+    let (_, no_nhc) = replay_direct(&["--no-nhc"], "no-nhc.nav");
+    assert_eq!(set_nhc, no_nhc);
+    assert_ne!(set_nhc, b);
     let eu = dir.path().join("eu");
     let text = ok(&["capture", "export", s(&cap), "--to", "euroc", s(&eu)]);
     assert!(text.contains("14000 IMU samples"), "{text}");
