@@ -95,6 +95,10 @@ pub struct VisionAidingConfig {
     pub rotation_sigma_deg: f64,
     /// 1σ per axis of the translation direction [deg].
     pub direction_sigma_deg: f64,
+    /// Raise the two σ above while the innovations show a noisier camera (robust
+    /// spread over the last 64 pairs, `fusion::vision_noise`); the σ above stay the
+    /// floor. For relative poses from another visual odometry than ours.
+    pub adapt_noise: bool,
     /// Shortest camera travel for a direction update [m]: below it the direction is
     /// dominated by noise, and only the rotation is used.
     pub min_baseline_m: f64,
@@ -150,6 +154,7 @@ impl Default for VisionAidingConfig {
             enabled: true,
             rotation_sigma_deg: 0.01,
             direction_sigma_deg: 0.5,
+            adapt_noise: true,
             min_baseline_m: 0.5,
             gate_probability: 0.9999,
             mount_rpy_deg: None,
@@ -456,6 +461,8 @@ pub struct DmiParams {
 pub struct VisionAidingParams {
     pub rotation_sigma: f64,
     pub direction_sigma: f64,
+    /// Raise the σ while the innovations show a noisier camera (clone formulation).
+    pub adapt_noise: bool,
     pub min_baseline: f64,
     pub gate_probability: f64,
     /// Camera → body rotation (maps camera x right, y down, z forward into body
@@ -766,6 +773,7 @@ impl Config {
             vision: va.enabled.then(|| VisionAidingParams {
                 rotation_sigma: va.rotation_sigma_deg.to_radians(),
                 direction_sigma: va.direction_sigma_deg.to_radians(),
+                adapt_noise: va.adapt_noise,
                 min_baseline: va.min_baseline_m,
                 gate_probability: va.gate_probability,
                 c_bc: va.mount_rpy_deg.map(|r| {

@@ -88,7 +88,9 @@ fn georef(args: &[&str]) -> String {
 
 /// `rel.csv` at 3 frames/s from the truth camera motion, with rotation and direction
 /// noise of the given 1σ per axis (seeded).
-fn write_rel_csv(cap: &std::path::Path, out: &std::path::Path) {
+/// `rel.csv` from the truth camera motion of `cap` with `rot_deg` / `dir_deg` 1σ of
+/// noise per axis on the rotation / translation direction.
+fn write_rel_csv(cap: &std::path::Path, out: &std::path::Path, rot_deg: f64, dir_deg: f64) {
     let d = decode(cap).unwrap();
     let c = &d.devices.camera;
     let [r, p, y] = c.mount_rpy_rad;
@@ -96,8 +98,8 @@ fn write_rel_csv(cap: &std::path::Path, out: &std::path::Path) {
     let truth = TruthReference::new(d.truth.clone(), mount).unwrap();
     let (t_first, t_last) = (d.truth[0].t, d.truth.last().unwrap().t);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let rot = Normal::new(0.0, ROT_SIGMA_DEG.to_radians()).unwrap();
-    let dir = Normal::new(0.0, DIR_SIGMA_DEG.to_radians()).unwrap();
+    let rot = Normal::new(0.0, rot_deg.to_radians()).unwrap();
+    let dir = Normal::new(0.0, dir_deg.to_radians()).unwrap();
     let mut csv = String::from("frame0,frame1,t0,t1,qw,qx,qy,qz,tx,ty,tz,inliers,status\n");
     let dt = 1.0 / 3.0;
     let mut k = 0;
@@ -154,7 +156,7 @@ fn simulated_run() -> (
         "--out",
         p("s.mcap").to_str().unwrap(),
     ]);
-    write_rel_csv(&p("s.mcap"), &p("rel.csv"));
+    write_rel_csv(&p("s.mcap"), &p("rel.csv"), ROT_SIGMA_DEG, DIR_SIGMA_DEG);
     let (vo, skipped) = read_rel_poses(p("rel.csv")).unwrap();
     assert_eq!(skipped, 0);
     let mut cfg = capture_config(&p("s.mcap"));
@@ -224,6 +226,72 @@ fn vision_and_dmi_hold_the_ins_through_an_outage() {
     assert!(overall.mean_pos_nees < 6.0, "{overall:?}");
 }
 
+/// Relative poses eight times noisier than the configuration states (another visual
+/// odometry than the one the σ were set for): the filter measures their noise from
+/// the innovations and uses them, instead of refusing most and over-weighting the rest.
+#[test]
+fn a_noisier_visual_odometry_is_measured_not_refused() {
+    const FACTOR: f64 = 8.0;
+    let (dir, _, cfg) = simulated_run();
+    let p = |n: &str| dir.path().join(n);
+    write_rel_csv(
+        &p("s.mcap"),
+        &p("noisy.csv"),
+        FACTOR * ROT_SIGMA_DEG,
+        FACTOR * DIR_SIGMA_DEG,
+    );
+    let (noisy, _) = read_rel_poses(p("noisy.csv")).unwrap();
+    let run = |cfg: &Config, vo: &[georef::filter::measurements::RelativePose]| {
+        let d = decode(&p("s.mcap")).unwrap();
+        let mut opts = ReplayOptions {
+            vo: vo.to_vec(),
+            no_nhc: true,
+            ..Default::default()
+        };
+        capture_aiding(&d, &mut opts, false);
+        let r = replay_capture(d, Some(cfg.clone()), &opts, |_| Ok(())).unwrap();
+        let end = r.accuracy.expect("truth").outages[0].2;
+        (end, r.report.stats)
+    };
+    let (imu_only, _) = run(&cfg, &[]);
+    let (adapted, st) = run(&cfg, &noisy);
+    let mut fixed_cfg = cfg.clone();
+    fixed_cfg.vision_aiding.adapt_noise = false;
+    let (fixed, st_fixed) = run(&fixed_cfg, &noisy);
+    let (rot, dir_sigma) = st.vision_sigma_in_force.expect("adapted");
+    eprintln!(
+        "8× noisier poses: end error IMU only {imu_only:.3} m, adapted {adapted:.3} m \
+         (σ in force {:.4}° / {:.3}°, used {} refused {}), fixed σ {fixed:.3} m (used {} refused {})",
+        rot.to_degrees(),
+        dir_sigma.to_degrees(),
+        st.vision_used,
+        st.vision_rejected,
+        st_fixed.vision_used,
+        st_fixed.vision_rejected
+    );
+    // The noise in force is the noise in the file, within the spread of 64 pairs.
+    let r = rot.to_degrees() / (FACTOR * ROT_SIGMA_DEG);
+    let d = dir_sigma.to_degrees() / (FACTOR * DIR_SIGMA_DEG);
+    assert!((0.75..1.3).contains(&r), "rotation σ ratio {r}");
+    assert!((0.75..1.3).contains(&d), "direction σ ratio {d}");
+    // Nearly every pose is used (the refused ones are mostly the first 20, before the
+    // estimate replaces the configured σ) and consistent with the noise in force …
+    let offered = st.vision_used + st.vision_rejected;
+    assert!(st.vision_rejected * 8 < offered, "{st:?}");
+    let nis = st.vision_nis_sum / st.vision_used as f64;
+    assert!((3.5..7.0).contains(&nis), "mean NIS {nis}");
+    // … while the configured σ alone refuses many more of them.
+    assert!(
+        st_fixed.vision_rejected > 5 * st.vision_rejected.max(1),
+        "{st_fixed:?}"
+    );
+    // Vision still at least halves the IMU-only error.
+    assert!(
+        adapted < 0.5 * imu_only,
+        "adapted {adapted} vs IMU only {imu_only}"
+    );
+}
+
 /// Horizontal RMS of the solution inside the capture's outage windows [m].
 fn in_outage_rms(r: &georef::app::capture_replay::CaptureRun) -> f64 {
     let acc = r.accuracy.as_ref().expect("truth");
@@ -281,6 +349,8 @@ fn replay_command_line_takes_vo_and_dmi_files() {
     write_rel_csv(
         std::path::Path::new(&p("s.mcap")),
         std::path::Path::new(&p("rel.csv")),
+        ROT_SIGMA_DEG,
+        DIR_SIGMA_DEG,
     );
     // DMI ticks as an external CSV at 1 mm per tick (from the capture's own).
     let d = decode(std::path::Path::new(&p("s.mcap"))).unwrap();

@@ -156,7 +156,9 @@ fn mounting_lever_arm_and_time_offset_are_refined_online() {
         lever_b: mount.lever_b + Vector3::new(0.05, -0.04, 0.03),
         time_offset: 0.0,
     };
-    let run = |estimate: bool| {
+    let run = |estimate: bool, adapt_noise: bool| {
+        let mut cfg = cfg.clone();
+        cfg.vision_aiding.adapt_noise = adapt_noise;
         let d = decode(&cap).unwrap();
         let mut opts = ReplayOptions {
             vo: vo.clone(),
@@ -167,8 +169,10 @@ fn mounting_lever_arm_and_time_offset_are_refined_online() {
         capture_aiding(&d, &mut opts, true);
         replay_capture(d, Some(cfg.clone()), &opts, |_| Ok(())).unwrap()
     };
-    let fixed = run(false);
-    let est = run(true);
+    // The fixed mounting without the noise adaptation, which would otherwise take
+    // the contradiction for a noisier camera (checked at the end).
+    let fixed = run(false, false);
+    let est = run(true, true);
     assert!(fixed.report.camera_estimate.is_none());
     let e = est.report.camera_estimate.expect("estimated");
     // Errors of the estimate against the true installation.
@@ -229,4 +233,22 @@ fn mounting_lever_arm_and_time_offset_are_refined_online() {
         nis(sf),
         nis(se)
     );
+    // With the adaptation on, the wrong fixed mounting shows as a noisier camera: the
+    // σ in force rise above the configured ones, while the refined mounting keeps them.
+    let adapted = run(false, true);
+    let (rot_f, dir_f) = adapted
+        .report
+        .stats
+        .vision_sigma_in_force
+        .expect("adapting");
+    let (rot_e, dir_e) = se.vision_sigma_in_force.expect("adapting");
+    eprintln!(
+        "σ in force: wrong mounting fixed {:.4}° / {:.3}°, refined {:.4}° / {:.3}°",
+        rot_f.to_degrees(),
+        dir_f.to_degrees(),
+        rot_e.to_degrees(),
+        dir_e.to_degrees()
+    );
+    assert!(dir_f.to_degrees() > 2.0 * DIR_SIGMA_DEG, "{dir_f}");
+    assert!(dir_e.to_degrees() < 1.3 * DIR_SIGMA_DEG, "{dir_e}");
 }

@@ -117,6 +117,14 @@ pub fn describe_aiding(s: &crate::fusion::NavStats) -> String {
             s.vision_skipped,
             mean(s.vision_nis_sum, s.vision_used)
         );
+        if let Some((rot, dir)) = s.vision_sigma_in_force {
+            let _ = writeln!(
+                t,
+                "  relative-pose noise in force at the end (from the innovations, floor as configured): rotation {:.4}°, direction {:.3}°",
+                rot.to_degrees(),
+                dir.to_degrees()
+            );
+        }
     }
     t
 }

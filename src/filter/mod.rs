@@ -451,6 +451,15 @@ impl NavFilter {
     }
 
     /// NIS of a measurement against the current state, without updating.
+    /// The innovation covariance `H P Hᵀ + R` of `m` (`None` when it is not positive
+    /// definite), for callers that estimate measurement noise from innovations.
+    pub fn innovation_cov<const M: usize>(
+        &self,
+        m: &Measurement<M>,
+    ) -> Option<nalgebra::SMatrix<f64, M, M>> {
+        self.cov.innovation(m).map(|(s, _)| s)
+    }
+
     pub fn nis<const M: usize>(&self, m: &Measurement<M>) -> Option<f64> {
         self.cov.innovation(m).map(|(_, nis)| nis)
     }

@@ -5,6 +5,7 @@
 
 pub mod align;
 pub mod detector;
+pub mod vision_noise;
 
 use crate::config::{AlignmentMode, FilterParams};
 use crate::filter::{NavFilter, NavSigma, measurements};
@@ -107,6 +108,9 @@ pub struct NavStats {
     pub vision_skipped: u64,
     /// Sum of the vision NIS over applied 5-dof updates.
     pub vision_nis_sum: f64,
+    /// The relative-pose noise in force after the last pose, rotation and direction 1σ
+    /// [rad] (with `vision_aiding.adapt_noise`).
+    pub vision_sigma_in_force: Option<(f64, f64)>,
 }
 
 /// One DMI reading: cumulative signed ticks latched at `t` [s of week].
@@ -170,6 +174,8 @@ pub struct Navigator {
     last_gnss_used: f64,
     mode: NavMode,
     aiding: AidingState,
+    /// The relative-pose noise in force (`vision_aiding.adapt_noise`).
+    vision_noise: Option<vision_noise::VisionNoiseTracker>,
     /// Accepted fixes in a row since GNSS came back after dead reckoning (`None`:
     /// not recovering).
     recovery_accepts: Option<u32>,
@@ -208,6 +214,7 @@ impl Clone for Navigator {
             last_gnss_used: self.last_gnss_used.clone(),
             mode: self.mode.clone(),
             aiding: self.aiding.clone(),
+            vision_noise: self.vision_noise.clone(),
             recovery_accepts: self.recovery_accepts.clone(),
             degraded_accepts: self.degraded_accepts.clone(),
             quiet: self.quiet.clone(),
@@ -235,6 +242,7 @@ impl Clone for Navigator {
         self.last_gnss_used = src.last_gnss_used.clone();
         self.mode = src.mode.clone();
         self.aiding = src.aiding.clone();
+        self.vision_noise = src.vision_noise.clone();
         self.recovery_accepts = src.recovery_accepts.clone();
         self.degraded_accepts = src.degraded_accepts.clone();
         self.quiet = src.quiet.clone();
@@ -252,6 +260,10 @@ impl Navigator {
             .vision
             .as_ref()
             .map_or(0.9999, |v| v.gate_probability);
+        let vision_noise =
+            params.vision.as_ref().filter(|v| v.adapt_noise).map(|v| {
+                vision_noise::VisionNoiseTracker::new(v.rotation_sigma, v.direction_sigma)
+            });
         let aiding = AidingState {
             dmi_start: None,
             dmi_gate: measurements::chi2_gate(
@@ -286,6 +298,7 @@ impl Navigator {
             last_gnss_used: f64::NEG_INFINITY,
             mode: NavMode::Aligning,
             aiding,
+            vision_noise,
             recovery_accepts: None,
             degraded_accepts: None,
             quiet: false,
@@ -713,12 +726,19 @@ impl Navigator {
         };
         let now = filter.current_pose();
         let est = filter.estimates_camera();
+        let seed = v.formulation == crate::config::VisionFormulation::Seed;
+        // The seed's formulation keeps the configured noise, as the seed had it.
+        let tracker = self.vision_noise.as_mut().filter(|_| !seed);
         let noise = measurements::VisionNoise {
-            rotation_sigma: v.rotation_sigma,
-            direction_sigma: v.direction_sigma,
+            rotation_sigma: tracker
+                .as_ref()
+                .map_or(v.rotation_sigma, |t| t.rotation_sigma()),
+            direction_sigma: tracker
+                .as_ref()
+                .map_or(v.direction_sigma, |t| t.direction_sigma()),
             min_baseline: v.min_baseline,
         };
-        let (full, res) = if v.formulation == crate::config::VisionFormulation::Seed {
+        let (full, res) = if seed {
             let Some(m) = measurements::vision_seed(&clone, &now, &cam, rel, &noise) else {
                 self.stats.vision_skipped += 1;
                 return;
@@ -727,11 +747,34 @@ impl Navigator {
         } else if let Some(m) =
             measurements::vision_relative_pose(&clone, &now, &cam, rel, &noise, est)
         {
+            if let (Some(t), Some(s)) = (tracker, filter.innovation_cov(&m)) {
+                let pred = |i: usize| s[(i, i)] - m.r[(i, i)];
+                t.record_rotation([m.dz[0], m.dz[1], m.dz[2]], [pred(0), pred(1), pred(2)]);
+                t.record_direction([m.dz[3], m.dz[4]], [pred(3), pred(4)]);
+            }
             (true, filter.apply(&m, Some(self.aiding.vision_gate5)))
         } else {
-            let m = measurements::vision_rotation(&clone, &now, &cam, rel, v.rotation_sigma, est);
+            let m =
+                measurements::vision_rotation(&clone, &now, &cam, rel, noise.rotation_sigma, est);
+            if let (Some(t), Some(s)) = (tracker, filter.innovation_cov(&m)) {
+                let pred = |i: usize| s[(i, i)] - m.r[(i, i)];
+                t.record_rotation([m.dz[0], m.dz[1], m.dz[2]], [pred(0), pred(1), pred(2)]);
+            }
             (false, filter.apply(&m, Some(self.aiding.vision_gate3)))
         };
+        if let Some(t) = &self.vision_noise {
+            self.stats.vision_sigma_in_force = Some((t.rotation_sigma(), t.direction_sigma()));
+        }
+        if let Some((rot, dir)) = self.vision_noise.as_mut().and_then(|t| t.changed()) {
+            log_event!(
+                self,
+                info,
+                t = rel.t1,
+                rotation_sigma_deg = rot.to_degrees(),
+                direction_sigma_deg = dir.to_degrees(),
+                "relative-pose noise in force, from the innovations"
+            );
+        }
         match res {
             Ok(u) if u.dx.is_some() => {
                 if full {
