@@ -450,7 +450,6 @@ impl NavFilter {
         Ok(res)
     }
 
-    /// NIS of a measurement against the current state, without updating.
     /// The innovation covariance `H P Hᵀ + R` of `m` (`None` when it is not positive
     /// definite), for callers that estimate measurement noise from innovations.
     pub fn innovation_cov<const M: usize>(
@@ -460,6 +459,7 @@ impl NavFilter {
         self.cov.innovation(m).map(|(s, _)| s)
     }
 
+    /// NIS of a measurement against the current state, without updating.
     pub fn nis<const M: usize>(&self, m: &Measurement<M>) -> Option<f64> {
         self.cov.innovation(m).map(|(_, nis)| nis)
     }

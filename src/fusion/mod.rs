@@ -747,25 +747,21 @@ impl Navigator {
         } else if let Some(m) =
             measurements::vision_relative_pose(&clone, &now, &cam, rel, &noise, est)
         {
-            if let (Some(t), Some(s)) = (tracker, filter.innovation_cov(&m)) {
-                let pred = |i: usize| s[(i, i)] - m.r[(i, i)];
-                t.record_rotation([m.dz[0], m.dz[1], m.dz[2]], [pred(0), pred(1), pred(2)]);
-                t.record_direction([m.dz[3], m.dz[4]], [pred(3), pred(4)]);
+            if let Some(t) = tracker {
+                t.record(&m, filter.innovation_cov(&m).as_ref());
             }
             (true, filter.apply(&m, Some(self.aiding.vision_gate5)))
         } else {
             let m =
                 measurements::vision_rotation(&clone, &now, &cam, rel, noise.rotation_sigma, est);
-            if let (Some(t), Some(s)) = (tracker, filter.innovation_cov(&m)) {
-                let pred = |i: usize| s[(i, i)] - m.r[(i, i)];
-                t.record_rotation([m.dz[0], m.dz[1], m.dz[2]], [pred(0), pred(1), pred(2)]);
+            if let Some(t) = tracker {
+                t.record(&m, filter.innovation_cov(&m).as_ref());
             }
             (false, filter.apply(&m, Some(self.aiding.vision_gate3)))
         };
-        if let Some(t) = &self.vision_noise {
-            self.stats.vision_sigma_in_force = Some((t.rotation_sigma(), t.direction_sigma()));
-        }
-        if let Some((rot, dir)) = self.vision_noise.as_mut().and_then(|t| t.changed()) {
+        let in_force = self.vision_noise.as_mut().map(|t| t.in_force());
+        self.stats.vision_sigma_in_force = in_force.map(|(now, _)| now);
+        if let Some(((rot, dir), true)) = in_force {
             log_event!(
                 self,
                 info,

@@ -92,15 +92,35 @@ impl VisionNoiseTracker {
         }
     }
 
-    /// The σ in force (rotation, direction) [rad] when either moved by more than a
-    /// quarter since the last time this returned them: what is worth a log line.
-    pub fn changed(&mut self) -> Option<(f64, f64)> {
+    /// The σ in force (rotation, direction) [rad], and whether either moved by more
+    /// than a quarter since the last time this said so: what is worth a log line.
+    pub fn in_force(&mut self) -> ((f64, f64), bool) {
         let now = (self.rotation_sigma(), self.direction_sigma());
         let moved = |a: f64, b: f64| (a / b - 1.0).abs() > 0.25;
-        (moved(now.0, self.reported.0) || moved(now.1, self.reported.1)).then(|| {
+        let changed = moved(now.0, self.reported.0) || moved(now.1, self.reported.1);
+        if changed {
             self.reported = now;
-            now
-        })
+        }
+        (now, changed)
+    }
+
+    /// The innovation of a relative-pose measurement (rows 0–2 the rotation, rows 3–4,
+    /// when present, the direction) with its covariance `s` = H P Hᵀ + R; nothing
+    /// without `s` (not positive definite).
+    pub fn record<const M: usize>(
+        &mut self,
+        m: &crate::filter::covariance::Measurement<M>,
+        s: Option<&nalgebra::SMatrix<f64, M, M>>,
+    ) {
+        let Some(s) = s else { return };
+        let pred = |i: usize| s[(i, i)] - m.r[(i, i)];
+        if M >= 3 {
+            self.rotation
+                .push([m.dz[0], m.dz[1], m.dz[2]], [pred(0), pred(1), pred(2)]);
+        }
+        if M >= 5 {
+            self.direction.push([m.dz[3], m.dz[4]], [pred(3), pred(4)]);
+        }
     }
 
     /// A rotation innovation (rad, per axis) and its predicted variance `(H P Hᵀ)_ii`.
