@@ -43,6 +43,83 @@ pub struct Config {
     pub dmi: DmiConfig,
     /// Relative-pose (visual odometry) aiding.
     pub vision_aiding: VisionAidingConfig,
+    /// How the IMU sits in the vehicle (mounting angles, lever-arm frame).
+    pub installation: InstallationConfig,
+    /// Running NIS of every aiding stream against its χ² band.
+    pub consistency: ConsistencyConfig,
+}
+
+/// The IMU's mounting in the vehicle. The vehicle frame `v` has x forward along the
+/// wheels' rolling direction, y right, z down; the non-holonomic constraint and the DMI
+/// hold in it, at their own points.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct InstallationConfig {
+    /// `C_vb` (IMU body → vehicle, `v_v = C_vb · v_b`) as Tate-Bryant roll, pitch, yaw
+    /// [deg]: the vehicle axes are the body axes turned by yaw about z, then pitch about
+    /// y, then roll about x. The starting value when estimated.
+    pub imu_to_vehicle_rpy_deg: [f64; 3],
+    /// Prior 1σ of those angles (roll, pitch, yaw) [deg].
+    pub imu_to_vehicle_sigma_deg: [f64; 3],
+    /// Estimate the mounting angles online (filter states, from NHC, DMI and GNSS
+    /// velocity; roll only where turns with lever arms make it observable).
+    pub estimate_imu_to_vehicle: bool,
+    /// Axes in which the lever arms of `[gnss]`, `[nhc]`, `[dmi]` and
+    /// `[vision_aiding]` are given: `imu` (the IMU body axes) or `vehicle` (measured
+    /// along the car; turned into IMU axes with `imu_to_vehicle_rpy_deg`). Either way
+    /// they are vectors from the IMU's centre.
+    pub lever_arm_frame: LeverArmFrame,
+}
+
+/// See [`InstallationConfig::lever_arm_frame`].
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LeverArmFrame {
+    #[default]
+    Imu,
+    Vehicle,
+}
+
+impl Default for InstallationConfig {
+    fn default() -> Self {
+        Self {
+            imu_to_vehicle_rpy_deg: [0.0; 3],
+            imu_to_vehicle_sigma_deg: [5.0, 5.0, 5.0],
+            estimate_imu_to_vehicle: true,
+            lever_arm_frame: LeverArmFrame::Imu,
+        }
+    }
+}
+
+/// Consistency monitors: each aiding stream's normalised innovations over a window,
+/// against the χ² band they would keep if the stream's model were right.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ConsistencyConfig {
+    /// Updates per window (each stream keeps its own).
+    pub window: usize,
+    /// Two-sided probability of the band (a consistent stream leaves it with 1 − p
+    /// per window).
+    pub band_probability: f64,
+    /// Windows in a row outside the band before the stream is flagged (and back
+    /// inside before the flag clears).
+    pub persistence: usize,
+    /// Scale a flagged stream's noise by its measured innovation excess (at most
+    /// `max_deweight`), so it cannot drag the state.
+    pub deweight: bool,
+    pub max_deweight: f64,
+}
+
+impl Default for ConsistencyConfig {
+    fn default() -> Self {
+        Self {
+            window: 50,
+            band_probability: 0.999,
+            persistence: 2,
+            deweight: true,
+            max_deweight: 1000.0,
+        }
+    }
 }
 
 /// DMI aiding: distance increments between updates against the INS along-track
@@ -68,6 +145,19 @@ pub struct DmiConfig {
     /// Innovation gate probability (χ², 1 dof): a slipping wheel is refused, not
     /// believed.
     pub gate_probability: f64,
+    /// Estimate the wheel lever arm online (filter states; the lateral part shows in
+    /// turns).
+    pub estimate_lever_arm: bool,
+    /// Prior 1σ of the lever arm per axis [m] (when estimated).
+    pub lever_arm_sigma_m: f64,
+    /// A reading stamped `t` counts the ticks up to `t − latency_s` (CAN transport,
+    /// the encoder's latch) [s].
+    pub latency_s: f64,
+    /// Estimate the latency online (a filter state; observable while the speed
+    /// changes).
+    pub estimate_latency: bool,
+    /// Prior 1σ of the latency [s] (when estimated).
+    pub latency_sigma_s: f64,
 }
 
 impl Default for DmiConfig {
@@ -80,6 +170,11 @@ impl Default for DmiConfig {
             noise_per_m: 5e-4,
             lever_arm_m: [0.0, 0.0, 0.0],
             gate_probability: 0.9999,
+            estimate_lever_arm: false,
+            lever_arm_sigma_m: 0.2,
+            latency_s: 0.0,
+            estimate_latency: false,
+            latency_sigma_s: 0.02,
         }
     }
 }
@@ -258,6 +353,19 @@ pub struct GnssConfig {
     pub correlated_fraction: f64,
     /// Correlation time τ of that part [s] (> 0; used only with `correlated_fraction` > 0).
     pub correlation_time_s: f64,
+    /// Estimate the antenna lever arm online (filter states; horizontal parts show in
+    /// turns, the vertical one hardly at all).
+    pub estimate_lever_arm: bool,
+    /// Prior 1σ of the lever arm per axis [m] (when estimated).
+    pub lever_arm_sigma_m: f64,
+    /// A fix time-tagged `t` is the antenna's position at `t − latency_s` (a receiver
+    /// whose time tag lags its solution) [s].
+    pub latency_s: f64,
+    /// Estimate the latency online (a filter state; observable in turns and speed
+    /// changes).
+    pub estimate_latency: bool,
+    /// Prior 1σ of the latency [s] (when estimated).
+    pub latency_sigma_s: f64,
 }
 
 impl Default for GnssConfig {
@@ -270,6 +378,11 @@ impl Default for GnssConfig {
             update_interval_s: 0.95,
             correlated_fraction: 0.0,
             correlation_time_s: 60.0,
+            estimate_lever_arm: false,
+            lever_arm_sigma_m: 0.1,
+            latency_s: 0.0,
+            estimate_latency: false,
+            latency_sigma_s: 0.05,
         }
     }
 }
@@ -285,8 +398,15 @@ pub struct NhcConfig {
     pub sigma_mps: [f64; 2],
     /// Minimum speed for the constraint [m/s] (at rest ZUPT takes over).
     pub min_speed_mps: f64,
-    /// Point where the constraint holds (rear-axle centre on the road), body frame [m].
+    /// Point where the constraint holds (rear-axle centre on the road) from the IMU
+    /// [m], in the axes `installation.lever_arm_frame` names. The constraint holds in
+    /// the vehicle frame there.
     pub lever_arm_m: [f64; 3],
+    /// Estimate that lever arm online (filter states; the forward part shows in
+    /// turns).
+    pub estimate_lever_arm: bool,
+    /// Prior 1σ of the lever arm per axis [m] (when estimated).
+    pub lever_arm_sigma_m: f64,
 }
 
 impl Default for NhcConfig {
@@ -297,6 +417,8 @@ impl Default for NhcConfig {
             sigma_mps: [0.05, 0.05],
             min_speed_mps: 2.0,
             lever_arm_m: [0.0, 0.0, 0.0],
+            estimate_lever_arm: false,
+            lever_arm_sigma_m: 0.5,
         }
     }
 }
@@ -409,7 +531,20 @@ pub struct FilterParams {
     pub accel_scale_sigma: f64,
     pub scale_tau: f64,
     pub c_b_sensor: nalgebra::Matrix3<f64>,
+    /// IMU body → vehicle frame, `v_v = C_vb · v_b` (the configured value; the starting
+    /// point when the mounting is estimated).
+    pub c_vb: nalgebra::Matrix3<f64>,
+    /// Prior 1σ of the mounting angles about the vehicle's x, y, z axes [rad] when they
+    /// are estimated (`None`: held at `c_vb`).
+    pub mount_sigma: Option<nalgebra::Vector3<f64>>,
+    /// GNSS antenna in the body frame [m].
     pub gnss_lever_b: nalgebra::Vector3<f64>,
+    /// Prior 1σ per axis of the antenna lever arm when it is estimated [m].
+    pub gnss_lever_sigma: Option<f64>,
+    /// A fix tagged `t` is the antenna position at `t − gnss_latency` [s].
+    pub gnss_latency: f64,
+    /// Prior 1σ of that latency when it is estimated [s].
+    pub gnss_latency_sigma: Option<f64>,
     pub gnss_sigma_floor: nalgebra::Vector3<f64>,
     pub gnss_gate_probability: f64,
     pub gnss_max_rejections: u32,
@@ -423,6 +558,7 @@ pub struct FilterParams {
     pub vision: Option<VisionAidingParams>,
     pub zupt_detector: DetectorParams,
     pub alignment: AlignmentConfig,
+    pub consistency: ConsistencyParams,
     pub init_sigma_pos: nalgebra::Vector3<f64>,
     pub init_sigma_vel: nalgebra::Vector3<f64>,
     pub init_sigma_att: nalgebra::Vector3<f64>,
@@ -443,7 +579,20 @@ pub struct NhcParams {
     pub interval_s: f64,
     pub sigma: nalgebra::Vector2<f64>,
     pub min_speed: f64,
+    /// The constrained point from the IMU, body frame [m].
     pub lever_b: nalgebra::Vector3<f64>,
+    /// Prior 1σ per axis of that lever arm when it is estimated [m].
+    pub lever_sigma: Option<f64>,
+}
+
+/// The consistency monitors (see [`ConsistencyConfig`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConsistencyParams {
+    pub window: usize,
+    pub band_probability: f64,
+    pub persistence: usize,
+    /// Largest noise scale applied to a flagged stream (`None`: flag only).
+    pub max_deweight: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -453,8 +602,15 @@ pub struct DmiParams {
     pub interval_s: f64,
     pub scale_sigma: f64,
     pub noise_per_m: f64,
+    /// The wheel from the IMU, body frame [m].
     pub lever_b: nalgebra::Vector3<f64>,
     pub gate_probability: f64,
+    /// Prior 1σ per axis of the wheel lever arm when it is estimated [m].
+    pub lever_sigma: Option<f64>,
+    /// A reading stamped `t` counts the ticks up to `t − latency` [s].
+    pub latency: f64,
+    /// Prior 1σ of the latency when it is estimated [s].
+    pub latency_sigma: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -716,7 +872,73 @@ impl Config {
         {
             finite("dmi / vision_aiding lever arms and mount", *v)?;
         }
+        let inst = &self.installation;
+        for v in inst.imu_to_vehicle_rpy_deg {
+            finite("installation.imu_to_vehicle_rpy_deg", v)?;
+        }
+        if inst.imu_to_vehicle_rpy_deg.iter().any(|a| a.abs() > 90.0) {
+            return Err(ConfigError::Invalid(format!(
+                "installation.imu_to_vehicle_rpy_deg must be within ±90° (a small mounting \
+                 misalignment; turn the axes themselves with imu.sensor_to_body_rpy_deg), got {:?}",
+                inst.imu_to_vehicle_rpy_deg
+            )));
+        }
+        for v in inst.imu_to_vehicle_sigma_deg {
+            positive("installation.imu_to_vehicle_sigma_deg", v)?;
+        }
+        for (name, v) in [
+            ("gnss.lever_arm_sigma_m", self.gnss.lever_arm_sigma_m),
+            ("gnss.latency_sigma_s", self.gnss.latency_sigma_s),
+            ("nhc.lever_arm_sigma_m", n.lever_arm_sigma_m),
+            ("dmi.lever_arm_sigma_m", d.lever_arm_sigma_m),
+            ("dmi.latency_sigma_s", d.latency_sigma_s),
+        ] {
+            positive(name, v)?;
+        }
+        finite("gnss.latency_s", self.gnss.latency_s)?;
+        finite("dmi.latency_s", d.latency_s)?;
+        for (name, v) in [
+            ("gnss.latency_s", self.gnss.latency_s),
+            ("dmi.latency_s", d.latency_s),
+        ] {
+            if v.abs() > 1.0 {
+                return Err(ConfigError::Invalid(format!(
+                    "{name} must be within ±1 s (a sensor's latency, not a clock offset), got {v}"
+                )));
+            }
+        }
+        let cons = &self.consistency;
+        if cons.window < 5 {
+            return Err(ConfigError::Invalid(format!(
+                "consistency.window must be at least 5 updates, got {}",
+                cons.window
+            )));
+        }
+        let bp = cons.band_probability;
+        if !(bp > 0.5 && bp < 1.0) {
+            return Err(ConfigError::Invalid(format!(
+                "consistency.band_probability must be in (0.5, 1), got {bp}"
+            )));
+        }
+        if cons.persistence == 0 {
+            return Err(ConfigError::Invalid(
+                "consistency.persistence must be at least 1 window".into(),
+            ));
+        }
+        if !(cons.max_deweight.is_finite() && cons.max_deweight >= 1.0) {
+            return Err(ConfigError::Invalid(format!(
+                "consistency.max_deweight must be ≥ 1, got {}",
+                cons.max_deweight
+            )));
+        }
         let v3 = |a: [f64; 3]| nalgebra::Vector3::new(a[0], a[1], a[2]);
+        let mrpy = inst.imu_to_vehicle_rpy_deg;
+        let c_vb = crate::attitude::Euler::from_degrees(mrpy[0], mrpy[1], mrpy[2]).to_dcm();
+        // Lever arms measured along the car are turned into IMU axes once, here.
+        let lever = |a: [f64; 3]| match inst.lever_arm_frame {
+            LeverArmFrame::Imu => v3(a),
+            LeverArmFrame::Vehicle => c_vb.transpose() * v3(a),
+        };
         let rpy = i.sensor_to_body_rpy_deg;
         Ok(FilterParams {
             imu_dt: 1.0 / i.rate_hz,
@@ -743,7 +965,20 @@ impl Config {
             },
             scale_tau: i.scale_tau_s,
             c_b_sensor: crate::attitude::Euler::from_degrees(rpy[0], rpy[1], rpy[2]).to_dcm(),
-            gnss_lever_b: v3(self.gnss.lever_arm_m),
+            c_vb,
+            mount_sigma: inst
+                .estimate_imu_to_vehicle
+                .then(|| v3(inst.imu_to_vehicle_sigma_deg).map(f64::to_radians)),
+            gnss_lever_b: lever(self.gnss.lever_arm_m),
+            gnss_lever_sigma: self
+                .gnss
+                .estimate_lever_arm
+                .then_some(self.gnss.lever_arm_sigma_m),
+            gnss_latency: self.gnss.latency_s,
+            gnss_latency_sigma: self
+                .gnss
+                .estimate_latency
+                .then_some(self.gnss.latency_sigma_s),
             gnss_sigma_floor: v3(self.gnss.sigma_floor_m),
             gnss_gate_probability: p,
             gnss_max_rejections: self.gnss.max_consecutive_rejections,
@@ -756,7 +991,8 @@ impl Config {
                 interval_s: 1.0 / n.rate_hz,
                 sigma: nalgebra::Vector2::new(n.sigma_mps[0], n.sigma_mps[1]),
                 min_speed: n.min_speed_mps,
-                lever_b: v3(n.lever_arm_m),
+                lever_b: lever(n.lever_arm_m),
+                lever_sigma: n.estimate_lever_arm.then_some(n.lever_arm_sigma_m),
             }),
             zupt: z.enabled.then(|| ZuptParams {
                 interval_s: 1.0 / z.rate_hz,
@@ -767,8 +1003,11 @@ impl Config {
                 interval_s: d.interval_s,
                 scale_sigma: d.scale_sigma_ppm * 1e-6,
                 noise_per_m: d.noise_per_m,
-                lever_b: v3(d.lever_arm_m),
+                lever_b: lever(d.lever_arm_m),
                 gate_probability: d.gate_probability,
+                lever_sigma: d.estimate_lever_arm.then_some(d.lever_arm_sigma_m),
+                latency: d.latency_s,
+                latency_sigma: d.estimate_latency.then_some(d.latency_sigma_s),
             }),
             vision: va.enabled.then(|| VisionAidingParams {
                 rotation_sigma: va.rotation_sigma_deg.to_radians(),
@@ -781,11 +1020,11 @@ impl Config {
                         r[0].to_radians(),
                         r[1].to_radians(),
                         r[2].to_radians(),
-                        v3(va.lever_arm_m),
+                        lever(va.lever_arm_m),
                     )
                     .c_bc
                 }),
-                lever_b: v3(va.lever_arm_m),
+                lever_b: lever(va.lever_arm_m),
                 formulation: va.formulation,
                 time_offset: va.time_offset_s,
                 estimate_extrinsics: va.estimate_extrinsics,
@@ -802,6 +1041,12 @@ impl Config {
                 accel_mean_change: z.accel_mean_change_mps2,
             },
             alignment: self.alignment.clone(),
+            consistency: ConsistencyParams {
+                window: cons.window,
+                band_probability: cons.band_probability,
+                persistence: cons.persistence,
+                max_deweight: cons.deweight.then_some(cons.max_deweight),
+            },
             init_sigma_pos: v3(s.position_m),
             init_sigma_vel: v3(s.velocity_mps),
             init_sigma_att: v3(s.attitude_deg).map(f64::to_radians),
@@ -953,6 +1198,53 @@ mod tests {
         }
         for bad in ["gnss.correlated_fraction", "=1", "gnss..x=1"] {
             assert!(bad.parse::<ConfigOverride>().is_err(), "{bad}");
+        }
+    }
+
+    /// Lever arms measured along the car are turned into IMU axes with the mounting;
+    /// the installation's values are checked.
+    #[test]
+    fn installation_turns_vehicle_lever_arms_into_imu_axes() {
+        let text = "[installation]\nimu_to_vehicle_rpy_deg = [0.0, 3.0, 1.0]\n\
+                    lever_arm_frame = \"vehicle\"\n[gnss]\nlever_arm_m = [0.0, 0.0, -1.5]\n";
+        let p = Config::from_toml(text)
+            .and_then(|c| c.params())
+            .expect("valid");
+        let c_vb = crate::attitude::Euler::from_degrees(0.0, 3.0, 1.0).to_dcm();
+        // The antenna straight above the IMU in the car's axes …
+        let v = c_vb * p.gnss_lever_b;
+        assert!(
+            (v - nalgebra::Vector3::new(0.0, 0.0, -1.5)).norm() < 1e-12,
+            "{v}"
+        );
+        // … has a part along the IMU's x axis, which points nose up: 1.5 m · sin 3°.
+        assert!((p.gnss_lever_b.x - 1.5 * 3f64.to_radians().sin()).abs() < 1e-3);
+        assert!((p.c_vb - c_vb).norm() < 1e-15);
+        let sigma = p.mount_sigma.expect("estimated by default");
+        assert!((sigma - nalgebra::Vector3::repeat(5f64.to_radians())).norm() < 1e-15);
+        let held = Config::from_toml("[installation]\nestimate_imu_to_vehicle = false\n")
+            .and_then(|c| c.params())
+            .expect("valid");
+        assert_eq!(held.mount_sigma, None);
+        for (bad, says) in [
+            (
+                "[installation]\nimu_to_vehicle_rpy_deg = [0.0, 95.0, 0.0]",
+                "within ±90°",
+            ),
+            (
+                "[installation]\nimu_to_vehicle_sigma_deg = [0.0, 1.0, 1.0]",
+                "imu_to_vehicle_sigma_deg",
+            ),
+            ("[gnss]\nlatency_s = 2.5", "gnss.latency_s"),
+            ("[dmi]\nlatency_sigma_s = -1.0", "dmi.latency_sigma_s"),
+            ("[consistency]\nwindow = 2", "consistency.window"),
+            (
+                "[consistency]\nmax_deweight = 0.5",
+                "consistency.max_deweight",
+            ),
+        ] {
+            let e = Config::from_toml(bad).unwrap_err().to_string();
+            assert!(e.contains(says), "{bad}: {e}");
         }
     }
 
