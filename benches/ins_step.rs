@@ -211,7 +211,8 @@ mod ops {
             |f, _| {
                 let m = measurements::gnss_position(
                     f.nav(),
-                    &fx.params.gnss_lever_b,
+                    f.last_rate_b(),
+                    &f.installation().antenna,
                     black_box(&fx.fix),
                     &fx.params.gnss_sigma_floor,
                     f.gnss_error_model().as_ref(),
@@ -232,8 +233,14 @@ mod ops {
             UPDATE_BLOCK,
             || fx.filter.clone(),
             |f, _| {
-                let m =
-                    measurements::non_holonomic(f.nav(), f.last_rate_b(), &nhc.lever_b, &nhc.sigma);
+                let inst = f.installation();
+                let m = measurements::non_holonomic(
+                    f.nav(),
+                    f.last_rate_b(),
+                    &inst.c_vb,
+                    &inst.nhc_lever_b,
+                    &nhc.sigma,
+                );
                 black_box(f.apply(&m, None).is_ok());
             },
         )

@@ -527,6 +527,8 @@ pub struct FilterParams {
     pub accel_bias_tau: f64,
     /// Velocity random walk [m/s/√s].
     pub vrw: f64,
+    /// Estimate the six scale-factor states (else they are not in the state).
+    pub estimate_scale_factors: bool,
     pub gyro_scale_sigma: f64,
     pub accel_scale_sigma: f64,
     pub scale_tau: f64,
@@ -908,9 +910,10 @@ impl Config {
             }
         }
         let cons = &self.consistency;
-        if cons.window < 5 {
+        if !(5..=crate::fusion::monitor::MAX_WINDOW).contains(&cons.window) {
             return Err(ConfigError::Invalid(format!(
-                "consistency.window must be at least 5 updates, got {}",
+                "consistency.window must be 5 to {} updates, got {}",
+                crate::fusion::monitor::MAX_WINDOW,
                 cons.window
             )));
         }
@@ -951,18 +954,11 @@ impl Config {
             accel_bias_instability: i.accel_bias_instability_ug * 1e-6 * G0,
             accel_bias_tau: i.accel_bias_tau_s,
             vrw: i.vrw_mps_sqrt_h / 60.0,
-            // Frozen states keep a variance far below any effect (1e-3 ppm) so the
-            // covariance stays positive definite.
-            gyro_scale_sigma: if i.estimate_scale_factors {
-                i.gyro_scale_ppm.max(1e-3) * 1e-6
-            } else {
-                1e-9
-            },
-            accel_scale_sigma: if i.estimate_scale_factors {
-                i.accel_scale_ppm.max(1e-3) * 1e-6
-            } else {
-                1e-9
-            },
+            estimate_scale_factors: i.estimate_scale_factors,
+            // A zero datasheet figure keeps a variance far below any effect (1e-3 ppm)
+            // so the covariance stays positive definite.
+            gyro_scale_sigma: i.gyro_scale_ppm.max(1e-3) * 1e-6,
+            accel_scale_sigma: i.accel_scale_ppm.max(1e-3) * 1e-6,
             scale_tau: i.scale_tau_s,
             c_b_sensor: crate::attitude::Euler::from_degrees(rpy[0], rpy[1], rpy[2]).to_dcm(),
             c_vb,
@@ -1238,6 +1234,7 @@ mod tests {
             ("[gnss]\nlatency_s = 2.5", "gnss.latency_s"),
             ("[dmi]\nlatency_sigma_s = -1.0", "dmi.latency_sigma_s"),
             ("[consistency]\nwindow = 2", "consistency.window"),
+            ("[consistency]\nwindow = 500", "consistency.window"),
             (
                 "[consistency]\nmax_deweight = 0.5",
                 "consistency.max_deweight",

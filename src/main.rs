@@ -666,8 +666,14 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
         out_path.display()
     );
     eprint!(
-        "{}",
-        georef::app::capture_tools::describe_aiding(&report.stats)
+        "{}{}{}",
+        georef::app::capture_tools::describe_aiding(&report.stats),
+        georef::app::capture_tools::describe_consistency(&report.stats),
+        report
+            .installation
+            .as_ref()
+            .map(georef::app::capture_tools::describe_installation)
+            .unwrap_or_default()
     );
     if report.solutions == 0 {
         bail!(

@@ -170,8 +170,30 @@ fn mounting_lever_arm_and_time_offset_are_refined_online() {
         replay_capture(d, Some(cfg.clone()), &opts, |_| Ok(())).unwrap()
     };
     // The fixed mounting without the noise adaptation, which would otherwise take
-    // the contradiction for a noisier camera (checked at the end).
-    let fixed = run(false, false);
+    // the contradiction for a noisier camera (checked at the end), and without the
+    // consistency monitor's de-weighting, which would hide it (checked next).
+    let fixed = {
+        let mut cfg = cfg.clone();
+        cfg.consistency.deweight = false;
+        let d = decode(&cap).unwrap();
+        let mut opts = ReplayOptions {
+            vo: vo.clone(),
+            camera: Some(wrong),
+            estimate_camera_imu: Some(false),
+            ..Default::default()
+        };
+        cfg.vision_aiding.adapt_noise = false;
+        capture_aiding(&d, &mut opts, true);
+        replay_capture(d, Some(cfg), &opts, |_| Ok(())).unwrap()
+    };
+    // With de-weighting on (the default), the monitor flags the relative poses and
+    // scales their noise instead of letting the wrong mounting drag the state.
+    let monitored = run(false, false);
+    let v = monitored
+        .report
+        .stats
+        .stream(georef::fusion::monitor::Stream::Vision);
+    assert!(v.times_flagged > 0 && v.max_scale > 1.5, "{v:?}");
     let est = run(true, true);
     assert!(fixed.report.camera_estimate.is_none());
     let e = est.report.camera_estimate.expect("estimated");
@@ -235,7 +257,24 @@ fn mounting_lever_arm_and_time_offset_are_refined_online() {
     );
     // With the adaptation on, the wrong fixed mounting shows as a noisier camera: the
     // σ in force rise above the configured ones, while the refined mounting keeps them.
-    let adapted = run(false, true);
+    // That needs the IMU-to-vehicle mounting known: estimated, its yaw takes up the
+    // camera's yaw error in the translation directions (the NHC and the directions
+    // both see only the camera's heading relative to the vehicle's motion), and the
+    // contradiction left is the rotations' in the turns.
+    let adapted = {
+        let mut cfg = cfg.clone();
+        cfg.installation.estimate_imu_to_vehicle = false;
+        cfg.vision_aiding.adapt_noise = true;
+        let d = decode(&cap).unwrap();
+        let mut opts = ReplayOptions {
+            vo: vo.clone(),
+            camera: Some(wrong),
+            estimate_camera_imu: Some(false),
+            ..Default::default()
+        };
+        capture_aiding(&d, &mut opts, true);
+        replay_capture(d, Some(cfg), &opts, |_| Ok(())).unwrap()
+    };
     let (rot_f, dir_f) = adapted
         .report
         .stats

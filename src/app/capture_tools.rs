@@ -83,6 +83,10 @@ pub fn describe_replay(file: &Path, run: &CaptureRun, out: &Path, wall_s: f64) -
         s.covariance_faults
     );
     t.push_str(&describe_aiding(s));
+    t.push_str(&describe_consistency(s));
+    if let Some(e) = &run.report.installation {
+        t.push_str(&describe_installation(e));
+    }
     if let Some(c) = &run.report.camera_estimate {
         t.push_str(&describe_camera_estimate(c));
     }
@@ -125,6 +129,138 @@ pub fn describe_aiding(s: &crate::fusion::NavStats) -> String {
                 dir.to_degrees()
             );
         }
+    }
+    t
+}
+
+/// Every monitored stream's consistency over the run: updates, mean NIS per degree of
+/// freedom (1 when consistent), windows outside the band, the noise scale, and the
+/// flag with its cause.
+pub fn describe_consistency(s: &crate::fusion::NavStats) -> String {
+    use crate::fusion::monitor::Stream;
+    let mut t = String::new();
+    let active: Vec<_> = Stream::ALL
+        .into_iter()
+        .map(|k| (k, s.stream(k)))
+        .filter(|(_, m)| m.updates > 0)
+        .collect();
+    if active.is_empty() {
+        return t;
+    }
+    let _ = writeln!(
+        t,
+        "  consistency (NIS per degree of freedom, 1 when consistent; windows outside the band):"
+    );
+    for (k, m) in active {
+        let status = match m.flagged_since {
+            Some(since) => format!(
+                "FLAGGED since {since:.1} s, noise ×{:.1}: {}",
+                m.scale,
+                k.cause(m.scale.sqrt())
+            ),
+            None if m.times_flagged > 0 => format!(
+                "ok at the end (flagged {} time(s) before, noise up to ×{:.1})",
+                m.times_flagged, m.max_scale
+            ),
+            None => "ok".to_owned(),
+        };
+        let _ = writeln!(
+            t,
+            "    {:<6} {:>7} updates  mean {:>6.2}  above {}/{} below {}/{}  {status}",
+            k.name(),
+            m.updates,
+            m.mean_nis_per_dof(),
+            m.windows_high,
+            m.windows,
+            m.windows_low,
+            m.windows,
+        );
+    }
+    t
+}
+
+/// The installation at the end of a run: each estimated part with its 1σ, against
+/// what was configured; a part whose σ stayed above half its prior is reported as not
+/// determined by the drive.
+pub fn describe_installation(e: &crate::filter::InstallationEstimate) -> String {
+    use crate::filter::Block;
+    let mut t = String::new();
+    if e.sigma.is_empty() {
+        return t;
+    }
+    let determined = |s: f64, p: f64| {
+        if s <= 0.5 * p {
+            ""
+        } else {
+            " (not determined)"
+        }
+    };
+    let _ = writeln!(t, "  installation estimate (1σ; configured in brackets):");
+    for (b, s, p) in &e.sigma {
+        let (est, cfg) = (&e.estimated, &e.configured);
+        let line = match b {
+            Block::Mount => {
+                let a = crate::attitude::Euler::from_dcm(&est.c_vb);
+                let c = crate::attitude::Euler::from_dcm(&cfg.c_vb);
+                let part = |name: &str, v: f64, c: f64, s: f64, p: f64| {
+                    format!(
+                        "{name} {:+.3}° ± {:.3}{} [{:+.3}]",
+                        v.to_degrees(),
+                        s.to_degrees(),
+                        determined(s, p),
+                        c.to_degrees()
+                    )
+                };
+                format!(
+                    "IMU to vehicle: {}, {}, {}",
+                    part("roll", a.roll, c.roll, s.x, p.x),
+                    part("pitch", a.pitch, c.pitch, s.y, p.y),
+                    part("yaw", a.yaw, c.yaw, s.z, p.z)
+                )
+            }
+            Block::NhcLever | Block::GnssLever | Block::DmiLever => {
+                let (v, c) = match b {
+                    Block::NhcLever => (est.nhc_lever_b, cfg.nhc_lever_b),
+                    Block::GnssLever => (est.antenna.lever_b, cfg.antenna.lever_b),
+                    _ => (est.dmi_lever_b, cfg.dmi_lever_b),
+                };
+                let axes: Vec<String> = (0..3)
+                    .map(|k| {
+                        format!(
+                            "{:+.3} ± {:.3}{} [{:+.3}]",
+                            v[k],
+                            s[k],
+                            determined(s[k], p[k]),
+                            c[k]
+                        )
+                    })
+                    .collect();
+                format!("{} (body, m): {}", b.name(), axes.join(", "))
+            }
+            Block::GnssLatency | Block::DmiLatency => {
+                let (v, c) = if *b == Block::GnssLatency {
+                    (est.antenna.latency, cfg.antenna.latency)
+                } else {
+                    (est.dmi_latency, cfg.dmi_latency)
+                };
+                format!(
+                    "{}: {:+.1} ms ± {:.1}{} [{:+.1}]",
+                    b.name(),
+                    v * 1e3,
+                    s.x * 1e3,
+                    determined(s.x, p.x),
+                    c * 1e3
+                )
+            }
+            Block::DmiScale => format!(
+                "DMI scale: {:+.0} ppm ± {:.0}{}",
+                e.dmi_scale * 1e6,
+                s.x * 1e6,
+                determined(s.x, p.x)
+            ),
+            _ => continue,
+        };
+        let _ = writeln!(t, "    {line}");
     }
     t
 }

@@ -178,6 +178,10 @@ pub struct RunFigures {
     pub covariance_faults: u64,
     /// Wall-clock time of the replay [s].
     pub replay_wall_s: f64,
+    /// The consistency monitors and the installation estimate at the end, as
+    /// `georef replay` prints them.
+    pub consistency: String,
+    pub installation: String,
 }
 
 /// What [`evaluate`] measured.
@@ -558,6 +562,12 @@ fn figures(errors: &[EpochError], sols: &[Solution], r: &ReplayReport, wall: f64
         zupt_updates: r.stats.zupt_updates,
         covariance_faults: r.stats.covariance_faults,
         replay_wall_s: wall,
+        consistency: super::capture_tools::describe_consistency(&r.stats),
+        installation: r
+            .installation
+            .as_ref()
+            .map(super::capture_tools::describe_installation)
+            .unwrap_or_default(),
     }
 }
 
@@ -981,6 +991,9 @@ impl fmt::Display for KittiReport {
                 x.gnss_in_outages
             )?;
         }
+        // The aided run's monitors and the mounting it estimated (the OXTS sits
+        // pitched against the car).
+        write!(f, "{}{}", self.aided.consistency, self.aided.installation)?;
         writeln!(
             f,
             "outage: horizontal error at its end {:.3} m (aided run there: {:.3} m), max inside {:.3} m, yaw error at its end {:+.3}°",

@@ -94,6 +94,8 @@ pub struct ReplayReport {
     pub first_solution_t: Option<f64>,
     /// The camera–IMU calibration at the end, when it was estimated online.
     pub camera_estimate: Option<CameraEstimate>,
+    /// The installation (mounting, lever arms, latencies, DMI scale) at the end.
+    pub installation: Option<crate::filter::InstallationEstimate>,
     /// The decentralised pre-stage's summary (its per-row output is not kept).
     pub vision_prestage: Option<PrestageSummary>,
 }
@@ -117,7 +119,7 @@ impl CameraEstimate {
         f: &crate::filter::NavFilter,
         configured: crate::filter::measurements::CameraExtrinsics,
     ) -> Option<Self> {
-        use crate::filter::layout::{CAM_ATT, CAM_DT, CAM_LEVER};
+        use crate::filter::Block;
         let estimated = *f.camera()?;
         if !f.estimates_camera() {
             return None;
@@ -125,14 +127,14 @@ impl CameraEstimate {
         let r = nalgebra::Rotation3::from_matrix_unchecked(
             estimated.c_bc * configured.c_bc.transpose(),
         );
-        let p = f.covariance().matrix();
+        let cov = f.covariance();
         Some(Self {
             configured,
             estimated,
             mount_correction_b: r.scaled_axis(),
-            sigma_mount: f.covariance().sigma3(CAM_ATT),
-            sigma_lever: f.covariance().sigma3(CAM_LEVER),
-            sigma_time_offset: p[(CAM_DT, CAM_DT)].max(0.0).sqrt(),
+            sigma_mount: cov.sigma3(Block::CamAtt),
+            sigma_lever: cov.sigma3(Block::CamLever),
+            sigma_time_offset: cov.sigma1(Block::CamDt),
         })
     }
 }
@@ -220,6 +222,9 @@ pub fn replay(
             Some(v) if v.c_bc.is_none() => return Err(ReplayError::NoCameraMount),
             _ => {}
         }
+    } else {
+        // No relative poses: no clone or camera states to carry.
+        params.vision = None;
     }
     let mut report = ReplayReport::default();
     let prestaged;
@@ -348,6 +353,7 @@ pub fn replay(
     }
     report.late_measurements = timeline.late;
     report.stats = nav.stats.clone();
+    report.installation = nav.filter().map(|f| f.installation_estimate());
     if let (Some(f), Some(configured)) = (
         nav.filter(),
         params.vision.as_ref().and_then(|v| v.camera()),
@@ -358,7 +364,11 @@ pub fn replay(
         let log = nav.filter().and_then(|f| f.smoother_log());
         match log {
             Some(log) => {
-                for s in smooth_solutions(log, &forward) {
+                let inst = nav.filter().map_or_else(
+                    || crate::filter::Installation::configured(params),
+                    |f| *f.installation(),
+                );
+                for s in smooth_solutions(log, inst, &forward) {
                     sink(&s)?;
                 }
             }
@@ -378,10 +388,12 @@ pub fn replay(
 /// the smoothed covariance.
 fn smooth_solutions(
     log: &crate::filter::smoother::SmootherLog,
+    installation: crate::filter::Installation,
     forward: &[(Solution, usize)],
 ) -> Vec<Solution> {
     use crate::filter::layout::{ATT, POS, VEL};
     let sm = log.smooth();
+    let layout = log.layout();
     let n = log.len();
     forward
         .iter()
@@ -396,21 +408,14 @@ fn smooth_solutions(
                 };
                 (
                     sm.d_post[k] * (1.0 - w) + sm.d_prior[k + 1] * w,
-                    sm.p_s[k] * (1.0 - w) + sm.p_s[k + 1] * w,
+                    &sm.p_s[k] * (1.0 - w) + &sm.p_s[k + 1] * w,
                 )
             } else {
-                (sm.d_post[k], sm.p_s[k])
+                (sm.d_post[k], sm.p_s[k].clone())
             };
-            let nominal = crate::filter::smoother::Nominal {
-                nav: sol.nav,
-                imu: Default::default(),
-                dmi_scale: 0.0,
-                gnss_bias: Default::default(),
-                clone: None,
-                camera: None,
-            };
+            let nominal = crate::filter::smoother::Nominal::of_pose(sol.nav, installation);
             let mut s = *sol;
-            s.nav = nominal.corrected(&d).nav;
+            s.nav = nominal.corrected(layout, &d).nav;
             s.nav.t = sol.nav.t;
             let sd = |o: usize| {
                 nalgebra::Vector3::new(

@@ -1,39 +1,169 @@
 //! The one owner of the error-state covariance `P`. Every other module asks it:
 //! propagation with a block-sparse transition, Joseph-form updates, the reset after
-//! feedback, and the health check. Nothing here allocates.
+//! feedback, cloning, and the health check. `P` is sized by the run's [`Layout`]
+//! (allocated once); nothing here allocates after that.
 
-use super::layout::{ATT, CLONE_POS, N, StateMatrix, StateVector};
+use super::layout::{Block, Layout, MAX_STATES, NAV, StateVector};
 use crate::attitude::skew;
-use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{DMatrix, Matrix3, SMatrix, SVector, Vector3};
 
-/// The continuous-time error dynamics δẋ = F δx + G w in block-sparse form: a few dense
-/// 3×3 blocks and some scaled identity (first-order Gauss–Markov) blocks, plus the
-/// diagonal white-noise spectral densities of G w.
+/// The continuous-time error dynamics δẋ = F δx + G w in block-sparse form, over
+/// blocks rather than offsets (a block the layout lacks is skipped): a few dense 3×3
+/// blocks, some scaled identity (first-order Gauss–Markov) blocks, and the white-noise
+/// spectral densities of G w per block.
 #[derive(Debug, Clone)]
 pub struct ErrorDynamics {
-    /// Dense blocks (row offset, column offset, block).
-    pub blocks: [(usize, usize, Matrix3<f64>); 12],
-    /// Diagonal blocks `−I/τ` (offset, 1/τ): the IMU-error Gauss–Markov states and the
+    /// Dense blocks (row block, column block, 3×3 block).
+    pub blocks: [(Block, Block, Matrix3<f64>); 12],
+    /// Diagonal blocks `−I/τ` (block, 1/τ): the IMU-error Gauss–Markov states and the
     /// receiver's correlated error.
-    pub decays: [(usize, f64); 5],
-    /// Power spectral density of the process noise on each state (diagonal of G Q Gᵀ).
-    pub psd: StateVector,
+    pub decays: [(Block, f64); 5],
+    /// Power spectral density of the process noise on each state of a block (diagonal
+    /// of G Q Gᵀ, the same for the block's components).
+    pub noise: [(Block, f64); 7],
 }
 
 impl ErrorDynamics {
-    /// F as a dense matrix (for checks; the filter itself never builds it).
-    pub fn to_dense(&self) -> StateMatrix {
-        let mut m = StateMatrix::zeros();
+    /// F as a dense matrix in `layout` (for checks and the smoother's log; the filter
+    /// itself never builds it).
+    pub fn to_dense(&self, layout: &Layout) -> DMatrix<f64> {
+        let n = layout.n();
+        let mut m = DMatrix::zeros(n, n);
         for (r, c, b) in &self.blocks {
-            let mut v = m.fixed_view_mut::<3, 3>(*r, *c);
-            v += b;
+            if let (Some(r), Some(c)) = (layout.offset(*r), layout.offset(*c)) {
+                let mut v = m.fixed_view_mut::<3, 3>(r, c);
+                v += b;
+            }
         }
-        for (o, inv_tau) in &self.decays {
-            for k in 0..3 {
-                m[(o + k, o + k)] -= inv_tau;
+        for (blk, inv_tau) in &self.decays {
+            if let Some(o) = layout.offset(*blk) {
+                for k in 0..blk.dim() {
+                    m[(o + k, o + k)] -= inv_tau;
+                }
             }
         }
         m
+    }
+
+    /// The diagonal of G Q Gᵀ in `layout`.
+    pub fn psd(&self, layout: &Layout) -> StateVector {
+        let mut q = StateVector::zeros();
+        for (blk, psd) in &self.noise {
+            if let Some(o) = layout.offset(*blk) {
+                for k in 0..blk.dim() {
+                    q[o + k] += psd;
+                }
+            }
+        }
+        q
+    }
+}
+
+/// Blocks one measurement's Jacobian may name at most.
+pub const MAX_H_BLOCKS: usize = 10;
+
+/// `H` in block-sparse form: the columns of each block a measurement depends on (a
+/// one-state block uses column 0). Measurement models fill it by block; the
+/// covariance maps the blocks onto its layout and ignores those it does not estimate.
+#[derive(Debug, Clone)]
+pub struct Jacobian<const M: usize> {
+    entries: [(Block, SMatrix<f64, M, 3>); MAX_H_BLOCKS],
+    len: usize,
+}
+
+impl<const M: usize> Default for Jacobian<M> {
+    fn default() -> Self {
+        Self::zeros()
+    }
+}
+
+impl<const M: usize> Jacobian<M> {
+    pub fn zeros() -> Self {
+        Self {
+            entries: [(Block::Pos, SMatrix::zeros()); MAX_H_BLOCKS],
+            len: 0,
+        }
+    }
+
+    /// The columns of `b`, zero until written.
+    ///
+    /// # Panics
+    /// With more than [`MAX_H_BLOCKS`] distinct blocks: a measurement model's bug.
+    pub fn block_mut(&mut self, b: Block) -> &mut SMatrix<f64, M, 3> {
+        let i = match self.entries[..self.len].iter().position(|(e, _)| *e == b) {
+            Some(i) => i,
+            None => {
+                assert!(self.len < MAX_H_BLOCKS, "Jacobian: too many blocks");
+                self.entries[self.len] = (b, SMatrix::zeros());
+                self.len += 1;
+                self.len - 1
+            }
+        };
+        &mut self.entries[i].1
+    }
+
+    /// Sets the three columns of `b`.
+    pub fn set(&mut self, b: Block, cols: &SMatrix<f64, M, 3>) {
+        *self.block_mut(b) = *cols;
+    }
+
+    /// Sets the one column of a one-state block.
+    pub fn set_column(&mut self, b: Block, col: &SVector<f64, M>) {
+        self.block_mut(b).column_mut(0).copy_from(col);
+    }
+
+    /// The columns of `b`, if written.
+    pub fn block(&self, b: Block) -> Option<&SMatrix<f64, M, 3>> {
+        self.entries[..self.len]
+            .iter()
+            .find(|(e, _)| *e == b)
+            .map(|(_, m)| m)
+    }
+
+    /// Column `k` of block `b` (zero when not written).
+    pub fn column(&self, b: Block, k: usize) -> SVector<f64, M> {
+        self.block(b)
+            .map_or_else(SVector::zeros, |m| m.column(k).into_owned())
+    }
+
+    /// Drops block `b` (the measurement no longer depends on it).
+    pub fn remove(&mut self, b: Block) {
+        if let Some(i) = self.entries[..self.len].iter().position(|(e, _)| *e == b) {
+            self.entries.copy_within(i + 1..self.len, i);
+            self.len -= 1;
+        }
+    }
+
+    /// The written blocks.
+    pub fn entries(&self) -> &[(Block, SMatrix<f64, M, 3>)] {
+        &self.entries[..self.len]
+    }
+
+    /// `H · dx` for an error state `dx` of `layout` (blocks it lacks contribute
+    /// nothing).
+    pub fn apply(&self, layout: &Layout, dx: &StateVector) -> SVector<f64, M> {
+        let mut out = SVector::zeros();
+        for (b, m) in self.entries() {
+            if let Some(o) = layout.offset(*b) {
+                for k in 0..b.dim() {
+                    out += m.column(k) * dx[o + k];
+                }
+            }
+        }
+        out
+    }
+
+    /// `H` as a dense M × n matrix in `layout` (tests and diagnostics).
+    pub fn dense(&self, layout: &Layout) -> DMatrix<f64> {
+        let mut h = DMatrix::zeros(M, layout.n());
+        for (b, m) in self.entries() {
+            if let Some(o) = layout.offset(*b) {
+                for k in 0..b.dim() {
+                    h.column_mut(o + k).copy_from(&m.column(k));
+                }
+            }
+        }
+        h
     }
 }
 
@@ -42,7 +172,7 @@ impl ErrorDynamics {
 #[derive(Debug, Clone)]
 pub struct Measurement<const M: usize> {
     pub dz: SVector<f64, M>,
-    pub h: SMatrix<f64, M, N>,
+    pub h: Jacobian<M>,
     pub r: SMatrix<f64, M, M>,
 }
 
@@ -52,7 +182,8 @@ pub struct Measurement<const M: usize> {
 pub struct UpdateResult {
     /// Normalised innovation squared δzᵀ S⁻¹ δz.
     pub nis: f64,
-    /// Error-state estimate; `None` when the gate rejected the measurement.
+    /// Error-state estimate (the layout's first `n` entries); `None` when the gate
+    /// rejected the measurement.
     pub dx: Option<StateVector>,
 }
 
@@ -70,63 +201,265 @@ pub enum CovarianceFault {
     SingularInnovation,
 }
 
-#[derive(Debug, Clone)]
-pub struct Covariance {
-    p: StateMatrix,
+/// `P` of one layout: an n × n column-major matrix at the start of a buffer of the
+/// widest layout's size. Inline, not on the heap, so that a filter (and every snapshot
+/// of the fusion loop) is plain memory: copying one never allocates, even the first
+/// time a snapshot slot receives an aligned filter. (nalgebra's matrices are either
+/// statically sized or heap-allocated; neither fits a size chosen at run time without
+/// allocating, hence this buffer.)
+struct Packed {
+    data: [f64; MAX_STATES * MAX_STATES],
+    n: usize,
 }
 
-impl Covariance {
-    /// A diagonal covariance from the 1σ of each state.
-    pub fn from_sigmas(sigma: &StateVector) -> Self {
+impl Clone for Packed {
+    fn clone(&self) -> Self {
         Self {
-            p: StateMatrix::from_diagonal(&sigma.component_mul(sigma)),
+            data: self.data,
+            n: self.n,
         }
     }
 
-    /// Read-only view for diagnostics and output.
-    pub fn matrix(&self) -> &StateMatrix {
-        &self.p
+    /// Copies the used n × n only (the fusion loop's snapshots).
+    fn clone_from(&mut self, src: &Self) {
+        self.n = src.n;
+        self.as_mut_slice().copy_from_slice(src.as_slice());
+    }
+}
+
+impl PartialEq for Packed {
+    fn eq(&self, other: &Self) -> bool {
+        self.n == other.n && self.as_slice() == other.as_slice()
+    }
+}
+
+impl std::fmt::Debug for Packed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.view())
+    }
+}
+
+impl std::ops::Index<(usize, usize)> for Packed {
+    type Output = f64;
+    fn index(&self, (i, j): (usize, usize)) -> &f64 {
+        &self.data[j * self.n + i]
+    }
+}
+
+impl std::ops::IndexMut<(usize, usize)> for Packed {
+    fn index_mut(&mut self, (i, j): (usize, usize)) -> &mut f64 {
+        &mut self.data[j * self.n + i]
+    }
+}
+
+impl Packed {
+    fn zeros(n: usize) -> Self {
+        Self {
+            data: [0.0; MAX_STATES * MAX_STATES],
+            n,
+        }
     }
 
-    /// 1σ of the three states starting at `offset`.
-    pub fn sigma3(&self, offset: usize) -> Vector3<f64> {
-        Vector3::new(
-            self.p[(offset, offset)].max(0.0).sqrt(),
-            self.p[(offset + 1, offset + 1)].max(0.0).sqrt(),
-            self.p[(offset + 2, offset + 2)].max(0.0).sqrt(),
-        )
+    fn as_slice(&self) -> &[f64] {
+        &self.data[..self.n * self.n]
     }
 
-    /// A 3×3 block of P.
-    pub fn block3(&self, row: usize, col: usize) -> Matrix3<f64> {
-        self.p.fixed_view::<3, 3>(row, col).into_owned()
+    fn as_mut_slice(&mut self) -> &mut [f64] {
+        let n = self.n;
+        &mut self.data[..n * n]
+    }
+
+    fn view(&self) -> nalgebra::DMatrixView<'_, f64> {
+        nalgebra::DMatrixView::from_slice(self.as_slice(), self.n, self.n)
+    }
+
+    fn block3(&self, r: usize, c: usize) -> Matrix3<f64> {
+        Matrix3::from_fn(|i, j| self[(r + i, c + j)])
+    }
+
+    fn set_block3(&mut self, r: usize, c: usize, m: &Matrix3<f64>) {
+        for i in 0..3 {
+            for j in 0..3 {
+                self[(r + i, c + j)] = m[(i, j)];
+            }
+        }
+    }
+
+    fn from_dmatrix(m: &DMatrix<f64>) -> Self {
+        let mut p = Self::zeros(m.nrows());
+        p.as_mut_slice().copy_from_slice(m.as_slice());
+        p
+    }
+}
+
+/// The error-state covariance of one [`Layout`].
+#[derive(Debug)]
+pub struct Covariance {
+    layout: Layout,
+    p: Packed,
+}
+
+impl Clone for Covariance {
+    fn clone(&self) -> Self {
+        Self {
+            layout: self.layout,
+            p: self.p.clone(),
+        }
+    }
+
+    fn clone_from(&mut self, src: &Self) {
+        self.layout = src.layout;
+        self.p.clone_from(&src.p);
+    }
+}
+
+/// A 3-column block of H resolved onto the layout: (offset, width, columns).
+type Resolved<'a, const M: usize> = (usize, usize, &'a SMatrix<f64, M, 3>);
+
+impl Covariance {
+    /// A diagonal covariance from the 1σ of each state (the first `layout.n()`
+    /// entries of `sigma`).
+    pub fn from_sigmas(layout: Layout, sigma: &StateVector) -> Self {
+        let n = layout.n();
+        let mut p = Packed::zeros(n);
+        for i in 0..n {
+            p[(i, i)] = sigma[i] * sigma[i];
+        }
+        Self { layout, p }
+    }
+
+    /// `P` given in full (tests and tools; it must be symmetric positive definite).
+    pub fn from_matrix(layout: Layout, p: &DMatrix<f64>) -> Self {
+        assert_eq!(p.nrows(), layout.n(), "covariance size");
+        Self {
+            layout,
+            p: Packed::from_dmatrix(p),
+        }
+    }
+
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    /// Read-only view for diagnostics and output (indices from [`Self::layout`]).
+    pub fn matrix(&self) -> nalgebra::DMatrixView<'_, f64> {
+        self.p.view()
+    }
+
+    /// 1σ of the (up to three) states of `b`; zero when `b` is not estimated.
+    pub fn sigma3(&self, b: Block) -> Vector3<f64> {
+        let mut s = Vector3::zeros();
+        if let Some(o) = self.layout.offset(b) {
+            for k in 0..b.dim() {
+                s[k] = self.p[(o + k, o + k)].max(0.0).sqrt();
+            }
+        }
+        s
+    }
+
+    /// 1σ of a one-state block; zero when it is not estimated.
+    pub fn sigma1(&self, b: Block) -> f64 {
+        self.sigma3(b).x
+    }
+
+    /// The 3×3 block of P between `row` and `col` (zero when either is absent).
+    pub fn block3(&self, row: Block, col: Block) -> Matrix3<f64> {
+        match (self.layout.offset(row), self.layout.offset(col)) {
+            (Some(r), Some(c)) => self.p.block3(r, c),
+            _ => Matrix3::zeros(),
+        }
+    }
+
+    /// Sets the 3×3 block between `row` and `col` and its transpose (alignment
+    /// correlations); nothing when either is absent.
+    pub fn set_block3(&mut self, row: Block, col: Block, m: &Matrix3<f64>) {
+        if let (Some(r), Some(c)) = (self.layout.offset(row), self.layout.offset(col)) {
+            self.p.set_block3(r, c, m);
+            self.p.set_block3(c, r, &m.transpose());
+        }
     }
 
     /// P ← Φ P Φᵀ + Q_d with Φ = I + F·dt and Q_d = G Q Gᵀ·dt, exploiting the sparsity
-    /// of F (the dense product would cost four times as much).
-    ///
-    /// When every dense block of F sits in the navigation rows (position, velocity,
-    /// attitude) and every decay in the IMU-error rows, as [`super::process`] builds it,
-    /// the structured path [`propagate_structured`] is taken; otherwise the general
-    /// block-sparse one. Both compute P + (FP + PFᵀ)·dt + FPFᵀ·dt² + Q_d and differ only
-    /// in round-off.
+    /// of F (see [`propagate_structured`]). Dense blocks of F must sit in the
+    /// navigation rows (position, velocity, attitude) and decays below them, as
+    /// [`super::process`] builds it; any other F takes the general (allocating,
+    /// offline) path.
     pub fn propagate(&mut self, f: &ErrorDynamics, dt: f64) {
-        match structured_decays(f) {
-            Some(d) => propagate_structured(&mut self.p, f, &d, dt),
+        match structured_decays(f, &self.layout) {
+            Some(d) => propagate_structured(&mut self.p, &self.layout, f, &d, dt),
             None => self.propagate_general(f, dt),
         }
     }
 
-    /// The general block-sparse propagation (any placement of blocks and decays).
+    /// The general path: Φ P Φᵀ + Q_d from the dense F.
     fn propagate_general(&mut self, f: &ErrorDynamics, dt: f64) {
-        let fp = sparse_left_multiply(f, &self.p);
-        let fpt = fp.transpose();
-        let fpft = sparse_left_multiply(f, &fpt);
-        self.p += (fp + fpt) * dt + fpft * (dt * dt);
-        for i in 0..N {
-            self.p[(i, i)] += f.psd[i] * dt;
+        let n = self.layout.n();
+        let phi = DMatrix::identity(n, n) + f.to_dense(&self.layout) * dt;
+        let q = f.psd(&self.layout);
+        let mut p = &phi * self.p.view() * phi.transpose();
+        for i in 0..n {
+            p[(i, i)] += q[i] * dt;
         }
+        self.p = Packed::from_dmatrix(&p);
         self.symmetrize();
+    }
+
+    /// The blocks of `h` this layout estimates, with their offsets.
+    fn resolve<'a, const M: usize>(
+        &self,
+        h: &'a Jacobian<M>,
+    ) -> ([Resolved<'a, M>; MAX_H_BLOCKS], usize) {
+        const { assert!(M > 0) };
+        let mut out: [Resolved<'a, M>; MAX_H_BLOCKS] = [(0, 0, &h.entries[0].1); MAX_H_BLOCKS];
+        let mut len = 0;
+        for (b, m) in h.entries() {
+            if let Some(o) = self.layout.offset(*b) {
+                out[len] = (o, b.dim(), m);
+                len += 1;
+            }
+        }
+        (out, len)
+    }
+
+    /// P Hᵀ (n × M, in the first n rows) and S = H P Hᵀ + R.
+    fn innovation_parts<const M: usize>(
+        &self,
+        m: &Measurement<M>,
+    ) -> (SMatrix<f64, MAX_STATES, M>, SMatrix<f64, M, M>) {
+        let n = self.layout.n();
+        let (cols, len) = self.resolve(&m.h);
+        let p = self.p.as_slice();
+        let mut ph = SMatrix::<f64, MAX_STATES, M>::zeros();
+        for (off, w, hb) in &cols[..len] {
+            for k in 0..*w {
+                let pc = &p[(off + k) * n..(off + k + 1) * n];
+                for r in 0..M {
+                    let hv = hb[(r, k)];
+                    if hv != 0.0 {
+                        let out = &mut ph.column_mut(r);
+                        for (i, pv) in pc.iter().enumerate() {
+                            out[i] += pv * hv;
+                        }
+                    }
+                }
+            }
+        }
+        let mut s = m.r;
+        for (off, w, hb) in &cols[..len] {
+            for k in 0..*w {
+                for r in 0..M {
+                    let hv = hb[(r, k)];
+                    if hv != 0.0 {
+                        for c in 0..M {
+                            s[(r, c)] += hv * ph[(off + k, c)];
+                        }
+                    }
+                }
+            }
+        }
+        // Exactly symmetric for the Cholesky (the products differ in round-off only).
+        let s = (s + s.transpose()) * 0.5;
+        (ph, s)
     }
 
     /// Innovation covariance S = H P Hᵀ + R and the NIS of `m`, without updating.
@@ -134,7 +467,7 @@ impl Covariance {
         &self,
         m: &Measurement<M>,
     ) -> Option<(SMatrix<f64, M, M>, f64)> {
-        let s = m.h * self.p * m.h.transpose() + m.r;
+        let (_, s) = self.innovation_parts(m);
         let chol = s.cholesky()?;
         let nis = m.dz.dot(&chol.solve(&m.dz));
         Some((s, nis))
@@ -142,13 +475,18 @@ impl Covariance {
 
     /// Kalman update in Joseph form, P ← (I−KH) P (I−KH)ᵀ + K R Kᵀ, gated on the NIS
     /// when `gate` is given. Returns the error-state estimate to feed back.
+    ///
+    /// The Joseph form is evaluated as its exact expansion
+    /// `P − K (PHᵀ)ᵀ − (PHᵀ) Kᵀ + K S Kᵀ` (S = HPHᵀ + R), which holds for any gain K,
+    /// so it keeps the Joseph form's insensitivity to round-off in K, at O(n² M) and
+    /// without an n × n product.
     pub fn update<const M: usize>(
         &mut self,
         m: &Measurement<M>,
         gate: Option<f64>,
     ) -> Result<UpdateResult, CovarianceFault> {
-        let ph_t = self.p * m.h.transpose();
-        let s = m.h * ph_t + m.r;
+        let n = self.layout.n();
+        let (ph, s) = self.innovation_parts(m);
         let chol = s.cholesky().ok_or(CovarianceFault::SingularInnovation)?;
         let nis = m.dz.dot(&chol.solve(&m.dz));
         // A non-finite innovation (a NaN from a model or a sensor) is refused like a
@@ -156,71 +494,91 @@ impl Covariance {
         if !nis.is_finite() || gate.is_some_and(|g| nis > g) {
             return Ok(UpdateResult { nis, dx: None });
         }
-        // K = P Hᵀ S⁻¹, computed as (S⁻¹ H P)ᵀ since S is symmetric.
-        let k = chol.solve(&ph_t.transpose()).transpose();
-        let ikh = StateMatrix::identity() - k * m.h;
-        self.p = ikh * self.p * ikh.transpose() + k * m.r * k.transpose();
-        self.symmetrize();
-        Ok(UpdateResult {
-            nis,
-            dx: Some(k * m.dz),
-        })
+        let s_inv = chol.inverse();
+        let k = ph * s_inv;
+        let ks = k * s;
+        let mut dx = StateVector::zeros();
+        for i in 0..n {
+            dx[i] = k.row(i).dot(&m.dz.transpose());
+        }
+        let p = self.p.as_mut_slice();
+        for j in 0..n {
+            let (kj, phj) = (k.row(j), ph.row(j));
+            for i in j..n {
+                let mut d = 0.0;
+                for r in 0..M {
+                    d += -k[(i, r)] * phj[r] - ph[(i, r)] * kj[r] + ks[(i, r)] * kj[r];
+                }
+                p[j * n + i] += d;
+                p[i * n + j] = p[j * n + i];
+            }
+        }
+        Ok(UpdateResult { nis, dx: Some(dx) })
     }
 
-    /// Covariance reset after the attitude correction `dphi` was fed back: the new error
-    /// is φ' ≈ (I + ½[φ̂×]) φ − φ̂, so P ← G P Gᵀ with G the identity but for that block
-    /// (Sola 2017 §7.2, for a navigation-frame error).
-    pub fn reset_attitude(&mut self, dphi: &Vector3<f64>) {
-        self.reset_attitude_at(ATT, dphi);
-    }
-
-    /// [`Covariance::reset_attitude`] for the attitude block at `offset` (the current
-    /// attitude or its clone).
-    pub fn reset_attitude_at(&mut self, offset: usize, dphi: &Vector3<f64>) {
+    /// Covariance reset after an attitude-type correction `dphi` of block `b` was fed
+    /// back (the attitude, the clone's, a mounting): the new error is
+    /// φ' ≈ (I + ½[φ̂×]) φ − φ̂, so P ← G P Gᵀ with G the identity but for that block
+    /// (Sola 2017 §7.2). Nothing when `b` is absent.
+    pub fn reset_attitude_at(&mut self, b: Block, dphi: &Vector3<f64>) {
+        let Some(o) = self.layout.offset(b) else {
+            return;
+        };
+        let n = self.layout.n();
         let g = Matrix3::identity() + 0.5 * skew(dphi);
-        let rows = g * self.p.fixed_rows::<3>(offset);
-        self.p.fixed_rows_mut::<3>(offset).copy_from(&rows);
-        let cols = self.p.fixed_columns::<3>(offset) * g.transpose();
-        self.p.fixed_columns_mut::<3>(offset).copy_from(&cols);
-        self.symmetrize();
+        // Rows of the block (every column), then the block's own columns by symmetry.
+        for j in 0..n {
+            let v = g * Vector3::new(self.p[(o, j)], self.p[(o + 1, j)], self.p[(o + 2, j)]);
+            for k in 0..3 {
+                self.p[(o + k, j)] = v[k];
+            }
+        }
+        let own = self.p.block3(o, o) * g.transpose();
+        for j in 0..n {
+            if !(o..o + 3).contains(&j) {
+                for k in 0..3 {
+                    self.p[(j, o + k)] = self.p[(o + k, j)];
+                }
+            }
+        }
+        let own = (own + own.transpose()) * 0.5;
+        self.p.set_block3(o, o, &own);
     }
 
-    /// Stochastic cloning: the 3-state block at `to` becomes a copy of the block at
-    /// `from` (its variance, and its correlations with every state including `from`).
-    /// Done when the nominal value of `from` is stored as the clone's.
-    pub fn clone_block(&mut self, from: usize, to: usize) {
-        for j in 0..N {
-            for k in 0..3 {
-                self.p[(to + k, j)] = self.p[(from + k, j)];
+    /// Stochastic cloning: block `to` becomes a copy of block `from` (its variance, and
+    /// its correlations with every state including `from`). Done when the nominal
+    /// value of `from` is stored as the clone's.
+    pub fn clone_block(&mut self, from: Block, to: Block) {
+        let (Some(f), Some(t)) = (self.layout.offset(from), self.layout.offset(to)) else {
+            return;
+        };
+        let n = self.layout.n();
+        for j in 0..n {
+            for k in 0..from.dim() {
+                self.p[(t + k, j)] = self.p[(f + k, j)];
             }
         }
-        for i in 0..N {
-            for k in 0..3 {
-                self.p[(i, to + k)] = self.p[(i, from + k)];
-            }
-        }
-        for a in 0..3 {
-            for b in 0..3 {
-                self.p[(to + a, to + b)] = self.p[(from + a, from + b)];
+        for i in 0..n {
+            for k in 0..from.dim() {
+                self.p[(i, t + k)] = self.p[(i, f + k)];
             }
         }
     }
 
     /// The aligned position came from the receiver, so its error carries the receiver's
-    /// correlated error: with the block `bias` (unit-variance g, estimate 0) and
+    /// correlated error: with the block `GnssBias` (unit-variance g, estimate 0) and
     /// `b = k∘g` per axis, the position error `δr ⊇ k∘ḡ` where ḡ is g averaged over
     /// the fixes used. `var_mean` = var(ḡ)/var(g) and `cov_end` = cov(ḡ, g_now)/var(g)
     /// (both 1 for a single fix). Adds `k² var(ḡ)` to the position variances and sets
     /// the cross-covariance `cov(δr, δg) = −k·cov_end` (δg = ĝ − g = −g). P stays
     /// positive definite when `var_mean ≥ cov_end²` (true of any average).
-    pub fn couple_to_receiver_error(
-        &mut self,
-        pos: usize,
-        bias: usize,
-        k: &Vector3<f64>,
-        var_mean: f64,
-        cov_end: f64,
-    ) {
+    pub fn couple_to_receiver_error(&mut self, k: &Vector3<f64>, var_mean: f64, cov_end: f64) {
+        let (Some(pos), Some(bias)) = (
+            self.layout.offset(Block::Pos),
+            self.layout.offset(Block::GnssBias),
+        ) else {
+            return;
+        };
         for i in 0..3 {
             let var_g = self.p[(bias + i, bias + i)];
             self.p[(pos + i, pos + i)] += k[i] * k[i] * var_mean * var_g;
@@ -230,24 +588,44 @@ impl Covariance {
         }
     }
 
-    /// Scales the covariance of states `range` by `factor` (rows and columns by its
-    /// square root, so correlations are kept): the recovery step when measurements
-    /// prove the state more uncertain than `P` says.
-    pub fn inflate(&mut self, range: std::ops::Range<usize>, factor: f64) {
+    /// Scales the covariance of the navigation states (position, velocity, attitude)
+    /// by `factor` (rows and columns by its square root, so correlations are kept):
+    /// the recovery step when measurements prove the state more uncertain than `P`
+    /// says.
+    pub fn inflate_navigation(&mut self, factor: f64) {
+        let n = self.layout.n();
         let s = factor.max(1.0).sqrt();
-        for i in range.clone() {
-            for j in 0..N {
+        for i in 0..NAV {
+            for j in 0..n {
                 self.p[(i, j)] *= s;
                 self.p[(j, i)] *= s;
             }
         }
     }
 
-    /// Adds `q` to the variances of the three states at `offset` (extra process noise,
-    /// e.g. for an interval whose IMU data cannot be trusted).
-    pub fn add_variance(&mut self, offset: usize, q: f64) {
-        for k in 0..3 {
-            self.p[(offset + k, offset + k)] += q;
+    /// Adds `q` to the variances of the states of `b` (extra process noise, e.g. for an
+    /// interval whose IMU data cannot be trusted).
+    pub fn add_variance(&mut self, b: Block, q: f64) {
+        if let Some(o) = self.layout.offset(b) {
+            for k in 0..b.dim() {
+                self.p[(o + k, o + k)] += q;
+            }
+        }
+    }
+
+    /// Scales the variance of the states of `b` (and its correlations, by the square
+    /// root) by `factor` ≥ 1.
+    pub fn inflate_block(&mut self, b: Block, factor: f64) {
+        let Some(o) = self.layout.offset(b) else {
+            return;
+        };
+        let n = self.layout.n();
+        let s = factor.max(1.0).sqrt();
+        for i in o..o + b.dim() {
+            for j in 0..n {
+                self.p[(i, j)] *= s;
+                self.p[(j, i)] *= s;
+            }
         }
     }
 
@@ -256,24 +634,27 @@ impl Covariance {
     /// `1e-18`, dropping the correlations: the state is then honestly more uncertain.
     pub fn repair(&mut self) {
         self.symmetrize();
-        if self.p.iter().all(|v| v.is_finite()) && self.check().is_ok() {
+        if self.p.as_slice().iter().all(|v| v.is_finite()) && self.check().is_ok() {
             return;
         }
-        let d = StateVector::from_fn(|i, _| {
+        let n = self.layout.n();
+        let mut d = Packed::zeros(n);
+        for i in 0..n {
             let v = self.p[(i, i)];
-            if v.is_finite() {
+            d[(i, i)] = if v.is_finite() {
                 v.abs().max(1e-18)
             } else {
                 1.0
-            }
-        });
-        self.p = StateMatrix::from_diagonal(&d);
+            };
+        }
+        self.p = d;
     }
 
     /// Finite, symmetric, positive variances and positive definite.
     pub fn check(&self) -> Result<(), CovarianceFault> {
-        for i in 0..N {
-            for j in 0..N {
+        let n = self.layout.n();
+        for i in 0..n {
+            for j in 0..n {
                 let v = self.p[(i, j)];
                 if !v.is_finite() {
                     return Err(CovarianceFault::NotFinite(i, j));
@@ -290,19 +671,16 @@ impl Covariance {
         // The clone is an exact copy of the current position and attitude errors right
         // after cloning, so P is singular there by construction; definiteness is
         // checked on the states before it, the clone's block on its own.
-        let core = self.p.fixed_view::<CLONE_POS, CLONE_POS>(0, 0).into_owned();
-        let clone = self
-            .p
-            .fixed_view::<{ N - CLONE_POS }, { N - CLONE_POS }>(CLONE_POS, CLONE_POS)
-            .into_owned();
-        (core.cholesky().is_some() && clone.cholesky().is_some())
+        let c = self.layout.clone_start();
+        (positive_definite(&self.p, 0..c) && positive_definite(&self.p, c..n))
             .then_some(())
             .ok_or(CovarianceFault::NotPositiveDefinite)
     }
 
     fn symmetrize(&mut self) {
-        for i in 0..N {
-            for j in (i + 1)..N {
+        let n = self.layout.n();
+        for i in 0..n {
+            for j in (i + 1)..n {
                 let m = 0.5 * (self.p[(i, j)] + self.p[(j, i)]);
                 self.p[(i, j)] = m;
                 self.p[(j, i)] = m;
@@ -311,63 +689,104 @@ impl Covariance {
     }
 }
 
-/// Rows of F that may hold dense blocks in the structured propagation: position,
-/// velocity and attitude. The rows below (IMU errors) may only decay.
-const NAV_ROWS: usize = ATT + 3;
-
-/// The diagonal of F in the IMU-error rows (`−1/τ`, summed when a row is listed more
-/// than once, 0 when not listed) if F has the structure the fast path needs: dense
-/// blocks only in rows `0..NAV_ROWS`, decays only in rows `NAV_ROWS..N`.
-fn structured_decays(f: &ErrorDynamics) -> Option<[f64; N]> {
-    if f.blocks
-        .iter()
-        .any(|(r, c, _)| r + 3 > NAV_ROWS || c + 3 > N)
-    {
-        return None;
+/// Whether the principal block `range` of `p` is positive definite: a Cholesky
+/// factorisation on a stack buffer, because nalgebra's on a dynamic matrix allocates
+/// its factor and this runs once a second in the 200 Hz loop.
+fn positive_definite(p: &Packed, range: std::ops::Range<usize>) -> bool {
+    let m = range.len();
+    let o = range.start;
+    let mut l = [0.0f64; MAX_STATES * MAX_STATES];
+    for j in 0..m {
+        let mut d = p[(o + j, o + j)];
+        for k in 0..j {
+            d -= l[j * m + k] * l[j * m + k];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let djj = d.sqrt();
+        l[j * m + j] = djj;
+        for i in j + 1..m {
+            let mut s = p[(o + i, o + j)];
+            for k in 0..j {
+                s -= l[i * m + k] * l[j * m + k];
+            }
+            l[i * m + j] = s / djj;
+        }
     }
-    let mut d = [0.0; N];
-    for (offset, inv_tau) in &f.decays {
-        if *offset < NAV_ROWS || offset + 3 > N {
+    true
+}
+
+/// The diagonal of F below the navigation rows (`−1/τ`, summed when a block is listed
+/// more than once, 0 when not listed) if F has the structure the fast path needs: dense
+/// blocks only in navigation rows, decays only below them.
+fn structured_decays(f: &ErrorDynamics, layout: &Layout) -> Option<[f64; MAX_STATES]> {
+    for (r, c, _) in &f.blocks {
+        if let (Some(ro), Some(_)) = (layout.offset(*r), layout.offset(*c))
+            && (ro + 3 > NAV || r.dim() != 3 || c.dim() != 3)
+        {
             return None;
         }
-        for v in &mut d[*offset..offset + 3] {
-            *v -= inv_tau;
+    }
+    let mut d = [0.0; MAX_STATES];
+    for (blk, inv_tau) in &f.decays {
+        if let Some(o) = layout.offset(*blk) {
+            if o < NAV {
+                return None;
+            }
+            for v in &mut d[o..o + blk.dim()] {
+                *v -= inv_tau;
+            }
         }
     }
     Some(d)
 }
 
-/// Φ P Φᵀ + Q_d for an F whose dense blocks are in the navigation rows (n = `NAV_ROWS`)
+/// Φ P Φᵀ + Q_d for an F whose dense blocks are in the navigation rows (`NAV` of them)
 /// and which is diagonal (`d`) below them:
 ///
 /// ```text
-/// F = [ A ]  (n × N, block-sparse)        G = P Fᵀ:  G[:, r] = P A[r, :]ᵀ   (r < n)
-///     [ D ]  (diagonal d_i, i ≥ n)                  G[:, i] = d_i P[:, i]    (i ≥ n)
+/// F = [ A ]  (NAV × n, block-sparse)       G = P Fᵀ:  G[:, r] = P A[r, :]ᵀ   (r < NAV)
+///     [ D ]  (diagonal d_i, i ≥ NAV)                  G[:, i] = d_i P[:, i]    (i ≥ NAV)
 /// ```
 ///
-/// FP = Gᵀ, and H = F P Fᵀ needs only its n × n top-left block as a product
-/// (`A G[:, 0..n]`); every other entry follows from G and d:
-/// H[i, r] = H[r, i] = d_i G[i, r] (i ≥ n > r), H[i, j] = d_i d_j P[i, j] (i, j ≥ n).
-/// Only the lower triangle is formed and mirrored (the n × n block of H is averaged
+/// FP = Gᵀ, and H = F P Fᵀ needs only its NAV × NAV top-left block as a product
+/// (`A G[:, 0..NAV]`); every other entry follows from G and d:
+/// H[i, r] = H[r, i] = d_i G[i, r] (i ≥ NAV > r), H[i, j] = d_i d_j P[i, j].
+/// Only the lower triangle is formed and mirrored (the NAV × NAV block of H is averaged
 /// with its transpose first), which is what symmetrising the full result would give up
 /// to round-off. P must be symmetric (the covariance always is).
 ///
 /// Once G and the H block are formed, each new entry P'[i, j] (i ≥ j) needs only the
-/// old P[i, j], so P is updated in place.
-///
-/// Cost: the 21 × n product P Aᵀ plus the n × n block of A G, as column operations on
-/// contiguous columns of the column-major P: about a third of the flops of the general
-/// path, no 21 × 21 temporaries, no transposes.
-fn propagate_structured(p: &mut StateMatrix, f: &ErrorDynamics, d: &[f64; N], dt: f64) {
-    const NR: usize = NAV_ROWS;
-    let (cols, _) = p.as_slice().as_chunks::<N>();
+/// old P[i, j], so P is updated in place. Cost: the n × 9 product P Aᵀ plus the 9 × 9
+/// block of A G, as column operations on contiguous columns of the column-major P.
+fn propagate_structured(
+    p: &mut Packed,
+    layout: &Layout,
+    f: &ErrorDynamics,
+    d: &[f64; MAX_STATES],
+    dt: f64,
+) {
+    let n = layout.n();
+    // Dense blocks resolved to offsets (those the layout estimates).
+    let mut blocks = [(0usize, 0usize, Matrix3::zeros()); 12];
+    let mut nb = 0;
+    for (r, c, b) in &f.blocks {
+        if let (Some(ro), Some(co)) = (layout.offset(*r), layout.offset(*c)) {
+            blocks[nb] = (ro, co, *b);
+            nb += 1;
+        }
+    }
+    let blocks = &blocks[..nb];
+    let ps = p.as_slice();
     // G[:, r] for the navigation rows r of F.
-    let mut g = [[0.0; N]; NR];
-    for (r0, c0, b) in &f.blocks {
-        let (p0, p1, p2) = (&cols[*c0], &cols[c0 + 1], &cols[c0 + 2]);
+    let mut g = [[0.0; MAX_STATES]; NAV];
+    for (r0, c0, b) in blocks {
+        let col = |c: usize| &ps[c * n..(c + 1) * n];
+        let (p0, p1, p2) = (col(*c0), col(c0 + 1), col(c0 + 2));
         for rr in 0..3 {
             let (a0, a1, a2) = (b[(rr, 0)], b[(rr, 1)], b[(rr, 2)]);
-            let gr = &mut g[r0 + rr];
+            let gr = &mut g[r0 + rr][..n];
             // One pass per block row; rows with a single non-zero (identity blocks, most
             // of ∂θ̇/∂v) take the one-column form.
             match (a0 != 0.0, a1 != 0.0, a2 != 0.0) {
@@ -376,16 +795,16 @@ fn propagate_structured(p: &mut StateMatrix, f: &ErrorDynamics, d: &[f64; N], dt
                 (false, true, false) => gr.iter_mut().zip(p1).for_each(|(x, p)| *x += a1 * p),
                 (false, false, true) => gr.iter_mut().zip(p2).for_each(|(x, p)| *x += a2 * p),
                 _ => {
-                    for i in 0..N {
+                    for i in 0..n {
                         gr[i] += a0 * p0[i] + a1 * p1[i] + a2 * p2[i];
                     }
                 }
             }
         }
     }
-    // Top-left block of H = A G: h[r][a] = H[a, r] for a, r < n.
-    let mut h = [[0.0; NR]; NR];
-    for (r0, c0, b) in &f.blocks {
+    // Top-left block of H = A G: h[r][a] = H[a, r] for a, r < NAV.
+    let mut h = [[0.0; NAV]; NAV];
+    for (r0, c0, b) in blocks {
         for (r, gr) in g.iter().enumerate() {
             for rr in 0..3 {
                 let mut acc = 0.0;
@@ -397,49 +816,37 @@ fn propagate_structured(p: &mut StateMatrix, f: &ErrorDynamics, d: &[f64; N], dt
         }
     }
     let dt2 = dt * dt;
-    let (cols, _) = p.as_mut_slice().as_chunks_mut::<N>();
-    // Columns j < n, rows i ≥ j.
-    for (j, (pj, gj)) in cols.iter_mut().zip(&g).enumerate() {
-        for i in j..NR {
+    let psd = f.psd(layout);
+    let ps = p.as_mut_slice();
+    // Columns j < NAV, rows i ≥ j.
+    for (j, gj) in g.iter().enumerate() {
+        let pj = &mut ps[j * n..(j + 1) * n];
+        for i in j..NAV {
             let s = gj[i] + g[i][j];
             let hij = 0.5 * (h[j][i] + h[i][j]);
             pj[i] += s * dt + hij * dt2;
         }
-        for i in NR..N {
+        for i in NAV..n {
             // G[j, i] = d_i P[j, i] = d_i P[i, j]; H[i, j] = d_i G[i, j].
             let s = gj[i] + d[i] * pj[i];
             pj[i] += s * dt + d[i] * gj[i] * dt2;
         }
     }
-    // Columns j ≥ n, rows i ≥ j: Φ is diagonal there.
-    for (j, pj) in cols.iter_mut().enumerate().skip(NR) {
-        for i in j..N {
+    // Columns j ≥ NAV, rows i ≥ j: Φ is diagonal there.
+    for j in NAV..n {
+        let pj = &mut ps[j * n..(j + 1) * n];
+        for i in j..n {
             let s = (d[j] + d[i]) * pj[i];
             pj[i] += s * dt + d[i] * d[j] * pj[i] * dt2;
         }
     }
-    for i in 0..N {
-        p[(i, i)] += f.psd[i] * dt;
+    for i in 0..n {
+        ps[i * n + i] += psd[i] * dt;
         for j in 0..i {
-            p[(j, i)] = p[(i, j)];
+            // Upper triangle (row j, column i) from the lower (row i, column j).
+            ps[i * n + j] = ps[j * n + i];
         }
     }
-}
-
-/// F · X for the block-sparse F.
-fn sparse_left_multiply(f: &ErrorDynamics, x: &StateMatrix) -> StateMatrix {
-    let mut out = StateMatrix::zeros();
-    for (r, c, b) in &f.blocks {
-        let prod = b * x.fixed_rows::<3>(*c);
-        let mut dst = out.fixed_rows_mut::<3>(*r);
-        dst += prod;
-    }
-    for (offset, inv_tau) in &f.decays {
-        let src = x.fixed_rows::<3>(*offset) * (-inv_tau);
-        let mut dst = out.fixed_rows_mut::<3>(*offset);
-        dst += src;
-    }
-    out
 }
 
 #[cfg(test)]
@@ -448,90 +855,154 @@ mod tests {
     use proptest::prelude::*;
 
     fn random_dynamics(seed: &[f64]) -> ErrorDynamics {
+        use Block::*;
         let mut it = seed.iter().cycle();
         let mut next = || *it.next().unwrap_or(&0.3);
         let mut blk = || Matrix3::from_fn(|_, _| next());
         let offs = [
-            (0, 0),
-            (0, 3),
-            (3, 0),
-            (3, 3),
-            (3, 6),
-            (3, 12),
-            (3, 18),
-            (6, 0),
-            (6, 3),
-            (6, 6),
-            (6, 9),
-            (6, 15),
+            (Pos, Pos),
+            (Pos, Vel),
+            (Vel, Pos),
+            (Vel, Vel),
+            (Vel, Att),
+            (Vel, AccelBias),
+            (Vel, AccelScale),
+            (Att, Pos),
+            (Att, Vel),
+            (Att, Att),
+            (Att, GyroBias),
+            (Att, GyroScale),
         ];
         let blocks = offs.map(|(r, c)| (r, c, blk()));
         ErrorDynamics {
             blocks,
             decays: [
-                (9, 0.01),
-                (12, 0.02),
-                (15, 0.001),
-                (18, 0.003),
-                (29, 0.0167),
+                (GyroBias, 0.01),
+                (AccelBias, 0.02),
+                (GyroScale, 0.001),
+                (AccelScale, 0.003),
+                (GnssBias, 0.0167),
             ],
-            psd: StateVector::from_element(1e-6),
+            noise: [
+                (Vel, 1e-6),
+                (Att, 2e-6),
+                (GyroBias, 3e-6),
+                (AccelBias, 4e-6),
+                (GyroScale, 5e-6),
+                (AccelScale, 6e-6),
+                (GnssBias, 7e-6),
+            ],
         }
+    }
+
+    /// A layout with some optional blocks on and some off.
+    fn layouts() -> [Layout; 3] {
+        [
+            Layout::full(),
+            Layout::with(|b| matches!(b, Block::GyroScale | Block::AccelScale)),
+            Layout::with(|b| {
+                matches!(
+                    b,
+                    Block::Mount | Block::GnssBias | Block::DmiScale | Block::ClonePos
+                )
+            }),
+        ]
+    }
+
+    fn spd(n: usize, seed: &[f64], k: usize, diag: f64) -> DMatrix<f64> {
+        let a = DMatrix::from_fn(n, n, |i, j| seed[(i * k + j * 3) % seed.len()] * 0.1);
+        &a * a.transpose() + DMatrix::identity(n, n) * diag
     }
 
     proptest! {
         #[test]
         fn sparse_propagation_equals_dense(seed in prop::collection::vec(-1.0f64..1.0, 40)) {
             let f = random_dynamics(&seed);
-            let a = StateMatrix::from_fn(|i, j| seed[(i * 7 + j * 3) % seed.len()] * 0.1);
-            let p0 = a * a.transpose() + StateMatrix::identity();
-            let mut cov = Covariance { p: p0 };
-            let dt = 0.005;
-            cov.propagate(&f, dt);
-            let phi = StateMatrix::identity() + f.to_dense() * dt;
-            let expect = phi * p0 * phi.transpose() + StateMatrix::from_diagonal(&(f.psd * dt));
-            prop_assert!((cov.p - expect).norm() < 1e-12 * expect.norm());
+            for layout in layouts() {
+                let n = layout.n();
+                let p0 = spd(n, &seed, 7, 1.0);
+                let mut cov = Covariance::from_matrix(layout, &p0);
+                let dt = 0.005;
+                cov.propagate(&f, dt);
+                let phi = DMatrix::identity(n, n) + f.to_dense(&layout) * dt;
+                let q = f.psd(&layout);
+                let mut expect = &phi * &p0 * phi.transpose();
+                for i in 0..n {
+                    expect[(i, i)] += q[i] * dt;
+                }
+                prop_assert!((cov.matrix() - &expect).norm() < 1e-12 * expect.norm());
+                prop_assert_eq!(cov.matrix(), cov.matrix().transpose());
+            }
         }
 
-        /// The structured fast path and the general block-sparse path agree, and an F
-        /// outside the fast path's structure (a block in an IMU-error row, a decay in a
-        /// navigation row) still propagates exactly as the dense formula says.
+        /// The structured fast path and the general path agree, and an F outside the
+        /// fast path's structure (a decay in a navigation row) still propagates exactly
+        /// as the dense formula says.
         #[test]
         fn structured_and_general_paths_agree(seed in prop::collection::vec(-1.0f64..1.0, 40)) {
             let f = random_dynamics(&seed);
-            prop_assert!(structured_decays(&f).is_some());
-            let a = StateMatrix::from_fn(|i, j| seed[(i * 5 + j * 11) % seed.len()] * 0.2);
-            let p0 = a * a.transpose() + StateMatrix::identity() * 0.5;
+            let layout = Layout::full();
+            prop_assert!(structured_decays(&f, &layout).is_some());
+            let p0 = spd(layout.n(), &seed, 5, 0.5);
             let dt = 0.005;
-            let mut fast = Covariance { p: p0 };
+            let mut fast = Covariance::from_matrix(layout, &p0);
             fast.propagate(&f, dt);
-            let mut general = Covariance { p: p0 };
+            let mut general = Covariance::from_matrix(layout, &p0);
             general.propagate_general(&f, dt);
-            prop_assert!((fast.p - general.p).norm() < 1e-14 * general.p.norm());
-            prop_assert_eq!(fast.p, fast.p.transpose());
+            prop_assert!((fast.matrix() - general.matrix()).norm() < 1e-14 * general.matrix().norm());
 
             let mut odd = f.clone();
-            odd.blocks[11].0 = 9;
-            odd.decays[0].0 = 3;
-            prop_assert!(structured_decays(&odd).is_none());
-            let mut cov = Covariance { p: p0 };
+            odd.decays[0].0 = Block::Vel;
+            prop_assert!(structured_decays(&odd, &layout).is_none());
+            let mut cov = Covariance::from_matrix(layout, &p0);
             cov.propagate(&odd, dt);
-            let phi = StateMatrix::identity() + odd.to_dense() * dt;
-            let expect = phi * p0 * phi.transpose() + StateMatrix::from_diagonal(&(odd.psd * dt));
-            prop_assert!((cov.p - expect).norm() < 1e-12 * expect.norm());
+            let n = layout.n();
+            let phi = DMatrix::identity(n, n) + odd.to_dense(&layout) * dt;
+            let q = odd.psd(&layout);
+            let mut expect = &phi * &p0 * phi.transpose();
+            for i in 0..n {
+                expect[(i, i)] += q[i] * dt;
+            }
+            prop_assert!((cov.matrix() - &expect).norm() < 1e-12 * expect.norm());
         }
 
+        /// The block-sparse Joseph update equals the textbook dense one, in every
+        /// layout, and a block the layout lacks is held (not updated).
         #[test]
-        fn joseph_update_keeps_p_symmetric_positive_definite(seed in prop::collection::vec(-1.0f64..1.0, 64)) {
-            let a = StateMatrix::from_fn(|i, j| seed[(i * 5 + j) % seed.len()]);
-            let mut cov = Covariance { p: a * a.transpose() + StateMatrix::identity() * 1e-3 };
-            let h = SMatrix::<f64, 3, N>::from_fn(|i, j| seed[(i * 11 + j * 2) % seed.len()]);
-            let m = Measurement { dz: Vector3::new(seed[0], seed[1], seed[2]), h, r: Matrix3::identity() * 1e-4 };
-            let before = cov.p.trace();
-            let res = cov.update(&m, None).expect("update");
-            prop_assert!(res.dx.is_some());
-            prop_assert!(cov.check().is_ok(), "{:?}", cov.check());
-            prop_assert!(cov.p.trace() <= before + 1e-12);
+        fn joseph_update_matches_the_dense_formula(seed in prop::collection::vec(-1.0f64..1.0, 64)) {
+            for layout in layouts() {
+                let n = layout.n();
+                let p0 = spd(n, &seed, 5, 1e-3);
+                let mut cov = Covariance::from_matrix(layout, &p0);
+                let mut h = Jacobian::<3>::zeros();
+                let mut x = seed.iter().cycle();
+                for b in [Block::Pos, Block::Att, Block::Mount, Block::DmiScale, Block::CloneAtt] {
+                    let m = SMatrix::<f64, 3, 3>::from_fn(|_, _| *x.next().unwrap_or(&0.1));
+                    h.set(b, &m);
+                }
+                let m = Measurement {
+                    dz: Vector3::new(seed[0], seed[1], seed[2]),
+                    h,
+                    r: Matrix3::identity() * 1e-4,
+                };
+                let before = cov.matrix().trace();
+                let res = cov.update(&m, None).expect("update");
+                let dx = res.dx.expect("applied");
+                prop_assert!(cov.check().is_ok(), "{:?}", cov.check());
+                prop_assert!(cov.matrix().trace() <= before + 1e-12);
+                let hd = m.h.dense(&layout);
+                let s = &hd * &p0 * hd.transpose() + DMatrix::from_iterator(3, 3, m.r.iter().copied());
+                let k = &p0 * hd.transpose() * s.clone().try_inverse().expect("S");
+                let ikh = DMatrix::identity(n, n) - &k * &hd;
+                let r = DMatrix::from_iterator(3, 3, m.r.iter().copied());
+                let expect = &ikh * &p0 * ikh.transpose() + &k * r * k.transpose();
+                prop_assert!((cov.matrix() - &expect).norm() < 1e-9 * expect.norm());
+                let dz = nalgebra::DVector::from_iterator(3, m.dz.iter().copied());
+                let dx_expect = &k * dz;
+                for i in 0..n {
+                    prop_assert!((dx[i] - dx_expect[i]).abs() < 1e-9 * dx_expect.norm().max(1e-12));
+                }
+            }
         }
     }
 
@@ -539,9 +1010,10 @@ mod tests {
     /// posterior variance p r/(p + r) and gain p/(p + r).
     #[test]
     fn scalar_update_matches_closed_form() {
-        let mut cov = Covariance::from_sigmas(&StateVector::from_element(2.0));
-        let mut h = SMatrix::<f64, 1, N>::zeros();
-        h[(0, 4)] = 1.0;
+        let layout = Layout::full();
+        let mut cov = Covariance::from_sigmas(layout, &StateVector::from_element(2.0));
+        let mut h = Jacobian::<1>::zeros();
+        h.block_mut(Block::Vel)[(0, 1)] = 1.0;
         let m = Measurement {
             dz: SVector::<f64, 1>::new(1.5),
             h,
@@ -557,10 +1029,10 @@ mod tests {
 
     #[test]
     fn gate_rejects_outlier_and_leaves_p_untouched() {
-        let mut cov = Covariance::from_sigmas(&StateVector::from_element(1.0));
-        let before = cov.p;
-        let mut h = SMatrix::<f64, 1, N>::zeros();
-        h[(0, 0)] = 1.0;
+        let mut cov = Covariance::from_sigmas(Layout::full(), &StateVector::from_element(1.0));
+        let before = cov.p.clone();
+        let mut h = Jacobian::<1>::zeros();
+        h.block_mut(Block::Pos)[(0, 0)] = 1.0;
         let m = Measurement {
             dz: SVector::<f64, 1>::new(10.0),
             h,
@@ -572,35 +1044,91 @@ mod tests {
         assert_eq!(cov.p, before);
     }
 
+    /// A block the layout does not estimate is ignored by an update: the same result
+    /// as a Jacobian without it.
+    #[test]
+    fn blocks_outside_the_layout_are_held() {
+        let layout = Layout::with(|_| false);
+        let mut a = Covariance::from_sigmas(layout, &StateVector::from_element(0.5));
+        let mut b = a.clone();
+        let mut h = Jacobian::<2>::zeros();
+        h.set(
+            Block::Vel,
+            &SMatrix::<f64, 2, 3>::new(1.0, 0.2, 0.0, 0.0, 1.0, 0.3),
+        );
+        let mut with = h.clone();
+        with.set(Block::Mount, &SMatrix::<f64, 2, 3>::repeat(7.0));
+        let m = |h| Measurement {
+            dz: nalgebra::Vector2::new(0.3, -0.1),
+            h,
+            r: nalgebra::Matrix2::identity() * 0.01,
+        };
+        let ra = a.update(&m(h), None).expect("update");
+        let rb = b.update(&m(with), None).expect("update");
+        assert_eq!(a.matrix(), b.matrix());
+        assert_eq!(ra.dx, rb.dx);
+    }
+
     /// The attitude reset maps the covariance of φ to that of φ' = (I + ½[φ̂×])φ.
     #[test]
     fn attitude_reset_is_the_first_order_jacobian() {
-        let mut cov = Covariance::from_sigmas(&StateVector::from_fn(|i, _| 0.01 * (i + 1) as f64));
-        cov.p[(ATT, 0)] = 1e-5;
-        cov.p[(0, ATT)] = 1e-5;
+        let layout = Layout::full();
+        let n = layout.n();
+        let mut cov =
+            Covariance::from_sigmas(layout, &StateVector::from_fn(|i, _| 0.01 * (i + 1) as f64));
+        cov.p[(6, 0)] = 1e-5;
+        cov.p[(0, 6)] = 1e-5;
+        cov.p[(7, 30)] = -2e-6;
+        cov.p[(30, 7)] = -2e-6;
         let dphi = Vector3::new(0.01, -0.02, 0.03);
-        let mut g = StateMatrix::identity();
-        g.fixed_view_mut::<3, 3>(ATT, ATT)
+        let mut g = DMatrix::identity(n, n);
+        g.fixed_view_mut::<3, 3>(6, 6)
             .copy_from(&(Matrix3::identity() + 0.5 * skew(&dphi)));
-        let expect = g * cov.p * g.transpose();
-        cov.reset_attitude(&dphi);
-        assert!((cov.p - expect).norm() < 1e-15);
+        let expect = &g * cov.matrix() * g.transpose();
+        cov.reset_attitude_at(Block::Att, &dphi);
+        assert!((cov.matrix() - &expect).norm() < 1e-15);
+        assert_eq!(cov.matrix(), cov.matrix().transpose());
         // No correction, no change.
-        let before = cov.p;
-        cov.reset_attitude(&Vector3::zeros());
+        let before = cov.p.clone();
+        cov.reset_attitude_at(Block::Att, &Vector3::zeros());
         assert_eq!(cov.p, before);
     }
 
     #[test]
+    fn cloning_copies_variances_and_correlations() {
+        let layout = Layout::full();
+        let n = layout.n();
+        let seed: Vec<f64> = (0..50)
+            .map(|k| ((k * 37) % 19) as f64 / 19.0 - 0.5)
+            .collect();
+        let mut cov = Covariance::from_matrix(layout, &spd(n, &seed, 3, 1.0));
+        cov.clone_block(Block::Pos, Block::ClonePos);
+        let (c, o) = (layout.offset(Block::ClonePos).unwrap_or(0), 0);
+        for k in 0..3 {
+            for j in 0..n {
+                if !(c..c + 3).contains(&j) {
+                    assert_eq!(cov.p[(c + k, j)], cov.p[(o + k, j)], "row {k} col {j}");
+                }
+            }
+            for a in 0..3 {
+                assert_eq!(cov.p[(c + k, c + a)], cov.p[(o + k, o + a)]);
+                assert_eq!(cov.p[(c + k, o + a)], cov.p[(o + k, o + a)]);
+            }
+        }
+        assert_eq!(cov.matrix(), cov.matrix().transpose());
+    }
+
+    #[test]
     fn inflation_scales_the_block_and_keeps_correlations() {
-        let a = StateMatrix::from_fn(|i, j| ((i * 7 + j * 3) % 11) as f64 * 0.1);
-        let mut cov = Covariance {
-            p: a * a.transpose() + StateMatrix::identity(),
-        };
-        let before = cov.p;
-        cov.inflate(0..9, 4.0);
-        for i in 0..N {
-            for j in 0..N {
+        let layout = Layout::full();
+        let n = layout.n();
+        let a = DMatrix::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 11) as f64 * 0.1);
+        let mut cov =
+            Covariance::from_matrix(layout, &(&a * a.transpose() + DMatrix::identity(n, n)));
+        let before = cov.matrix().into_owned();
+        cov.inflate_navigation(4.0);
+        for i in 0..n {
+            for j in 0..n {
                 let k = [i < 9, j < 9].iter().filter(|x| **x).count();
                 let expect = before[(i, j)] * 2f64.powi(k as i32);
                 assert!((cov.p[(i, j)] - expect).abs() < 1e-12);
@@ -611,7 +1139,7 @@ mod tests {
 
     #[test]
     fn repair_restores_a_positive_definite_matrix() {
-        let mut cov = Covariance::from_sigmas(&StateVector::from_element(1.0));
+        let mut cov = Covariance::from_sigmas(Layout::full(), &StateVector::from_element(1.0));
         cov.p[(2, 5)] = 3.0;
         cov.p[(5, 2)] = 3.0; // |ρ| > 1: not positive definite
         cov.p[(7, 7)] = f64::NAN;
@@ -623,7 +1151,7 @@ mod tests {
 
     #[test]
     fn check_catches_bad_matrices() {
-        let mut cov = Covariance::from_sigmas(&StateVector::from_element(1.0));
+        let mut cov = Covariance::from_sigmas(Layout::full(), &StateVector::from_element(1.0));
         assert!(cov.check().is_ok());
         cov.p[(3, 3)] = -1.0;
         assert!(matches!(
@@ -636,5 +1164,20 @@ mod tests {
         cov.p[(5, 2)] = 0.5;
         cov.p[(2, 5)] = f64::NAN;
         assert!(matches!(cov.check(), Err(CovarianceFault::NotFinite(..))));
+        // Not positive definite but symmetric with positive variances.
+        let mut cov = Covariance::from_sigmas(Layout::full(), &StateVector::from_element(1.0));
+        cov.p[(2, 5)] = 1.5;
+        cov.p[(5, 2)] = 1.5;
+        assert_eq!(cov.check(), Err(CovarianceFault::NotPositiveDefinite));
+    }
+
+    #[test]
+    fn clone_from_copies_the_layout_and_the_matrix() {
+        let a = Covariance::from_sigmas(Layout::full(), &StateVector::from_element(2.0));
+        let mut b =
+            Covariance::from_sigmas(Layout::with(|_| false), &StateVector::from_element(1.0));
+        b.clone_from(&a);
+        assert_eq!(b.layout(), a.layout());
+        assert_eq!(b.matrix(), a.matrix());
     }
 }

@@ -3,17 +3,15 @@
 //! state; only [`super::NavFilter::apply`] changes it.
 
 use super::PoseClone;
-use super::covariance::Measurement;
-use super::layout::{
-    ATT, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, GNSS_BIAS, N, POS, VEL,
-};
+use super::covariance::{Jacobian, Measurement};
+use super::layout::Block;
 use crate::attitude::skew;
 use crate::earth;
 use crate::ins::NavState;
 use crate::measurement::GnssFix;
-use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3};
 
-/// The receiver's time-correlated error as the filter models it (`GNSS_BIAS`).
+/// The receiver's time-correlated error as the filter models it (`GnssBias`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GnssCorrelatedError {
     /// Share c of the reported variance that is correlated, in (0, 1).
@@ -22,13 +20,63 @@ pub struct GnssCorrelatedError {
     pub g_hat: Vector3<f64>,
 }
 
+/// The GNSS antenna as the filter holds it: the lever arm from the IMU in the body
+/// frame [m] and the latency of the fixes' time tags [s] (a fix tagged `t` is the
+/// antenna position at `t − latency`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Antenna {
+    pub lever_b: Vector3<f64>,
+    pub latency: f64,
+}
+
+impl Antenna {
+    /// A lever arm with no latency.
+    pub fn at(lever_b: Vector3<f64>) -> Self {
+        Self {
+            lever_b,
+            latency: 0.0,
+        }
+    }
+}
+
+/// ω_in^n, the navigation frame's rate (Earth rate plus transport rate).
+fn omega_in_n(nav: &NavState) -> Vector3<f64> {
+    earth::omega_ie_n(nav.pos.lat) + earth::omega_en_n(&nav.pos, &nav.v_n)
+}
+
+/// Velocity of the antenna (NED), `v_ant = v + C_nb(ω_ib×l) − ω_in×(C_nb l)`, and its
+/// rows against the attitude, gyro-bias and lever-arm errors:
+/// `δv_ant = δv + ([(C_nb(ω×l))×] − [ω_in×][(C_nb l)×]) φ + C_nb[l×] δb_g
+/// + (C_nb[ω×] − [ω_in×]C_nb) δl` (the velocity's own row is the identity).
+fn antenna_velocity(
+    nav: &NavState,
+    w_ib_b: &Vector3<f64>,
+    lever_b: &Vector3<f64>,
+) -> (Vector3<f64>, [Matrix3<f64>; 3]) {
+    let c_nb = nav.q_nb.to_rotation_matrix().into_inner();
+    let w_in = omega_in_n(nav);
+    let rot_term = c_nb * w_ib_b.cross(lever_b);
+    let lever_n = c_nb * lever_b;
+    (
+        nav.v_n + rot_term - w_in.cross(&lever_n),
+        [
+            skew(&rot_term) - skew(&w_in) * skew(&lever_n),
+            // ω̂ = ω − δb_g, so C(ω̂×l) = C(ω×l) + C[l×]δb_g.
+            c_nb * skew(lever_b),
+            c_nb * skew(w_ib_b) - skew(&w_in) * c_nb,
+        ],
+    )
+}
+
 /// GNSS antenna position. The antenna sits at `lever_b` (body frame) from the IMU:
-/// r_ant = r + C_nb·l, so δr_ant = δr + [(C_nb l)×] φ.
+/// r_ant = r + C_nb·l, so δr_ant = δr + [(C_nb l)×] φ + C_nb δl. A fix tagged `t` is
+/// the antenna at `t − τ`, predicted as `r_ant − v_ant τ̂`: δz gains `−v_ant δτ` and
+/// `−τ̂ δv_ant` (see [`antenna_velocity`]).
 ///
 /// With `correlated` (c > 0) the fix is modelled as `z = r_ant + b + v` per NED axis,
 /// `b = √c·σ∘g` the receiver's correlated error and `v ~ N(0, (1 − c)σ²)` white, σ the
 /// 1σ the fix reports (floored). The predicted measurement adds `b̂ = √c·σ∘ĝ`, and
-/// `δz` gains `√c·σ∘δg` (H on `GNSS_BIAS` is `diag(√c·σ)`). With g at its stationary
+/// `δz` gains `√c·σ∘δg` (H on `GnssBias` is `diag(√c·σ)`). With g at its stationary
 /// variance 1 the fix's total variance is σ², what the receiver reports, so per-epoch
 /// gates are unchanged.
 ///
@@ -42,17 +90,24 @@ pub struct GnssCorrelatedError {
 /// matters most. The price: when the reported σ steps, the modelled b steps with it.
 pub fn gnss_position(
     nav: &NavState,
-    lever_b: &Vector3<f64>,
+    w_ib_b: &Vector3<f64>,
+    antenna: &Antenna,
     fix: &GnssFix,
     floor: &Vector3<f64>,
     correlated: Option<&GnssCorrelatedError>,
 ) -> Measurement<3> {
-    let lever_n = nav.q_nb * lever_b;
-    let predicted = nav.pos.offset_ned(&lever_n);
-    let mut h = SMatrix::<f64, 3, N>::zeros();
-    h.fixed_view_mut::<3, 3>(0, POS)
-        .copy_from(&Matrix3::identity());
-    h.fixed_view_mut::<3, 3>(0, ATT).copy_from(&skew(&lever_n));
+    let c_nb = nav.q_nb.to_rotation_matrix().into_inner();
+    let lever_n = c_nb * antenna.lever_b;
+    let tau = antenna.latency;
+    let (v_ant, [dv_att, dv_bg, dv_lever]) = antenna_velocity(nav, w_ib_b, &antenna.lever_b);
+    let predicted = nav.pos.offset_ned(&(lever_n - v_ant * tau));
+    let mut h = Jacobian::zeros();
+    h.set(Block::Pos, &Matrix3::identity());
+    h.set(Block::Vel, &(-Matrix3::identity() * tau));
+    h.set(Block::Att, &(skew(&lever_n) - dv_att * tau));
+    h.set(Block::GyroBias, &(-dv_bg * tau));
+    h.set(Block::GnssLever, &(c_nb - dv_lever * tau));
+    h.set_column(Block::GnssLatency, &(-v_ant));
     let sigma = fix.sigma_ned.sup(floor);
     let var = sigma.component_mul(&sigma);
     let Some(gm) = correlated else {
@@ -63,8 +118,7 @@ pub fn gnss_position(
         };
     };
     let k = sigma * gm.fraction.sqrt();
-    h.fixed_view_mut::<3, 3>(0, GNSS_BIAS)
-        .copy_from(&Matrix3::from_diagonal(&k));
+    h.set(Block::GnssBias, &Matrix3::from_diagonal(&k));
     Measurement {
         dz: predicted.ned_from(&fix.pos) + k.component_mul(&gm.g_hat),
         h,
@@ -72,29 +126,39 @@ pub fn gnss_position(
     }
 }
 
-/// GNSS antenna velocity (NED): v_ant = v + C_nb(ω_ib×l) − ω_in×(C_nb l), so
-/// δv_ant = δv + ([(C_nb(ω×l))×] − [ω_in×][(C_nb l)×]) φ + C_nb[l×] δb_g.
-/// Returns `None` when the fix carries no velocity.
+/// GNSS antenna velocity (NED), `v_ant` of [`antenna_velocity`]. A velocity tagged
+/// `t` is the one at `t − τ`, predicted as `v_ant − a τ̂` with the acceleration
+/// `a = C_nb f_b + g − (2ω_ie + ω_en)×v` (the Coriolis part's velocity error and the
+/// lever arm's acceleration are below 1e-4 of the rest and neglected). Returns `None`
+/// when the fix carries no velocity.
 pub fn gnss_velocity(
     nav: &NavState,
     w_ib_b: &Vector3<f64>,
-    lever_b: &Vector3<f64>,
+    f_b: &Vector3<f64>,
+    antenna: &Antenna,
     fix: &GnssFix,
 ) -> Option<Measurement<3>> {
     let v_meas = fix.v_n?;
-    let c_nb = *nav.q_nb.to_rotation_matrix().matrix();
-    let w_in = earth::omega_ie_n(nav.pos.lat) + earth::omega_en_n(&nav.pos, &nav.v_n);
-    let rot_term = c_nb * w_ib_b.cross(lever_b);
-    let lever_n = c_nb * lever_b;
-    let predicted = nav.v_n + rot_term - w_in.cross(&lever_n);
-    let mut h = SMatrix::<f64, 3, N>::zeros();
-    h.fixed_view_mut::<3, 3>(0, VEL)
-        .copy_from(&Matrix3::identity());
-    h.fixed_view_mut::<3, 3>(0, ATT)
-        .copy_from(&(skew(&rot_term) - skew(&w_in) * skew(&lever_n)));
-    // ω̂ = ω − δb_g, so C(ω̂×l) = C(ω×l) + C[l×]δb_g.
-    h.fixed_view_mut::<3, 3>(0, BG)
-        .copy_from(&(c_nb * skew(lever_b)));
+    let c_nb = nav.q_nb.to_rotation_matrix().into_inner();
+    let tau = antenna.latency;
+    let (v_ant, [dv_att, dv_bg, dv_lever]) = antenna_velocity(nav, w_ib_b, &antenna.lever_b);
+    let w_ie = earth::omega_ie_n(nav.pos.lat);
+    let w_in = omega_in_n(nav);
+    let f_n = c_nb * f_b;
+    let a_n = f_n + earth::gravity_n(&nav.pos) - (w_ie + w_in).cross(&nav.v_n);
+    let predicted = v_ant - a_n * tau;
+    let mut h = Jacobian::zeros();
+    h.set(Block::Vel, &Matrix3::identity());
+    // The latency term's own errors: Ĉ f̂ = C f + [f_n×] φ − C δb_a.
+    h.set(Block::Att, &(dv_att - skew(&f_n) * tau));
+    h.set(Block::GyroBias, &dv_bg);
+    h.set(Block::AccelBias, &(c_nb * tau));
+    // Gravity's height gradient in `a` (δr_D = −δh).
+    let mut dg = Matrix3::zeros();
+    dg[(2, 2)] = tau * earth::normal_gravity_dh(nav.pos.lat, nav.pos.h);
+    h.set(Block::Pos, &dg);
+    h.set(Block::GnssLever, &dv_lever);
+    h.set_column(Block::GnssLatency, &(-a_n));
     let s = fix.sigma_v_ned;
     Some(Measurement {
         dz: predicted - v_meas,
@@ -103,54 +167,107 @@ pub fn gnss_velocity(
     })
 }
 
-/// Non-holonomic constraint: the body-frame velocity of the point `lever_b` (where the
-/// vehicle touches the road) has no lateral (y) or vertical (z) component:
-/// v_b = C_bn v_n + ω_nb^b × l, with C_bn(est) v̂ ≈ v_b + C_bn δv − C_bn [v_n×] φ.
+/// The velocity of the point `lever_b` (body frame, from the IMU) in vehicle axes,
+/// `v_v = C_vb (C_bn v_n + ω_nb^b × l)`, and its rows against the error state:
+/// `δv_v = C_vb (C_bn δv − C_bn [v_n×] φ + [l×] δb_g + [ω_nb^b×] δl) + [v_v×] ψ`,
+/// ψ the mounting error (`C_vb(est) = (I − [ψ×]) C_vb`, so `v̂_v = v_v + [v_v×]ψ`).
+/// The Earth-rate part of ω_nb^b's attitude sensitivity (|ω_in| l ≈ 1e-4 m/s) is
+/// neglected.
+pub(crate) fn vehicle_velocity_rows(
+    nav: &NavState,
+    w_ib_b: &Vector3<f64>,
+    c_vb: &Matrix3<f64>,
+    lever_b: &Vector3<f64>,
+) -> (Vector3<f64>, VehicleVelocityRows) {
+    let c_bn = nav.q_nb.inverse().to_rotation_matrix().into_inner();
+    let w_nb_b = w_ib_b - c_bn * omega_in_n(nav);
+    let v_v = c_vb * (c_bn * nav.v_n + w_nb_b.cross(lever_b));
+    let c_vn = c_vb * c_bn;
+    (
+        v_v,
+        VehicleVelocityRows {
+            vel: c_vn,
+            att: -c_vn * skew(&nav.v_n),
+            gyro_bias: c_vb * skew(lever_b),
+            lever: c_vb * skew(&w_nb_b),
+            mount: skew(&v_v),
+        },
+    )
+}
+
+/// ∂v_v/∂(error state) by block (see [`vehicle_velocity_rows`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct VehicleVelocityRows {
+    pub vel: Matrix3<f64>,
+    pub att: Matrix3<f64>,
+    pub gyro_bias: Matrix3<f64>,
+    pub lever: Matrix3<f64>,
+    pub mount: Matrix3<f64>,
+}
+
+impl VehicleVelocityRows {
+    /// Writes `scale ·` row `axis` of every block into row `row` of `h`, the lever arm
+    /// under `lever_block`.
+    fn put<const M: usize>(
+        &self,
+        h: &mut Jacobian<M>,
+        row: usize,
+        axis: usize,
+        scale: f64,
+        lever_block: Block,
+    ) {
+        for (b, m) in [
+            (Block::Vel, &self.vel),
+            (Block::Att, &self.att),
+            (Block::GyroBias, &self.gyro_bias),
+            (lever_block, &self.lever),
+            (Block::Mount, &self.mount),
+        ] {
+            let dst = h.block_mut(b);
+            for k in 0..3 {
+                dst[(row, k)] = scale * m[(axis, k)];
+            }
+        }
+    }
+
+    /// The forward rows alone (the DMI's), as a 1-row Jacobian scaled by `scale`.
+    pub fn forward(&self, scale: f64, lever_block: Block) -> Jacobian<1> {
+        let mut h = Jacobian::zeros();
+        self.put(&mut h, 0, 0, scale, lever_block);
+        h
+    }
+}
+
+/// Non-holonomic constraint: in the vehicle frame, the velocity of the point
+/// `lever_b` (the rear-axle centre on the road, from the IMU, body frame) has no
+/// lateral (y) or vertical (z) component (see [`vehicle_velocity_rows`]; `c_vb` maps
+/// IMU body axes into the vehicle's).
 pub fn non_holonomic(
     nav: &NavState,
     w_ib_b: &Vector3<f64>,
+    c_vb: &Matrix3<f64>,
     lever_b: &Vector3<f64>,
     sigma: &Vector2<f64>,
 ) -> Measurement<2> {
-    let c_bn = nav.q_nb.inverse().to_rotation_matrix().into_inner();
-    let w_in = earth::omega_ie_n(nav.pos.lat) + earth::omega_en_n(&nav.pos, &nav.v_n);
-    let w_nb_b = w_ib_b - c_bn * w_in;
-    let v_b = c_bn * nav.v_n + w_nb_b.cross(lever_b);
-    let h_v = c_bn;
-    let h_att = -c_bn * skew(&nav.v_n);
-    let h_bg = skew(lever_b);
-    let mut h = SMatrix::<f64, 2, N>::zeros();
-    for (row, axis) in [(0, 1), (1, 2)] {
-        for k in 0..3 {
-            h[(row, VEL + k)] = h_v[(axis, k)];
-            h[(row, ATT + k)] = h_att[(axis, k)];
-            h[(row, BG + k)] = h_bg[(axis, k)];
-        }
-    }
+    let (v_v, rows) = vehicle_velocity_rows(nav, w_ib_b, c_vb, lever_b);
+    let mut h = Jacobian::zeros();
+    rows.put(&mut h, 0, 1, 1.0, Block::NhcLever);
+    rows.put(&mut h, 1, 2, 1.0, Block::NhcLever);
     Measurement {
-        dz: Vector2::new(v_b.y, v_b.z),
+        dz: Vector2::new(v_v.y, v_v.z),
         h,
         r: Matrix2::from_diagonal(&sigma.component_mul(sigma)),
     }
 }
 
-/// Rows of the body-frame velocity of the point `lever_b` against the error state:
-/// `δv_b = C_bn δv − C_bn [v_n×] φ + [l×] δb_g` (see [`non_holonomic`]), and `v_b`.
-pub(crate) fn body_velocity_rows(
+/// Forward (vehicle x) velocity of the wheel point `lever_b` [m/s]: what the DMI sees.
+pub fn dmi_forward_speed(
     nav: &NavState,
     w_ib_b: &Vector3<f64>,
+    c_vb: &Matrix3<f64>,
     lever_b: &Vector3<f64>,
-) -> (Vector3<f64>, [Matrix3<f64>; 3]) {
-    let c_bn = nav.q_nb.inverse().to_rotation_matrix().into_inner();
-    let w_in = earth::omega_ie_n(nav.pos.lat) + earth::omega_en_n(&nav.pos, &nav.v_n);
-    let w_nb_b = w_ib_b - c_bn * w_in;
-    let v_b = c_bn * nav.v_n + w_nb_b.cross(lever_b);
-    (v_b, [c_bn, -c_bn * skew(&nav.v_n), skew(lever_b)])
-}
-
-/// Forward (body x) velocity of the wheel point `lever_b` [m/s]: what the DMI sees.
-pub fn dmi_forward_speed(nav: &NavState, w_ib_b: &Vector3<f64>, lever_b: &Vector3<f64>) -> f64 {
-    body_velocity_rows(nav, w_ib_b, lever_b).0.x
+) -> f64 {
+    vehicle_velocity_rows(nav, w_ib_b, c_vb, lever_b).0.x
 }
 
 /// One DMI span for [`dmi_distance`].
@@ -164,21 +281,29 @@ pub struct DmiIncrement {
     pub k_hat: f64,
     /// Span [s].
     pub dt: f64,
+    /// Forward speed of the wheel point at the span's end minus at its start [m/s].
+    pub speed_change: f64,
+    /// Latency estimate τ̂ [s].
+    pub latency: f64,
     /// 1σ of the distance [m].
     pub sigma: f64,
 }
 
 /// DMI distance increment over a span `dt` that ends now.
 ///
-/// `ins_distance` is the INS's along-track distance of the wheel point over the span
-/// (the forward body velocity integrated by the caller); `raw_distance` is
-/// `ticks · m_per_tick`, and the DMI's estimate is `raw · (1 + k̂)`. Errors
-/// (estimated − true): the INS side's error is the forward velocity error, which the
-/// span (≤ 1 s) is short enough to treat as constant, times `dt`; the DMI side's is
-/// `raw · δk`. So δz = ŝ_ins − raw(1 + k̂) = dt · δv_x − raw · δk + v.
+/// `ins_distance` is the INS's along-track (vehicle x) distance of the wheel point over
+/// the span (the forward velocity integrated by the caller); `raw_distance` is
+/// `ticks · m_per_tick`, and the DMI's estimate is `raw · (1 + k̂)`. The readings
+/// count the ticks up to `τ` before their stamps, so the wheel travelled
+/// `ins − τ·Δs` over the counted span (Δs the speed change). Errors (estimated −
+/// true): the INS side's error is the forward velocity error, which the span (≤ 1 s)
+/// is short enough to treat as constant, times `dt`; the latency's is `−Δs·δτ`; the
+/// DMI side's is `raw · δk`. So δz = ŝ_ins − τ̂Δs − raw(1 + k̂) = dt·δv_x − Δs·δτ −
+/// raw·δk + v.
 pub fn dmi_distance(
     nav: &NavState,
     w_ib_b: &Vector3<f64>,
+    c_vb: &Matrix3<f64>,
     lever_b: &Vector3<f64>,
     inc: &DmiIncrement,
 ) -> Measurement<1> {
@@ -187,18 +312,18 @@ pub fn dmi_distance(
         raw_distance,
         k_hat,
         dt,
+        speed_change,
+        latency,
         sigma,
     } = *inc;
-    let (_, [h_v, h_att, h_bg]) = body_velocity_rows(nav, w_ib_b, lever_b);
-    let mut h = SMatrix::<f64, 1, N>::zeros();
-    for k in 0..3 {
-        h[(0, VEL + k)] = dt * h_v[(0, k)];
-        h[(0, ATT + k)] = dt * h_att[(0, k)];
-        h[(0, BG + k)] = dt * h_bg[(0, k)];
-    }
-    h[(0, DMI_SCALE)] = -raw_distance;
+    let (_, rows) = vehicle_velocity_rows(nav, w_ib_b, c_vb, lever_b);
+    let mut h = rows.forward(dt, Block::DmiLever);
+    h.set_column(Block::DmiScale, &SVector::<f64, 1>::new(-raw_distance));
+    h.set_column(Block::DmiLatency, &SVector::<f64, 1>::new(-speed_change));
     Measurement {
-        dz: nalgebra::Vector1::new(ins_distance - raw_distance * (1.0 + k_hat)),
+        dz: nalgebra::Vector1::new(
+            ins_distance - latency * speed_change - raw_distance * (1.0 + k_hat),
+        ),
         h,
         r: nalgebra::Matrix1::new(sigma * sigma),
     }
@@ -352,32 +477,39 @@ pub fn vision_relative_pose(
     let j = unit * g.c_c0n;
     let l0 = g.c0 * cam.lever_b;
     let l1 = g.c1 * cam.lever_b;
-    let mut h = SMatrix::<f64, 5, N>::zeros();
-    h.fixed_rows_mut::<3>(0).copy_from(&rot.h);
+    let mut h = Jacobian::<5>::zeros();
+    for (b, m) in rot.h.entries() {
+        h.block_mut(*b).fixed_rows_mut::<3>(0).copy_from(m);
+    }
     // Direction rows: the tangent-plane components of `∂u/∂x` = unit · (∂d_c0/∂x).
-    let mut put = |col: usize, du: Vector3<f64>| {
-        h[(3, col)] = b1.dot(&du);
-        h[(4, col)] = b2.dot(&du);
-    };
-    let mut put3 = |off: usize, blk: Matrix3<f64>| {
+    let tangent = |du: &Matrix3<f64>| {
+        let mut out = SMatrix::<f64, 2, 3>::zeros();
         for c in 0..3 {
-            put(off + c, blk.column(c).into_owned());
+            let col = du.column(c);
+            out[(0, c)] = b1.dot(&col);
+            out[(1, c)] = b2.dot(&col);
         }
+        out
     };
-    put3(POS, j);
-    put3(VEL, j * cam.time_offset);
-    put3(ATT, j * skew(&l1));
-    put3(CLONE_POS, -j);
-    put3(CLONE_ATT, -j * (skew(&l0) + skew(&g.d_n)));
+    let mut put = |b: Block, du: Matrix3<f64>| {
+        h.block_mut(b)
+            .fixed_rows_mut::<2>(3)
+            .copy_from(&tangent(&du));
+    };
+    put(Block::Pos, j);
+    put(Block::Vel, j * cam.time_offset);
+    put(Block::Att, j * skew(&l1));
+    put(Block::ClonePos, -j);
+    put(Block::CloneAtt, -j * (skew(&l0) + skew(&g.d_n)));
     if estimate_camera {
         let c_cb = cam.c_bc.transpose();
         let d_b0 = g.c0.transpose() * g.d_n;
-        put3(CAM_ATT, -unit * c_cb * skew(&d_b0));
-        put3(CAM_LEVER, j * (g.c1 - g.c0));
-        put(
-            CAM_DT,
-            unit * (c_cb * d_b0.cross(&g.w0) + g.c_c0n * (g.v_c1 - g.v_c0)),
-        );
+        put(Block::CamAtt, -unit * c_cb * skew(&d_b0));
+        put(Block::CamLever, j * (g.c1 - g.c0));
+        let dt_col = unit * (c_cb * d_b0.cross(&g.w0) + g.c_c0n * (g.v_c1 - g.v_c0));
+        let mut m = Matrix3::zeros();
+        m.column_mut(0).copy_from(&dt_col);
+        put(Block::CamDt, m);
     }
     let mut dz = nalgebra::SVector::<f64, 5>::zeros();
     dz.fixed_rows_mut::<3>(0).copy_from(&rot.dz);
@@ -426,16 +558,14 @@ fn rotation_rows(
 ) -> Measurement<3> {
     let r_meas = rel.q_c0_c1.to_rotation_matrix().into_inner();
     let dz = rotation_log(&(g.r_c0_c1(cam) * r_meas.transpose()));
-    let mut h = SMatrix::<f64, 3, N>::zeros();
-    h.fixed_view_mut::<3, 3>(0, ATT).copy_from(&(-g.c_c0n));
-    h.fixed_view_mut::<3, 3>(0, CLONE_ATT).copy_from(&g.c_c0n);
+    let mut h = Jacobian::zeros();
+    h.set(Block::Att, &(-g.c_c0n));
+    h.set(Block::CloneAtt, &g.c_c0n);
     if estimate_camera {
         let c_cb = cam.c_bc.transpose();
         let c_b0b1 = g.c_b0b1();
-        h.fixed_view_mut::<3, 3>(0, CAM_ATT)
-            .copy_from(&(c_cb * (Matrix3::identity() - c_b0b1)));
-        h.fixed_view_mut::<3, 1>(0, CAM_DT)
-            .copy_from(&(c_cb * (c_b0b1 * g.w1 - g.w0)));
+        h.set(Block::CamAtt, &(c_cb * (Matrix3::identity() - c_b0b1)));
+        h.set_column(Block::CamDt, &(c_cb * (c_b0b1 * g.w1 - g.w0)));
     }
     Measurement {
         dz,
@@ -475,10 +605,12 @@ pub fn vision_seed(
     let r_meas = rel.q_c0_c1.to_rotation_matrix().into_inner();
     let c_nb1_vis = c0 * cam.c_bc * r_meas * cam.c_bc.transpose();
     let rot = rotation_log(&(c1 * c_nb1_vis.transpose()));
-    let mut h = SMatrix::<f64, 6, N>::zeros();
-    h.fixed_view_mut::<3, 3>(0, POS)
+    let mut h = Jacobian::<6>::zeros();
+    h.block_mut(Block::Pos)
+        .fixed_rows_mut::<3>(0)
         .copy_from(&Matrix3::identity());
-    h.fixed_view_mut::<3, 3>(3, ATT)
+    h.block_mut(Block::Att)
+        .fixed_rows_mut::<3>(3)
         .copy_from(&(-Matrix3::identity()));
     let mut dz = nalgebra::SVector::<f64, 6>::zeros();
     dz.fixed_rows_mut::<3>(0).copy_from(&d_t);
@@ -494,9 +626,8 @@ pub fn vision_seed(
 
 /// Zero-velocity update: the IMU is at rest, v_n = 0.
 pub fn zero_velocity(nav: &NavState, sigma: f64) -> Measurement<3> {
-    let mut h = SMatrix::<f64, 3, N>::zeros();
-    h.fixed_view_mut::<3, 3>(0, VEL)
-        .copy_from(&Matrix3::identity());
+    let mut h = Jacobian::zeros();
+    h.set(Block::Vel, &Matrix3::identity());
     Measurement {
         dz: nav.v_n,
         h,

@@ -12,16 +12,14 @@ pub mod measurements;
 pub mod process;
 pub mod smoother;
 
-pub use covariance::{Covariance, CovarianceFault, Measurement, UpdateResult};
+pub use covariance::{Covariance, CovarianceFault, Jacobian, Measurement, UpdateResult};
+pub use layout::{Block, Layout};
 
 use crate::attitude::quat_from_rotvec;
 use crate::config::FilterParams;
 use crate::ins::{ImuSample, NavState, Strapdown};
-use layout::{
-    ATT, BA, BG, CAM_ATT, CAM_DT, CAM_LEVER, CLONE_ATT, CLONE_POS, DMI_SCALE, GNSS_BIAS, POS, SA,
-    SG, StateVector, VEL,
-};
-use nalgebra::Vector3;
+use layout::StateVector;
+use nalgebra::{Matrix3, Vector3};
 
 /// Estimates of the IMU's systematic errors, in the sensor model
 /// ω̃ = (1 + s_g)∘ω + b_g, f̃ = (1 + s_a)∘f + b_a (body frame).
@@ -64,7 +62,7 @@ pub struct NavSigma {
 /// The nominal pose stored with the stochastic clone (the IMU's position and
 /// `q_nb`, body to navigation, at a camera frame epoch), with the velocity and rate
 /// there that carry it across the camera time offset. Only `pos` and `q_nb` have
-/// error states (`CLONE_POS`, `CLONE_ATT`).
+/// error states (`ClonePos`, `CloneAtt`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoseClone {
     /// Time of the clone [s].
@@ -90,6 +88,77 @@ impl PoseClone {
     }
 }
 
+/// The installation as the filter holds it: the configured values, refined online by
+/// the installation blocks the layout estimates (and held where it does not).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Installation {
+    /// IMU body → vehicle frame (`v_v = C_vb · v_b`).
+    pub c_vb: Matrix3<f64>,
+    /// The GNSS antenna: lever arm and latency.
+    pub antenna: measurements::Antenna,
+    /// The non-holonomic point from the IMU, body frame [m].
+    pub nhc_lever_b: Vector3<f64>,
+    /// The DMI wheel from the IMU, body frame [m].
+    pub dmi_lever_b: Vector3<f64>,
+    /// DMI latency [s].
+    pub dmi_latency: f64,
+}
+
+impl Installation {
+    /// The configured installation.
+    pub fn configured(p: &FilterParams) -> Self {
+        Self {
+            c_vb: p.c_vb,
+            antenna: measurements::Antenna {
+                lever_b: p.gnss_lever_b,
+                latency: p.gnss_latency,
+            },
+            nhc_lever_b: p.nhc.as_ref().map_or(Vector3::zeros(), |n| n.lever_b),
+            dmi_lever_b: p.dmi.as_ref().map_or(Vector3::zeros(), |d| d.lever_b),
+            dmi_latency: p.dmi.as_ref().map_or(0.0, |d| d.latency),
+        }
+    }
+}
+
+/// The installation the filter holds, with the 1σ of each part it estimates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InstallationEstimate {
+    pub configured: Installation,
+    pub estimated: Installation,
+    /// The estimated installation blocks with their 1σ and their prior 1σ (mounting:
+    /// vehicle axes [rad]; lever arms: body axes [m]; latencies [s], in `x`; DMI scale
+    /// [–], in `x`).
+    pub sigma: Vec<(Block, Vector3<f64>, Vector3<f64>)>,
+    /// DMI scale-factor estimate k̂ [–].
+    pub dmi_scale: f64,
+}
+
+impl InstallationEstimate {
+    /// The blocks it estimates.
+    pub fn estimates(&self, b: Block) -> bool {
+        self.sigma.iter().any(|(e, _, _)| *e == b)
+    }
+
+    /// 1σ and prior 1σ of `b` (zero when not estimated).
+    pub fn sigma_of(&self, b: Block) -> (Vector3<f64>, Vector3<f64>) {
+        self.sigma
+            .iter()
+            .find(|(e, _, _)| *e == b)
+            .map_or((Vector3::zeros(), Vector3::zeros()), |(_, s, p)| (*s, *p))
+    }
+}
+
+/// The installation blocks, in report order.
+pub const INSTALLATION_BLOCKS: [Block; 7] = [
+    Block::Mount,
+    Block::NhcLever,
+    Block::GnssLever,
+    Block::GnssLatency,
+    Block::DmiScale,
+    Block::DmiLever,
+    Block::DmiLatency,
+];
+
 /// The INS side of a DMI span: the along-track distance of the wheel point since
 /// `t0`, integrated from the nominal velocity and corrected with every feedback, so
 /// that its error stays `(t − t0) · δv_x` as [`measurements::dmi_distance`] models it
@@ -97,13 +166,14 @@ impl PoseClone {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DmiSpan {
     pub t0: f64,
-    pub lever_b: Vector3<f64>,
     /// [m]
     pub distance: f64,
+    /// Forward speed of the wheel point when the span opened [m/s].
+    pub speed0: f64,
 }
 
 /// The filter: nominal state + covariance.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct NavFilter {
     ins: Strapdown,
     imu_errors: ImuErrors,
@@ -111,12 +181,14 @@ pub struct NavFilter {
     params: FilterParams,
     /// DMI scale-factor estimate k̂ (distance = ticks · m_per_tick · (1 + k̂)).
     dmi_scale: f64,
+    /// Mounting, lever arms and latencies in use.
+    installation: Installation,
     /// Estimate ĝ of the receiver's normalised correlated error (NED; see
     /// [`layout`]); stays zero when the GNSS error is modelled as white.
     gnss_bias: Vector3<f64>,
     /// Nominal pose of the clone states (`None` until the first clone).
     clone: Option<PoseClone>,
-    /// The camera–IMU calibration in use (configured, refined by the `CAM_*` states
+    /// The camera–IMU calibration in use (configured, refined by the `Cam*` blocks
     /// when they are estimated); `None`: no camera mount known.
     camera: Option<measurements::CameraExtrinsics>,
     /// The forward pass's log for RTS smoothing (offline replay only).
@@ -128,6 +200,49 @@ pub struct NavFilter {
     last_f_b: Vector3<f64>,
     /// Cached decay factors for the last `dt`: (dt, gyro bias, accel bias, receiver).
     bias_decay: (f64, f64, f64, f64),
+}
+
+/// `clone_from` reuses the covariance's matrix (the fusion loop restores snapshots
+/// into existing filters without allocating).
+// Every field is listed with `.clone()`, Copy or not, so a field added later cannot be
+// missed.
+#[allow(clippy::clone_on_copy)]
+impl Clone for NavFilter {
+    fn clone(&self) -> Self {
+        Self {
+            ins: self.ins.clone(),
+            imu_errors: self.imu_errors.clone(),
+            cov: self.cov.clone(),
+            params: self.params.clone(),
+            dmi_scale: self.dmi_scale.clone(),
+            installation: self.installation.clone(),
+            gnss_bias: self.gnss_bias.clone(),
+            clone: self.clone.clone(),
+            camera: self.camera.clone(),
+            log: self.log.clone(),
+            dmi_span: self.dmi_span.clone(),
+            last_w_ib_b: self.last_w_ib_b.clone(),
+            last_f_b: self.last_f_b.clone(),
+            bias_decay: self.bias_decay.clone(),
+        }
+    }
+
+    fn clone_from(&mut self, src: &Self) {
+        self.ins = src.ins.clone();
+        self.imu_errors = src.imu_errors.clone();
+        self.cov.clone_from(&src.cov);
+        self.params.clone_from(&src.params);
+        self.dmi_scale = src.dmi_scale.clone();
+        self.installation = src.installation.clone();
+        self.gnss_bias = src.gnss_bias.clone();
+        self.clone = src.clone.clone();
+        self.camera = src.camera.clone();
+        self.log.clone_from(&src.log);
+        self.dmi_span = src.dmi_span.clone();
+        self.last_w_ib_b = src.last_w_ib_b.clone();
+        self.last_f_b = src.last_f_b.clone();
+        self.bias_decay = src.bias_decay.clone();
+    }
 }
 
 impl NavFilter {
@@ -144,6 +259,7 @@ impl NavFilter {
             ins: Strapdown::new(nav),
             imu_errors,
             cov,
+            installation: Installation::configured(&params),
             params,
             dmi_scale: 0.0,
             gnss_bias: Vector3::zeros(),
@@ -166,51 +282,67 @@ impl NavFilter {
         ]
     }
 
-    /// Builds a diagonal covariance from navigation 1σ and the configured IMU model.
+    /// Builds a diagonal covariance, in the layout `params` asks for, from navigation
+    /// 1σ and the configured priors of every other block.
     pub fn initial_covariance(
         params: &FilterParams,
         pos: &Vector3<f64>,
         vel: &Vector3<f64>,
         att: &Vector3<f64>,
     ) -> Covariance {
+        let layout = Layout::for_params(params);
         let [bg, ba, sg, sa] = Self::imu_error_sigmas(params);
         let mut s = StateVector::zeros();
-        for (off, v) in [
-            (POS, pos),
-            (VEL, vel),
-            (ATT, att),
-            (BG, &bg),
-            (BA, &ba),
-            (SG, &sg),
-            (SA, &sa),
-        ] {
-            s.fixed_rows_mut::<3>(off).copy_from(v);
+        let mut set = |b: Block, v: &Vector3<f64>| {
+            if let Some(o) = layout.offset(b) {
+                for k in 0..b.dim() {
+                    s[o + k] = v[k];
+                }
+            }
+        };
+        let one = |x: f64| Vector3::repeat(x);
+        set(Block::Pos, pos);
+        set(Block::Vel, vel);
+        set(Block::Att, att);
+        set(Block::GyroBias, &bg);
+        set(Block::AccelBias, &ba);
+        set(Block::GyroScale, &sg);
+        set(Block::AccelScale, &sa);
+        if let Some(m) = &params.mount_sigma {
+            set(Block::Mount, m);
         }
-        s[DMI_SCALE] = params.dmi.as_ref().map_or(1e-9, |d| d.scale_sigma);
-        // Camera–IMU states: negligible (and never observed) unless estimated.
-        let (s_mount, s_lever, s_dt) = params
-            .vision
-            .as_ref()
-            .filter(|v| v.estimate_extrinsics)
-            .map_or((1e-9, 1e-9, 1e-9), |v| v.extrinsics_sigma);
-        s.fixed_rows_mut::<3>(CAM_ATT).fill(s_mount);
-        s.fixed_rows_mut::<3>(CAM_LEVER).fill(s_lever);
-        s[CAM_DT] = s_dt;
+        if let Some(l) = params.nhc.as_ref().and_then(|n| n.lever_sigma) {
+            set(Block::NhcLever, &one(l));
+        }
+        if let Some(l) = params.gnss_lever_sigma {
+            set(Block::GnssLever, &one(l));
+        }
+        if let Some(t) = params.gnss_latency_sigma {
+            set(Block::GnssLatency, &one(t));
+        }
+        if let Some(d) = &params.dmi {
+            set(Block::DmiScale, &one(d.scale_sigma));
+            if let Some(l) = d.lever_sigma {
+                set(Block::DmiLever, &one(l));
+            }
+            if let Some(t) = d.latency_sigma {
+                set(Block::DmiLatency, &one(t));
+            }
+        }
+        if let Some(v) = &params.vision {
+            let (s_mount, s_lever, s_dt) = v.extrinsics_sigma;
+            set(Block::CamAtt, &one(s_mount));
+            set(Block::CamLever, &one(s_lever));
+            set(Block::CamDt, &one(s_dt));
+        }
         // The receiver's correlated error starts at its stationary prior (unit
-        // variance, normalised). Not modelled: negligible like the other unused states
-        // (never touched; a unit variance would change the smoother's regularisation,
-        // which scales with the largest variance).
-        s.fixed_rows_mut::<3>(GNSS_BIAS)
-            .fill(if params.gnss_error.is_some() {
-                1.0
-            } else {
-                1e-9
-            });
+        // variance, normalised).
+        set(Block::GnssBias, &one(1.0));
         // The clone starts as a copy of the initial position and attitude (re-cloned
         // at the first camera frame).
-        s.fixed_rows_mut::<3>(CLONE_POS).copy_from(pos);
-        s.fixed_rows_mut::<3>(CLONE_ATT).copy_from(att);
-        Covariance::from_sigmas(&s)
+        set(Block::ClonePos, pos);
+        set(Block::CloneAtt, att);
+        Covariance::from_sigmas(layout, &s)
     }
 
     pub fn nav(&self) -> &NavState {
@@ -225,12 +357,44 @@ impl NavFilter {
         &self.cov
     }
 
+    /// The blocks this filter estimates.
+    pub fn layout(&self) -> &Layout {
+        self.cov.layout()
+    }
+
+    /// The installation now, with the 1σ of what is estimated and its prior.
+    pub fn installation_estimate(&self) -> InstallationEstimate {
+        let prior = Self::initial_covariance(
+            &self.params,
+            &Vector3::repeat(1.0),
+            &Vector3::repeat(1.0),
+            &Vector3::repeat(1.0),
+        );
+        InstallationEstimate {
+            configured: Installation::configured(&self.params),
+            estimated: self.installation,
+            sigma: INSTALLATION_BLOCKS
+                .into_iter()
+                .filter(|b| self.layout().has(*b))
+                .map(|b| (b, self.cov.sigma3(b), prior.sigma3(b)))
+                .collect(),
+            dmi_scale: self.dmi_scale,
+        }
+    }
+
+    /// Mounting, lever arms and latencies in use (configured, refined where the
+    /// layout estimates them).
+    pub fn installation(&self) -> &Installation {
+        &self.installation
+    }
+
     /// Everything the error state corrects, as it stands.
     pub fn nominal(&self) -> smoother::Nominal {
         smoother::Nominal {
             nav: *self.ins.nav(),
             imu: self.imu_errors,
             dmi_scale: self.dmi_scale,
+            installation: self.installation,
             gnss_bias: self.gnss_bias,
             clone: self.clone,
             camera: self.camera,
@@ -241,6 +405,7 @@ impl NavFilter {
     /// allocates: offline use only).
     pub fn start_smoother_log(&mut self) {
         self.log = Some(Box::new(smoother::SmootherLog::new(
+            *self.cov.layout(),
             &self.nominal(),
             self.cov.matrix(),
         )));
@@ -251,13 +416,24 @@ impl NavFilter {
         self.log.as_deref()
     }
 
-    /// Opens a DMI span at the current time for the wheel point `lever_b`.
-    pub fn start_dmi_span(&mut self, lever_b: &Vector3<f64>) {
+    /// Opens a DMI span at the current time for the wheel point.
+    pub fn start_dmi_span(&mut self) {
         self.dmi_span = Some(DmiSpan {
             t0: self.ins.nav().t,
-            lever_b: *lever_b,
             distance: 0.0,
+            speed0: self.dmi_forward_speed(),
         });
+    }
+
+    /// Forward (vehicle x) speed of the DMI wheel point now [m/s].
+    pub fn dmi_forward_speed(&self) -> f64 {
+        let inst = &self.installation;
+        measurements::dmi_forward_speed(
+            self.ins.nav(),
+            &self.last_w_ib_b,
+            &inst.c_vb,
+            &inst.dmi_lever_b,
+        )
     }
 
     /// Closes the DMI span (a faulty count).
@@ -312,8 +488,7 @@ impl NavFilter {
             )
         };
         let k = fix_sigma.sup(&self.params.gnss_sigma_floor) * g.correlated_fraction.sqrt();
-        self.cov
-            .couple_to_receiver_error(POS, GNSS_BIAS, &k, var_mean, cov_end);
+        self.cov.couple_to_receiver_error(&k, var_mean, cov_end);
     }
 
     /// The cloned pose (the last camera frame epoch), if any.
@@ -326,14 +501,9 @@ impl NavFilter {
         self.camera.as_ref()
     }
 
-    /// True when the camera–IMU calibration is refined online (`CAM_*` states).
+    /// True when the camera–IMU calibration is refined online (`CamAtt`… blocks).
     pub fn estimates_camera(&self) -> bool {
-        self.camera.is_some()
-            && self
-                .params
-                .vision
-                .as_ref()
-                .is_some_and(|v| v.estimate_extrinsics)
+        self.camera.is_some() && self.layout().has(Block::CamAtt)
     }
 
     /// The current epoch as the second frame of a relative pose.
@@ -345,8 +515,8 @@ impl NavFilter {
     /// relative-pose measurement that will refer to this epoch.
     pub fn clone_pose(&mut self) {
         self.clone = Some(self.current_pose());
-        self.cov.clone_block(POS, CLONE_POS);
-        self.cov.clone_block(ATT, CLONE_ATT);
+        self.cov.clone_block(Block::Pos, Block::ClonePos);
+        self.cov.clone_block(Block::Att, Block::CloneAtt);
         if let Some(log) = self.log.as_mut() {
             log.cloned();
         }
@@ -368,9 +538,9 @@ impl NavFilter {
 
     pub fn sigma(&self) -> NavSigma {
         NavSigma {
-            pos_ned: self.cov.sigma3(POS),
-            vel_ned: self.cov.sigma3(VEL),
-            att_ned: self.cov.sigma3(ATT),
+            pos_ned: self.cov.sigma3(Block::Pos),
+            vel_ned: self.cov.sigma3(Block::Vel),
+            att_ned: self.cov.sigma3(Block::Att),
         }
     }
 
@@ -389,13 +559,15 @@ impl NavFilter {
             &self.params,
         );
         self.cov.propagate(&f, imu.dt);
-        if let Some(span) = self.dmi_span.as_mut() {
-            span.distance +=
-                measurements::dmi_forward_speed(self.ins.nav(), &self.last_w_ib_b, &span.lever_b)
-                    * imu.dt;
+        if self.dmi_span.is_some() {
+            let ds = self.dmi_forward_speed() * imu.dt;
+            if let Some(span) = self.dmi_span.as_mut() {
+                span.distance += ds;
+            }
         }
         if let Some(log) = self.log.as_mut() {
-            let step = layout::StateMatrix::identity() + f.to_dense() * imu.dt;
+            let n = self.cov.layout().n();
+            let step = nalgebra::DMatrix::identity(n, n) + f.to_dense(self.cov.layout()) * imu.dt;
             log.propagated(&step);
         }
         self.decay_imu_errors(imu.dt);
@@ -438,8 +610,8 @@ impl NavFilter {
             }
         }
         let res = self.cov.update(m, gate)?;
-        if let Some(dx) = res.dx {
-            self.feed_back(&dx);
+        if let Some(dx) = &res.dx {
+            self.feed_back(dx);
         }
         if self.log.is_some() {
             let n = self.nominal();
@@ -467,46 +639,86 @@ impl NavFilter {
     /// Subtracts the estimated errors (estimated − true) from the nominal state and
     /// resets the error state; the covariance gets the matching reset Jacobian.
     fn feed_back(&mut self, dx: &StateVector) {
+        let layout = *self.cov.layout();
+        let get3 = |b: Block| -> Option<Vector3<f64>> {
+            layout.offset(b).map(|o| dx.fixed_rows::<3>(o).into_owned())
+        };
+        let get1 = |b: Block| layout.offset(b).map(|o| dx[o]);
         if let Some(span) = self.dmi_span.as_mut() {
+            // The span's distance was integrated with the velocity this correction
+            // changes: its forward-velocity error over the span so far goes too.
             let nav = self.ins.nav();
-            let (_, [h_v, h_att, h_bg]) =
-                measurements::body_velocity_rows(nav, &self.last_w_ib_b, &span.lever_b);
-            let dv_x = h_v.row(0).dot(&dx.fixed_rows::<3>(VEL).transpose())
-                + h_att.row(0).dot(&dx.fixed_rows::<3>(ATT).transpose())
-                + h_bg.row(0).dot(&dx.fixed_rows::<3>(BG).transpose());
+            let inst = &self.installation;
+            let (_, rows) = measurements::vehicle_velocity_rows(
+                nav,
+                &self.last_w_ib_b,
+                &inst.c_vb,
+                &inst.dmi_lever_b,
+            );
+            let dv_x = rows.forward(1.0, Block::DmiLever).apply(&layout, dx)[0];
             span.distance -= (nav.t - span.t0) * dv_x;
         }
         let mut nav = *self.ins.nav();
-        nav.pos = nav.pos.offset_ned(&(-dx.fixed_rows::<3>(POS)));
-        nav.v_n -= dx.fixed_rows::<3>(VEL);
-        let dphi: Vector3<f64> = dx.fixed_rows::<3>(ATT).into_owned();
+        nav.pos = nav.pos.offset_ned(&(-dx.fixed_rows::<3>(layout::POS)));
+        nav.v_n -= dx.fixed_rows::<3>(layout::VEL);
+        let dphi: Vector3<f64> = dx.fixed_rows::<3>(layout::ATT).into_owned();
         nav.q_nb = quat_from_rotvec(&dphi) * nav.q_nb;
         self.ins.set_nav(nav);
-        self.imu_errors.b_g -= dx.fixed_rows::<3>(BG);
-        self.imu_errors.b_a -= dx.fixed_rows::<3>(BA);
-        self.imu_errors.s_g -= dx.fixed_rows::<3>(SG);
-        self.imu_errors.s_a -= dx.fixed_rows::<3>(SA);
-        self.dmi_scale -= dx[DMI_SCALE];
-        if self.params.gnss_error.is_some() {
-            self.gnss_bias -= dx.fixed_rows::<3>(GNSS_BIAS);
+        self.imu_errors.b_g -= dx.fixed_rows::<3>(layout::BG);
+        self.imu_errors.b_a -= dx.fixed_rows::<3>(layout::BA);
+        if let Some(v) = get3(Block::GyroScale) {
+            self.imu_errors.s_g -= v;
         }
-        self.cov.reset_attitude(&dphi);
+        if let Some(v) = get3(Block::AccelScale) {
+            self.imu_errors.s_a -= v;
+        }
+        if let Some(v) = get1(Block::DmiScale) {
+            self.dmi_scale -= v;
+        }
+        if let Some(v) = get3(Block::GnssBias) {
+            self.gnss_bias -= v;
+        }
+        self.cov.reset_attitude_at(Block::Att, &dphi);
+        let inst = &mut self.installation;
+        if let Some(psi) = get3(Block::Mount) {
+            inst.c_vb = quat_from_rotvec(&psi).to_rotation_matrix().into_inner() * inst.c_vb;
+            self.cov.reset_attitude_at(Block::Mount, &psi);
+        }
+        if let Some(v) = get3(Block::NhcLever) {
+            inst.nhc_lever_b -= v;
+        }
+        if let Some(v) = get3(Block::GnssLever) {
+            inst.antenna.lever_b -= v;
+        }
+        if let Some(v) = get1(Block::GnssLatency) {
+            inst.antenna.latency -= v;
+        }
+        if let Some(v) = get3(Block::DmiLever) {
+            inst.dmi_lever_b -= v;
+        }
+        if let Some(v) = get1(Block::DmiLatency) {
+            inst.dmi_latency -= v;
+        }
         if let Some(cam) = self.camera.as_mut() {
-            // Exactly zero unless the camera states are estimated (no measurement
-            // and no correlation reaches them otherwise).
-            let psi: Vector3<f64> = dx.fixed_rows::<3>(CAM_ATT).into_owned();
-            if psi != Vector3::zeros() {
+            if let Some(psi) = get3(Block::CamAtt) {
                 cam.c_bc = quat_from_rotvec(&psi).to_rotation_matrix().into_inner() * cam.c_bc;
-                self.cov.reset_attitude_at(CAM_ATT, &psi);
+                self.cov.reset_attitude_at(Block::CamAtt, &psi);
             }
-            cam.lever_b -= dx.fixed_rows::<3>(CAM_LEVER);
-            cam.time_offset -= dx[CAM_DT];
+            if let Some(v) = get3(Block::CamLever) {
+                cam.lever_b -= v;
+            }
+            if let Some(v) = get1(Block::CamDt) {
+                cam.time_offset -= v;
+            }
         }
-        if let Some(c) = self.clone.as_mut() {
-            c.pos = c.pos.offset_ned(&(-dx.fixed_rows::<3>(CLONE_POS)));
-            let dphi_c: Vector3<f64> = dx.fixed_rows::<3>(CLONE_ATT).into_owned();
+        if let (Some(c), Some(dr), Some(dphi_c)) = (
+            self.clone.as_mut(),
+            get3(Block::ClonePos),
+            get3(Block::CloneAtt),
+        ) {
+            c.pos = c.pos.offset_ned(&(-dr));
             c.q_nb = quat_from_rotvec(&dphi_c) * c.q_nb;
-            self.cov.reset_attitude_at(CLONE_ATT, &dphi_c);
+            self.cov.reset_attitude_at(Block::CloneAtt, &dphi_c);
         }
     }
 
@@ -517,15 +729,16 @@ impl NavFilter {
     /// block has been decaying meanwhile (its correlations with the navigation states
     /// are scaled with them, so the correlation coefficients are kept).
     pub fn inflate_navigation(&mut self, factor: f64) {
-        self.cov.inflate(POS..ATT + 3, factor);
+        self.cov.inflate_navigation(factor);
     }
 
     /// Extra process noise for an interval `dt` whose IMU data carry no information
     /// (interpolated or held samples): white rate and specific-force errors of the given
     /// 1σ [rad/s, m/s²], as if the sensor had that much noise over the interval.
     pub fn add_untrusted_imu_noise(&mut self, dt: f64, rate_sigma: f64, accel_sigma: f64) {
-        self.cov.add_variance(ATT, (rate_sigma * dt).powi(2));
-        self.cov.add_variance(VEL, (accel_sigma * dt).powi(2));
+        self.cov.add_variance(Block::Att, (rate_sigma * dt).powi(2));
+        self.cov
+            .add_variance(Block::Vel, (accel_sigma * dt).powi(2));
     }
 
     /// Restores a usable covariance after a failed health check.

@@ -10,7 +10,7 @@
 //! (2g/R understates the free-air gradient by 0.4 %).
 
 use super::covariance::ErrorDynamics;
-use super::layout::{ATT, BA, BG, GNSS_BIAS, N, POS, SA, SG, StateVector, VEL};
+use super::layout::Block;
 use crate::attitude::skew;
 use crate::config::FilterParams;
 use crate::earth::{self, OMEGA_IE, Radii};
@@ -93,56 +93,49 @@ pub fn error_dynamics(
         0.0,
     );
 
-    let mut psd = StateVector::zeros();
     let gm = |sigma: f64, tau: f64| 2.0 * sigma * sigma / tau;
-    for k in 0..3 {
-        psd[VEL + k] = params.vrw * params.vrw;
-        psd[ATT + k] = params.arw * params.arw;
-        psd[BG + k] = gm(params.gyro_bias_instability, params.gyro_bias_tau);
-        psd[BA + k] = gm(params.accel_bias_instability, params.accel_bias_tau);
-        // Frozen scale factors (σ at the 1e-9 floor) get no process noise.
-        psd[SG + k] = if params.gyro_scale_sigma > 1e-9 {
-            gm(params.gyro_scale_sigma, params.scale_tau)
-        } else {
-            0.0
-        };
-        psd[SA + k] = if params.accel_scale_sigma > 1e-9 {
-            gm(params.accel_scale_sigma, params.scale_tau)
-        } else {
-            0.0
-        };
-    }
     // The receiver's correlated error: ġ = −g/τ + w with PSD 2/τ, so that g's
-    // stationary variance is 1 (its scale √c·σ_fix is in the measurement). Off: no
-    // dynamics and no noise, the block stays decoupled.
+    // stationary variance is 1 (its scale √c·σ_fix is in the measurement).
     let gnss_decay = params.gnss_error.map_or(0.0, |g| 1.0 / g.correlation_time);
-    for k in 0..3 {
-        psd[GNSS_BIAS + k] = 2.0 * gnss_decay;
-    }
-    debug_assert_eq!(psd.len(), N);
-
+    use Block::*;
     ErrorDynamics {
         blocks: [
-            (POS, POS, f_rr),
-            (POS, VEL, Matrix3::identity()),
-            (VEL, POS, f_vr),
-            (VEL, VEL, f_vv),
-            (VEL, ATT, skew(&f_n)),
-            (VEL, BA, -c_nb),
-            (VEL, SA, -c_nb * Matrix3::from_diagonal(f_b)),
-            (ATT, POS, f_ar),
-            (ATT, VEL, f_av),
-            (ATT, ATT, -skew(&w_in)),
-            (ATT, BG, c_nb),
-            (ATT, SG, c_nb * Matrix3::from_diagonal(w_ib_b)),
+            (Pos, Pos, f_rr),
+            (Pos, Vel, Matrix3::identity()),
+            (Vel, Pos, f_vr),
+            (Vel, Vel, f_vv),
+            (Vel, Att, skew(&f_n)),
+            (Vel, AccelBias, -c_nb),
+            (Vel, AccelScale, -c_nb * Matrix3::from_diagonal(f_b)),
+            (Att, Pos, f_ar),
+            (Att, Vel, f_av),
+            (Att, Att, -skew(&w_in)),
+            (Att, GyroBias, c_nb),
+            (Att, GyroScale, c_nb * Matrix3::from_diagonal(w_ib_b)),
         ],
         decays: [
-            (BG, 1.0 / params.gyro_bias_tau),
-            (BA, 1.0 / params.accel_bias_tau),
-            (SG, 1.0 / params.scale_tau),
-            (SA, 1.0 / params.scale_tau),
-            (GNSS_BIAS, gnss_decay),
+            (GyroBias, 1.0 / params.gyro_bias_tau),
+            (AccelBias, 1.0 / params.accel_bias_tau),
+            (GyroScale, 1.0 / params.scale_tau),
+            (AccelScale, 1.0 / params.scale_tau),
+            (GnssBias, gnss_decay),
         ],
-        psd,
+        // The scale factors and the installation, camera and clone blocks are
+        // constants (a scale factor's slow drift is its Gauss–Markov decay above).
+        noise: [
+            (Vel, params.vrw * params.vrw),
+            (Att, params.arw * params.arw),
+            (
+                GyroBias,
+                gm(params.gyro_bias_instability, params.gyro_bias_tau),
+            ),
+            (
+                AccelBias,
+                gm(params.accel_bias_instability, params.accel_bias_tau),
+            ),
+            (GyroScale, gm(params.gyro_scale_sigma, params.scale_tau)),
+            (AccelScale, gm(params.accel_scale_sigma, params.scale_tau)),
+            (GnssBias, 2.0 * gnss_decay),
+        ],
     }
 }

@@ -108,9 +108,12 @@ pub fn from_motion(params: &FilterParams, older: &GnssFix, newer: &GnssFix) -> O
     if v_h < 1e-3 {
         return None;
     }
+    // The track gives the vehicle's heading and pitch (it rolls along its x axis);
+    // the IMU is turned from it by the configured mounting, C_nb = C_nv C_vb.
     let yaw = v_n.y.atan2(v_n.x);
     let pitch = (-v_n.z).atan2(v_h);
-    let q_nb = Euler::new(0.0, pitch, yaw).to_quaternion();
+    let q_nv = Euler::new(0.0, pitch, yaw).to_quaternion();
+    let q_nb = q_nv * nalgebra::UnitQuaternion::from_matrix(&params.c_vb);
     // Heading σ from the position noise over the chord, plus a floor for curvature.
     let sigma_h = newer.sigma_ned.xy().norm().max(0.1);
     let dist = (v_h * dt).max(1.0);
@@ -126,17 +129,45 @@ pub fn from_motion(params: &FilterParams, older: &GnssFix, newer: &GnssFix) -> O
         q_nb,
     };
     let vel_sigma = Vector3::repeat(if newer.v_n.is_some() { 0.2 } else { 1.0 });
-    let cov = NavFilter::initial_covariance(
+    let mut cov = NavFilter::initial_covariance(
         params,
         &newer.sigma_ned.add_scalar(0.5),
         &vel_sigma,
         &att_sigma,
     );
+    couple_attitude_to_mounting(&mut cov, params, &q_nv, &att_sigma);
     let mut f = NavFilter::new(nav, ImuErrors::default(), cov, params.clone());
     // The position is the newer fix's: its error includes the receiver's correlated
     // error at that epoch.
     f.couple_alignment_to_receiver_error(&newer.sigma_ned, 0.0);
     Some(f)
+}
+
+/// The IMU attitude of an in-motion alignment is the vehicle's (error φ_v, 1σ
+/// `vehicle_sigma` about the navigation axes) turned by the configured mounting, whose
+/// error ψ (vehicle axes) it inherits: with `C_nb = C_nv C_vb` and both errors
+/// multiplicative, `φ_b = φ_v + C_nv ψ`. So `P_φφ = P_v + C_nv P_ψ C_vn` and, when
+/// the mounting is estimated, `P_φψ = C_nv P_ψ` (the two errors are one). Nothing
+/// when the mounting is held exact (`installation.estimate_imu_to_vehicle = false`).
+fn couple_attitude_to_mounting(
+    cov: &mut Covariance,
+    params: &FilterParams,
+    q_nv: &nalgebra::UnitQuaternion<f64>,
+    vehicle_sigma: &Vector3<f64>,
+) {
+    use crate::filter::Block;
+    let Some(m) = params.mount_sigma else {
+        return;
+    };
+    let c_nv = q_nv.to_rotation_matrix().into_inner();
+    let p_psi = Matrix3::from_diagonal(&m.component_mul(&m));
+    let p_v = Matrix3::from_diagonal(&vehicle_sigma.component_mul(vehicle_sigma));
+    cov.set_block3(
+        Block::Att,
+        Block::Att,
+        &(p_v + c_nv * p_psi * c_nv.transpose()),
+    );
+    cov.set_block3(Block::Att, Block::Mount, &(c_nv * p_psi));
 }
 
 /// Builds the filter from a known state (a navigation file or the truth).

@@ -5,6 +5,7 @@
 
 pub mod align;
 pub mod detector;
+pub mod monitor;
 pub mod vision_noise;
 
 use crate::config::{AlignmentMode, FilterParams};
@@ -23,6 +24,36 @@ macro_rules! log_event {
             tracing::$level!($($arg)+)
         }
     };
+}
+
+/// Records one update of `stream` in its monitor, keeps the stream's figures in
+/// `stats`, and logs a flag (with its cause) or its end.
+fn record_update(
+    consistency: &mut monitor::Consistency,
+    stats: &mut NavStats,
+    quiet: bool,
+    (stream, t): (monitor::Stream, f64),
+    nis: f64,
+    dof: usize,
+    gate: f64,
+) {
+    match consistency.record(stream, t, nis, dof, gate) {
+        Some(monitor::Transition::Flagged { ratio, scale }) if !quiet => tracing::warn!(
+            t,
+            stream = stream.name(),
+            scale,
+            "{}; its noise is scaled ×{scale:.1} while that lasts",
+            stream.cause(ratio)
+        ),
+        Some(monitor::Transition::Cleared) if !quiet => tracing::info!(
+            t,
+            stream = stream.name(),
+            "{} innovations consistent again: back to the configured noise",
+            stream.name()
+        ),
+        _ => {}
+    }
+    stats.consistency[stream as usize] = *consistency.summary(stream);
 }
 
 /// What the navigator is doing.
@@ -111,6 +142,15 @@ pub struct NavStats {
     /// The relative-pose noise in force after the last pose, rotation and direction 1σ
     /// [rad] (with `vision_aiding.adapt_noise`).
     pub vision_sigma_in_force: Option<(f64, f64)>,
+    /// Each stream's consistency figures, in [`monitor::Stream::ALL`] order.
+    pub consistency: [monitor::StreamSummary; 5],
+}
+
+impl NavStats {
+    /// The consistency figures of `s`.
+    pub fn stream(&self, s: monitor::Stream) -> &monitor::StreamSummary {
+        &self.consistency[s as usize]
+    }
 }
 
 /// One DMI reading: cumulative signed ticks latched at `t` [s of week].
@@ -181,6 +221,9 @@ pub struct Navigator {
     recovery_accepts: Option<u32>,
     /// Accepted fixes in a row since a long IMU gap (`None`: not degraded).
     degraded_accepts: Option<u32>,
+    /// Every aiding stream's NIS against its band, and the noise scale in force.
+    consistency: monitor::Consistency,
+    zupt_gate: f64,
     /// Events are not logged (re-integration after a rollback).
     quiet: bool,
     pub stats: NavStats,
@@ -217,6 +260,8 @@ impl Clone for Navigator {
             vision_noise: self.vision_noise.clone(),
             recovery_accepts: self.recovery_accepts.clone(),
             degraded_accepts: self.degraded_accepts.clone(),
+            consistency: self.consistency.clone(),
+            zupt_gate: self.zupt_gate.clone(),
             quiet: self.quiet.clone(),
             stats: self.stats.clone(),
         }
@@ -224,7 +269,7 @@ impl Clone for Navigator {
 
     fn clone_from(&mut self, src: &Self) {
         self.params = src.params.clone();
-        self.filter = src.filter.clone();
+        self.filter.clone_from(&src.filter);
         self.detector.clone_from(&src.detector);
         self.static_acc = src.static_acc.clone();
         self.fixes = src.fixes.clone();
@@ -245,6 +290,8 @@ impl Clone for Navigator {
         self.vision_noise = src.vision_noise.clone();
         self.recovery_accepts = src.recovery_accepts.clone();
         self.degraded_accepts = src.degraded_accepts.clone();
+        self.consistency = src.consistency.clone();
+        self.zupt_gate = src.zupt_gate.clone();
         self.quiet = src.quiet.clone();
         self.stats = src.stats.clone();
     }
@@ -274,7 +321,11 @@ impl Navigator {
             vision_gate3: measurements::chi2_gate(3, vp),
             vision_gate6: measurements::chi2_gate(6, vp),
         };
+        let consistency = monitor::Consistency::new(params.consistency);
+        let zupt_gate = measurements::chi2_gate(3, params.gnss_gate_probability);
         Self {
+            consistency,
+            zupt_gate,
             params,
             filter: None,
             detector,
@@ -342,7 +393,7 @@ impl Navigator {
             sigma: f.sigma(),
             pos_cov_ned: f
                 .covariance()
-                .block3(crate::filter::layout::POS, crate::filter::layout::POS),
+                .block3(crate::filter::Block::Pos, crate::filter::Block::Pos),
             mode: self.mode,
         })
     }
@@ -437,11 +488,22 @@ impl Navigator {
             && at_rest
             && t >= self.next_zupt
         {
-            let m = measurements::zero_velocity(filter.nav(), z.sigma);
-            if filter.apply(&m, None).is_ok() {
-                self.stats.zupt_updates += 1;
-            } else {
-                self.stats.covariance_faults += 1;
+            let mut m = measurements::zero_velocity(filter.nav(), z.sigma);
+            m.r *= self.consistency.scale(monitor::Stream::Zupt);
+            match filter.apply(&m, None) {
+                Ok(r) => {
+                    self.stats.zupt_updates += 1;
+                    record_update(
+                        &mut self.consistency,
+                        &mut self.stats,
+                        self.quiet,
+                        (monitor::Stream::Zupt, t),
+                        r.nis,
+                        3,
+                        self.zupt_gate,
+                    );
+                }
+                Err(_) => self.stats.covariance_faults += 1,
             }
             self.next_zupt = t + z.interval_s - 1e-9;
         }
@@ -450,17 +512,32 @@ impl Navigator {
             && speed >= n.min_speed
             && t >= self.next_nhc
         {
-            let m = measurements::non_holonomic(
+            let inst = filter.installation();
+            let mut m = measurements::non_holonomic(
                 filter.nav(),
                 filter.last_rate_b(),
-                &n.lever_b,
+                &inst.c_vb,
+                &inst.nhc_lever_b,
                 &n.sigma,
             );
+            m.r *= self.consistency.scale(monitor::Stream::Nhc);
             // Gated: a skid, or a state gone wrong, must not be forced onto the road.
-            match filter.apply(&m, Some(self.nhc_gate)) {
+            let res = filter.apply(&m, Some(self.nhc_gate));
+            match res {
                 Ok(r) if r.dx.is_some() => self.stats.nhc_updates += 1,
                 Ok(_) => self.stats.nhc_rejected += 1,
                 Err(_) => self.stats.covariance_faults += 1,
+            }
+            if let Ok(r) = res {
+                record_update(
+                    &mut self.consistency,
+                    &mut self.stats,
+                    self.quiet,
+                    (monitor::Stream::Nhc, t),
+                    r.nis,
+                    2,
+                    self.nhc_gate,
+                );
             }
             self.next_nhc = t + n.interval_s - 1e-9;
         }
@@ -517,13 +594,15 @@ impl Navigator {
             return;
         }
         self.last_gnss_used = fix.t;
-        let m = measurements::gnss_position(
+        let mut m = measurements::gnss_position(
             filter.nav(),
-            &self.params.gnss_lever_b,
+            filter.last_rate_b(),
+            &filter.installation().antenna,
             fix,
             &self.params.gnss_sigma_floor,
             filter.gnss_error_model().as_ref(),
         );
+        m.r *= self.consistency.scale(monitor::Stream::Gnss);
         // After a run of rejections the state, not the receiver, is suspect: inflate the
         // navigation covariance until the fix is consistent with it, then let it in.
         let forced = self.rejections_in_row >= self.params.gnss_max_rejections;
@@ -544,7 +623,24 @@ impl Navigator {
             );
         }
         let gate = (!forced).then_some(self.gnss_gate);
-        match filter.apply(&m, gate) {
+        let res = filter.apply(&m, gate);
+        // The receiver's model is judged only while the INS is trusted: after an
+        // outage or a long IMU gap large innovations say the INS drifted.
+        if let Ok(r) = &res
+            && !forced
+            && matches!(self.mode, NavMode::GnssAided | NavMode::Stationary)
+        {
+            record_update(
+                &mut self.consistency,
+                &mut self.stats,
+                self.quiet,
+                (monitor::Stream::Gnss, fix.t),
+                r.nis,
+                3,
+                self.gnss_gate,
+            );
+        }
+        match res {
             Ok(r) if r.dx.is_some() => {
                 self.stats.gnss_used += 1;
                 self.stats.gnss_nis_sum += r.nis;
@@ -618,7 +714,8 @@ impl Navigator {
         if let Some(v) = measurements::gnss_velocity(
             filter.nav(),
             filter.last_rate_b(),
-            &self.params.gnss_lever_b,
+            filter.last_specific_force_b(),
+            &filter.installation().antenna,
             fix,
         ) && filter
             .apply(
@@ -653,7 +750,7 @@ impl Navigator {
         }
         let (Some(start), Some(span)) = (self.aiding.dmi_start, filter.dmi_span().copied()) else {
             self.aiding.dmi_start = Some(*r);
-            filter.start_dmi_span(&d.lever_b);
+            filter.start_dmi_span();
             return;
         };
         let dt = r.t - start.t;
@@ -663,19 +760,37 @@ impl Navigator {
         let raw = (r.ticks - start.ticks) as f64 * d.m_per_tick;
         // Tick quantization at both ends (uniform, ±½ tick each) and a per-metre noise.
         let sigma = (d.m_per_tick.powi(2) / 6.0 + (d.noise_per_m * raw).powi(2)).sqrt();
+        let inst = filter.installation();
         let m = measurements::dmi_distance(
             filter.nav(),
             filter.last_rate_b(),
-            &d.lever_b,
+            &inst.c_vb,
+            &inst.dmi_lever_b,
             &measurements::DmiIncrement {
                 ins_distance: span.distance,
                 raw_distance: raw,
                 k_hat: filter.dmi_scale(),
                 dt,
+                speed_change: filter.dmi_forward_speed() - span.speed0,
+                latency: inst.dmi_latency,
                 sigma,
             },
         );
-        match filter.apply(&m, Some(self.aiding.dmi_gate)) {
+        let mut m = m;
+        m.r *= self.consistency.scale(monitor::Stream::Dmi);
+        let res = filter.apply(&m, Some(self.aiding.dmi_gate));
+        if let Ok(u) = &res {
+            record_update(
+                &mut self.consistency,
+                &mut self.stats,
+                self.quiet,
+                (monitor::Stream::Dmi, r.t),
+                u.nis,
+                1,
+                self.aiding.dmi_gate,
+            );
+        }
+        match res {
             Ok(u) if u.dx.is_some() => {
                 self.stats.dmi_used += 1;
                 self.stats.dmi_nis_sum += u.nis;
@@ -693,7 +808,7 @@ impl Navigator {
             Err(_) => self.stats.covariance_faults += 1,
         }
         self.aiding.dmi_start = Some(*r);
-        filter.start_dmi_span(&d.lever_b);
+        filter.start_dmi_span();
     }
 
     /// A camera frame epoch at the current state time: clones the pose for the
@@ -738,27 +853,51 @@ impl Navigator {
                 .map_or(v.direction_sigma, |t| t.direction_sigma()),
             min_baseline: v.min_baseline,
         };
-        let (full, res) = if seed {
-            let Some(m) = measurements::vision_seed(&clone, &now, &cam, rel, &noise) else {
+        // With the relative-pose noise adapted from the innovations (`adapt_noise`)
+        // that adaptation is the stream's de-weighting; the monitor then only reports.
+        let scale = if tracker.is_some() {
+            1.0
+        } else {
+            self.consistency.scale(monitor::Stream::Vision)
+        };
+        let (full, dof, gate, res) = if seed {
+            let Some(mut m) = measurements::vision_seed(&clone, &now, &cam, rel, &noise) else {
                 self.stats.vision_skipped += 1;
                 return;
             };
-            (true, filter.apply(&m, Some(self.aiding.vision_gate6)))
-        } else if let Some(m) =
+            m.r *= scale;
+            let g = self.aiding.vision_gate6;
+            (true, 6, g, filter.apply(&m, Some(g)))
+        } else if let Some(mut m) =
             measurements::vision_relative_pose(&clone, &now, &cam, rel, &noise, est)
         {
             if let Some(t) = tracker {
                 t.record(&m, filter.innovation_cov(&m).as_ref());
             }
-            (true, filter.apply(&m, Some(self.aiding.vision_gate5)))
+            m.r *= scale;
+            let g = self.aiding.vision_gate5;
+            (true, 5, g, filter.apply(&m, Some(g)))
         } else {
-            let m =
+            let mut m =
                 measurements::vision_rotation(&clone, &now, &cam, rel, noise.rotation_sigma, est);
             if let Some(t) = tracker {
                 t.record(&m, filter.innovation_cov(&m).as_ref());
             }
-            (false, filter.apply(&m, Some(self.aiding.vision_gate3)))
+            m.r *= scale;
+            let g = self.aiding.vision_gate3;
+            (false, 3, g, filter.apply(&m, Some(g)))
         };
+        if let Ok(u) = &res {
+            record_update(
+                &mut self.consistency,
+                &mut self.stats,
+                self.quiet,
+                (monitor::Stream::Vision, rel.t1),
+                u.nis,
+                dof,
+                gate,
+            );
+        }
         let in_force = self.vision_noise.as_mut().map(|t| t.in_force());
         self.stats.vision_sigma_in_force = in_force.map(|(now, _)| now);
         if let Some(((rot, dir), true)) = in_force {

@@ -131,8 +131,9 @@ fn frozen_scale_factors_keep_the_covariance_healthy() {
     let f = nav.filter().expect("navigating");
     assert!(f.check().is_ok(), "{:?}", f.check());
     assert_eq!(nav.stats.covariance_faults, 0);
-    // The frozen states neither move nor gain variance.
-    assert!(f.covariance().sigma3(crate::filter::layout::SG).max() <= 1e-9 + 1e-15);
+    // Frozen scale factors are not in the state at all.
+    assert!(!f.layout().has(crate::filter::Block::GyroScale));
+    assert_eq!(f.imu_errors().s_g, Vector3::zeros());
 }
 
 #[test]
