@@ -8,7 +8,8 @@
 //!
 //! Benchmarks (criterion):
 //! * `ins_step/navfilter_propagate` — `NavFilter::propagate`: error correction,
-//!   mechanization, error dynamics, covariance propagation (21 states). Target ≤ 2 µs.
+//!   mechanization, error dynamics, covariance propagation (the default 24 states).
+//!   Target ≤ 2 µs.
 //! * `ins_step/strapdown_step` — `Strapdown::step` alone: the baseline.
 //! * `ins_step/error_dynamics` — building F (`filter::process::error_dynamics`).
 //! * `ins_step/covariance_propagate` — `Covariance::propagate` alone.
@@ -22,7 +23,9 @@
 //!
 //! After criterion, a summary section times the same operations with
 //! `std::time::Instant` (interleaved rounds, best round kept) and prints ns/op and the
-//! ratios to the mechanization-only baseline measured in the same run.
+//! ratios to the mechanization-only baseline measured in the same run; then
+//! `NavFilter::propagate` in every state layout from the plain GNSS/INS blocks (target
+//! ≤ 1.2 µs) to every block, each row adding one aid's block.
 
 use criterion::{Criterion, criterion_group};
 use georef::app::simulate::{SimOptions, simulate};
@@ -33,6 +36,7 @@ use georef::fusion::Navigator;
 use georef::ins::{ImuSample, Strapdown};
 use georef::measurement::GnssFix;
 use georef::sim::Route;
+use nalgebra::Vector3;
 use std::hint::black_box;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -303,12 +307,109 @@ fn summary(fx: &Fixture) {
             best[k] / base
         );
     }
-    let parts = best[0] + best[1] + best[2];
+    // F and P are formed once per covariance step, the mechanization every sample.
+    let per = fx.raw[0].dt / georef::filter::COVARIANCE_STEP_S;
+    let parts = best[0] + (best[1] + best[2]) * per.min(1.0);
     eprintln!(
-        "  NavFilter::propagate {:.0} ns (target ≤ 2000 ns: {}); step + F + P parts sum to {:.0} ns",
+        "  NavFilter::propagate ({} states, the default) {:.0} ns (target ≤ 2000 ns: {}); step + (F + P) × {:.2} = {:.0} ns",
+        fx.filter.layout().n(),
         best[3],
         if best[3] <= 2000.0 { "met" } else { "MISSED" },
+        per.min(1.0),
         parts
+    );
+    layout_table(fx, base);
+}
+
+/// `NavFilter::propagate` for each state layout, from the plain GNSS/INS blocks to
+/// every block: what each aid's block costs the 200 Hz step. The filters start from the
+/// fixture's state with the configured initial covariance (the cost does not depend on
+/// the covariance's values), and the same 10 s of raw samples are propagated.
+fn layout_table(fx: &Fixture, base_ns: f64) {
+    const ROUNDS: usize = 7;
+    const ITERS: u64 = 40_000;
+    let mut variants: Vec<(&str, Config)> = Vec::new();
+    let mut c = Config::default();
+    c.nhc.enabled = false;
+    c.dmi.enabled = false;
+    c.vision_aiding.enabled = false;
+    c.imu.estimate_scale_factors = false;
+    variants.push(("strapdown, scale factors off", c.clone()));
+    c.imu.estimate_scale_factors = true;
+    variants.push(("GNSS/INS (the plain blocks)", c.clone()));
+    c.nhc.enabled = true;
+    variants.push(("+ NHC: IMU-to-vehicle mounting", c.clone()));
+    c.nhc.estimate_lever_arm = true;
+    variants.push(("+ NHC lever arm", c.clone()));
+    c.dmi.enabled = true;
+    c.dmi.m_per_tick = 1e-3;
+    variants.push(("+ DMI scale", c.clone()));
+    c.dmi.estimate_lever_arm = true;
+    c.dmi.estimate_latency = true;
+    variants.push(("+ DMI lever arm and latency", c.clone()));
+    c.gnss.estimate_lever_arm = true;
+    c.gnss.estimate_latency = true;
+    variants.push(("+ GNSS lever arm and latency", c.clone()));
+    c.gnss.correlated_fraction = 0.5;
+    variants.push(("+ receiver correlated error", c.clone()));
+    c.vision_aiding.enabled = true;
+    c.vision_aiding.mount_rpy_deg = Some([1.9, -0.6, 4.7]);
+    variants.push(("+ camera clone", c.clone()));
+    c.vision_aiding.estimate_extrinsics = true;
+    variants.push(("+ camera calibration (every block)", c.clone()));
+    let filters: Vec<(&str, NavFilter)> = variants
+        .into_iter()
+        .map(|(name, cfg)| {
+            let p = cfg.params().unwrap_or_else(|e| panic!("{name}: {e}"));
+            let f = fx.filter.clone();
+            let cov = NavFilter::initial_covariance(
+                &p,
+                &Vector3::repeat(0.3),
+                &Vector3::repeat(0.05),
+                &Vector3::repeat(1e-3),
+            );
+            (name, NavFilter::new(*f.nav(), *f.imu_errors(), cov, p))
+        })
+        .collect();
+    let mut best = vec![f64::INFINITY; filters.len()];
+    for _ in 0..ROUNDS {
+        for (k, (_, f)) in filters.iter().enumerate() {
+            let d = blocked(
+                ITERS,
+                BLOCK,
+                || f.clone(),
+                |f, i| f.propagate(black_box(&fx.raw[i])),
+            );
+            best[k] = best[k].min(d.as_secs_f64() * 1e9 / ITERS as f64);
+        }
+    }
+    eprintln!();
+    eprintln!("NavFilter::propagate by state layout (best of {ROUNDS} rounds × {ITERS} calls):");
+    eprintln!(
+        "  {:<38} {:>6} {:>9} {:>8} {:>10}",
+        "blocks", "states", "ns/step", "× step", "Δ ns"
+    );
+    let mut prev = f64::NAN;
+    for (k, (name, f)) in filters.iter().enumerate() {
+        let n = f.layout().n();
+        eprintln!(
+            "  {:<38} {:>6} {:>9.0} {:>8.2} {:>10}",
+            name,
+            n,
+            best[k],
+            best[k] / base_ns,
+            if prev.is_nan() {
+                "–".to_owned()
+            } else {
+                format!("{:+.0}", best[k] - prev)
+            }
+        );
+        prev = best[k];
+    }
+    let plain = best[1];
+    eprintln!(
+        "  the plain GNSS/INS step {plain:.0} ns (target ≤ 1200 ns: {})",
+        if plain <= 1200.0 { "met" } else { "MISSED" }
     );
 }
 

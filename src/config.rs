@@ -84,7 +84,7 @@ impl Default for InstallationConfig {
     fn default() -> Self {
         Self {
             imu_to_vehicle_rpy_deg: [0.0; 3],
-            imu_to_vehicle_sigma_deg: [5.0, 5.0, 5.0],
+            imu_to_vehicle_sigma_deg: [3.0, 3.0, 3.0],
             estimate_imu_to_vehicle: true,
             lever_arm_frame: LeverArmFrame::Imu,
         }
@@ -337,6 +337,9 @@ pub struct GnssConfig {
     pub lever_arm_m: [f64; 3],
     /// Lower bound on the position σ the receiver reports (N, E, D) [m].
     pub sigma_floor_m: [f64; 3],
+    /// 1σ (N, E, D) given to fixes whose file carries none (KITTI's local GPS) [m];
+    /// fixes that report their σ (NMEA GST, KF-GINS files) keep it.
+    pub unreported_sigma_m: [f64; 3],
     /// Probability of the χ² innovation gate (a valid fix is rejected with 1 − p).
     pub gate_probability: f64,
     /// Fixes rejected in a row after which the gate opens (the filter is the one
@@ -373,6 +376,7 @@ impl Default for GnssConfig {
         Self {
             lever_arm_m: [0.0, 0.0, 0.0],
             sigma_floor_m: [0.05, 0.05, 0.1],
+            unreported_sigma_m: crate::datasets::KITTI00_GPS_SIGMA_NED_M,
             gate_probability: 0.9999,
             max_consecutive_rejections: 5,
             update_interval_s: 0.95,
@@ -548,6 +552,8 @@ pub struct FilterParams {
     /// Prior 1σ of that latency when it is estimated [s].
     pub gnss_latency_sigma: Option<f64>,
     pub gnss_sigma_floor: nalgebra::Vector3<f64>,
+    /// 1σ (N, E, D) for fixes whose source reports none [m].
+    pub gnss_unreported_sigma: nalgebra::Vector3<f64>,
     pub gnss_gate_probability: f64,
     pub gnss_max_rejections: u32,
     /// Shortest spacing of the GNSS fixes used [s].
@@ -729,6 +735,43 @@ impl Config {
         })
     }
 
+    /// This configuration with every value of the TOML file at `path` in force over
+    /// it: a partial configuration such as `georef calibrate installation` writes
+    /// (`--installation FILE`). Validated as a whole, errors naming the file.
+    pub fn with_file(&self, path: &Path) -> Result<Self, ConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: name.clone(),
+            source,
+        })?;
+        let table: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: name.clone(),
+            source: Box::new(e),
+        })?;
+        let mut overrides = Vec::new();
+        for (section, value) in table {
+            match value {
+                toml::Value::Table(t) => {
+                    for (key, value) in t {
+                        overrides.push(ConfigOverride {
+                            key: vec![section.clone(), key],
+                            value,
+                        });
+                    }
+                }
+                value => overrides.push(ConfigOverride {
+                    key: vec![section],
+                    value,
+                }),
+            }
+        }
+        self.with_overrides(&overrides).map_err(|e| match e {
+            ConfigError::Parse { source, .. } => ConfigError::Parse { path: name, source },
+            ConfigError::Invalid(m) => ConfigError::Invalid(format!("{name}: {m}")),
+            other => other,
+        })
+    }
+
     /// Reads and validates a TOML file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
@@ -802,6 +845,9 @@ impl Config {
         }
         for v in self.gnss.sigma_floor_m {
             non_negative("gnss.sigma_floor_m", v)?;
+        }
+        for v in self.gnss.unreported_sigma_m {
+            positive("gnss.unreported_sigma_m", v)?;
         }
         non_negative("gnss.update_interval_s", self.gnss.update_interval_s)?;
         let c = self.gnss.correlated_fraction;
@@ -976,6 +1022,7 @@ impl Config {
                 .estimate_latency
                 .then_some(self.gnss.latency_sigma_s),
             gnss_sigma_floor: v3(self.gnss.sigma_floor_m),
+            gnss_unreported_sigma: v3(self.gnss.unreported_sigma_m),
             gnss_gate_probability: p,
             gnss_max_rejections: self.gnss.max_consecutive_rejections,
             gnss_update_interval: self.gnss.update_interval_s,
@@ -1217,7 +1264,7 @@ mod tests {
         assert!((p.gnss_lever_b.x - 1.5 * 3f64.to_radians().sin()).abs() < 1e-3);
         assert!((p.c_vb - c_vb).norm() < 1e-15);
         let sigma = p.mount_sigma.expect("estimated by default");
-        assert!((sigma - nalgebra::Vector3::repeat(5f64.to_radians())).norm() < 1e-15);
+        assert!((sigma - nalgebra::Vector3::repeat(3f64.to_radians())).norm() < 1e-15);
         let held = Config::from_toml("[installation]\nestimate_imu_to_vehicle = false\n")
             .and_then(|c| c.params())
             .expect("valid");

@@ -137,6 +137,10 @@ struct RunArgs {
     /// Daemon configuration (navigation + [ports], [gpsd], … sections).
     #[arg(long, env = "GEOREF_CONFIG")]
     config: Option<PathBuf>,
+    /// The installation (`georef calibrate installation` output: mounting, lever
+    /// arms, latencies) in force over --config.
+    #[arg(long, env = "GEOREF_INSTALLATION")]
+    installation: Option<PathBuf>,
     /// LN-200 HDLC bit-stream serial device (overrides [ports.imu]).
     #[arg(long)]
     imu_port: Option<PathBuf>,
@@ -216,8 +220,13 @@ struct ReplayArgs {
     /// capture: the configuration it carries).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The installation (`georef calibrate installation` output: mounting, lever
+    /// arms, latencies) in force over --config (or the capture's own configuration).
+    #[arg(long)]
+    installation: Option<PathBuf>,
     /// Change one configuration value, on top of --config (or the capture's own
-    /// configuration): `--set gnss.correlated_fraction=0.5` (repeatable).
+    /// configuration) and --installation: `--set gnss.correlated_fraction=0.5`
+    /// (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     set: Vec<georef::config::ConfigOverride>,
     /// Solution file (default for a capture: FILE with extension .nav).
@@ -470,6 +479,7 @@ fn main() {
     let result = match cli.command {
         Command::Run(a) => georef::daemon::run::run(georef::daemon::run::RunOptions {
             config: a.config,
+            installation: a.installation,
             imu_port: a.imu_port,
             gps_port: a.gps_port,
             imu_baud: a.imu_baud,
@@ -581,6 +591,10 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
             _ => anyhow::anyhow!(msg),
         }
     })?;
+    let cfg = match &a.installation {
+        Some(p) => cfg.with_file(p)?,
+        None => cfg,
+    };
     let mut cfg = cfg.with_overrides(&a.set)?;
     let default_rate = match a.imu_format {
         ImuFormat::Kitti00 => Some(datasets::KITTI00_IMU_RATE_HZ),
@@ -617,7 +631,7 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
     cfg.log();
     let params = cfg.params()?;
     let gnss = match (&a.gnss, a.gnss_format) {
-        (Some(p), Some(f)) => datasets::read_gnss(p, f)?,
+        (Some(p), Some(f)) => datasets::read_gnss_with_sigma(p, f, cfg.gnss.unreported_sigma_m)?,
         _ => Vec::new(),
     };
     let mut week = 0;
@@ -791,7 +805,7 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
     };
     // Overrides apply to the configuration that would be in force: the file, else the
     // capture's own, else the defaults.
-    let cfg = if a.set.is_empty() {
+    let cfg = if a.set.is_empty() && a.installation.is_none() {
         cfg
     } else {
         let base = match cfg {
@@ -801,6 +815,10 @@ fn cmd_replay_capture(file: &Path, a: &ReplayArgs) -> Result<()> {
                     .map_err(|e| anyhow::anyhow!("{}: its configuration: {e}", file.display()))?,
                 None => Config::default(),
             },
+        };
+        let base = match &a.installation {
+            Some(p) => base.with_file(p)?,
+            None => base,
         };
         Some(base.with_overrides(&a.set)?)
     };

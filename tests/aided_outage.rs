@@ -255,9 +255,23 @@ fn a_noisier_visual_odometry_is_measured_not_refused() {
     };
     let (imu_only, _) = run(&cfg, &[]);
     let (adapted, st) = run(&cfg, &noisy);
+    // The configured σ with no adaptation at all (neither the relative-pose noise
+    // estimate nor the consistency monitor's de-weighting) …
     let mut fixed_cfg = cfg.clone();
     fixed_cfg.vision_aiding.adapt_noise = false;
+    fixed_cfg.consistency.deweight = false;
     let (fixed, st_fixed) = run(&fixed_cfg, &noisy);
+    // … and with the monitor alone: it flags the stream and scales its noise.
+    let mut monitored_cfg = fixed_cfg.clone();
+    monitored_cfg.consistency.deweight = true;
+    let (monitored, st_mon) = run(&monitored_cfg, &noisy);
+    let vision = st_mon.stream(georef::fusion::monitor::Stream::Vision);
+    eprintln!(
+        "  monitor alone: {monitored:.3} m (used {} refused {}, noise scaled ×{:.1} at most)",
+        st_mon.vision_used, st_mon.vision_rejected, vision.max_scale
+    );
+    assert!(vision.times_flagged > 0, "{vision:?}");
+    assert!(monitored < fixed, "{monitored} vs {fixed}");
     let (rot, dir_sigma) = st.vision_sigma_in_force.expect("adapted");
     eprintln!(
         "8× noisier poses: end error IMU only {imu_only:.3} m, adapted {adapted:.3} m \
@@ -326,8 +340,11 @@ fn smoothing_halves_the_error_inside_the_outage() {
             "vision {vision} dmi {dmi}: in-outage horizontal RMS forward {rf:.3} m, smoothed {rs:.3} m; smoothed mean NEES {nees:.2}"
         );
         assert_eq!(fwd.solutions.len(), smo.solutions.len());
-        // Measured: IMU + NHC 0.52 of the forward RMS; with vision and DMI below half.
-        let bound = if vision { 0.5 } else { 0.6 };
+        // Measured: IMU + NHC 0.65 of the forward RMS (0.52 with the mounting known:
+        // the mounting states, estimated by default, leave the smoother less of the
+        // NHC's information; a prior of 0.01° gives the 0.52 back); with vision and DMI
+        // below half.
+        let bound = if vision { 0.5 } else { 0.7 };
         assert!(rs <= bound * rf, "smoothed {rs} vs forward {rf}");
     }
 }

@@ -26,6 +26,10 @@ pub enum CalibrateCommand {
     /// Camera → IMU rotation (and lever arm) from a capture's pass over surveyed
     /// tape marks; writes camera_imu.toml.
     CameraImu(CameraImuArgs),
+    /// IMU-to-vehicle mounting, lever arms, DMI scale and latencies from a normal
+    /// drive, with σ and which of them the drive determined; writes installation.toml
+    /// (`replay` and `run` read it with --installation).
+    Installation(super::installation::InstallationArgs),
 }
 
 #[derive(Debug, Args)]
@@ -132,6 +136,7 @@ pub fn run(cmd: CalibrateCommand) -> Result<()> {
         CalibrateCommand::Camera(a) => calibrate_camera(&a, &mut out),
         CalibrateCommand::SimulateTarget(a) => simulate_target(&a, &mut out),
         CalibrateCommand::CameraImu(a) => camera_imu(&a, &mut out),
+        CalibrateCommand::Installation(a) => super::installation::run(&a),
     }
 }
 

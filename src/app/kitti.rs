@@ -215,9 +215,74 @@ pub struct KittiReport {
     pub aided_at_outage_end_horizontal_m: f64,
     /// Horizontal RMS of the GPS fixes against the aligned GT (the aiding's own error) [m].
     pub gps_vs_gt_horizontal_rms_m: f64,
+    /// The fixes' error against the aligned GT as a receiver model: per-axis RMS
+    /// (north, east) [m], the white part from the difference of consecutive fixes
+    /// (RMS/√2, less what a Gauss–Markov process of the measured time constant
+    /// explains), and the time constant [s] (autocorrelation 1/e).
+    pub gps_error_model: GpsErrorModel,
     pub read_wall_s: f64,
     pub total_wall_s: f64,
     pub plots: Vec<PathBuf>,
+}
+
+/// The GPS fixes' error against the aligned GT, as a receiver characterisation
+/// (`gnss.unreported_sigma_m`, `gnss.correlated_fraction`, `gnss.correlation_time_s`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GpsErrorModel {
+    pub rms_ne_m: [f64; 2],
+    /// RMS/√2 of the differences of consecutive fixes, north and east [m].
+    pub step_ne_m: [f64; 2],
+    /// Lag at which the autocorrelation of the error (both axes) first drops below 1/e.
+    pub correlation_time_s: f64,
+    /// The correlated share of the variance this implies for a first-order
+    /// Gauss–Markov plus white model.
+    pub correlated_fraction: f64,
+}
+
+impl GpsErrorModel {
+    /// From the per-fix errors `(t, north, east)`, about 1 Hz.
+    fn of(errors: &[(f64, f64, f64)]) -> Self {
+        let n = errors.len();
+        if n < 10 {
+            return Self::default();
+        }
+        let axis = |k: usize| -> Vec<f64> {
+            errors
+                .iter()
+                .map(|e| if k == 0 { e.1 } else { e.2 })
+                .collect()
+        };
+        let (north, east) = (axis(0), axis(1));
+        let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
+        let step = |v: &[f64]| {
+            let d: Vec<f64> = v.windows(2).map(|w| w[1] - w[0]).collect();
+            rms(&d) / 2f64.sqrt()
+        };
+        let dt = (errors[n - 1].0 - errors[0].0) / (n - 1) as f64;
+        let autocorr = |v: &[f64], lag: usize| {
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            let var: f64 = v.iter().map(|x| (x - m).powi(2)).sum();
+            let c: f64 = v.windows(lag + 1).map(|w| (w[0] - m) * (w[lag] - m)).sum();
+            c / var
+        };
+        let lag = (1..n / 2)
+            .find(|l| 0.5 * (autocorr(&north, *l) + autocorr(&east, *l)) < (-1f64).exp())
+            .unwrap_or(n / 2);
+        let tau = lag as f64 * dt;
+        let (r, s) = ([rms(&north), rms(&east)], [step(&north), step(&east)]);
+        // A Gauss–Markov part of variance c σ² adds c σ² (1 − e^{−dt/τ}) to the step
+        // variance; the white part adds (1 − c) σ²: solve for c.
+        let var = 0.5 * (r[0] * r[0] + r[1] * r[1]);
+        let step_var = 0.5 * (s[0] * s[0] + s[1] * s[1]);
+        let rho = (-dt / tau).exp();
+        let c = (1.0 - step_var / var) / rho;
+        Self {
+            rms_ne_m: r,
+            step_ne_m: s,
+            correlation_time_s: tau,
+            correlated_fraction: c.clamp(0.0, 0.999),
+        }
+    }
 }
 
 /// The GT poses on the IMU clock, interpolated linearly in position and by SLERP in
@@ -585,7 +650,11 @@ pub fn evaluate(
         ImuFormat::Kitti00,
         Some(1.0 / config.imu_dt),
     )?;
-    let gnss = datasets::read_gnss(data_dir.join("gps.txt"), GnssFormat::Kitti00)?;
+    let gnss = datasets::read_gnss_with_sigma(
+        data_dir.join("gps.txt"),
+        GnssFormat::Kitti00,
+        config.gnss_unreported_sigma.into(),
+    )?;
     let truth = datasets::read_kitti00_truth(data_dir)?;
     let read_wall_s = t_total.elapsed().as_secs_f64();
     let (Some(first), Some(last)) = (imu.first(), imu.last()) else {
@@ -686,6 +755,17 @@ pub fn evaluate(
     } else {
         (gps_h.iter().sum::<f64>() / gps_h.len() as f64).sqrt()
     };
+    let gps_error_model = GpsErrorModel::of(
+        &gnss
+            .iter()
+            .filter_map(|f| {
+                reference.at(f.t).map(|r| {
+                    let d = f.pos.ned_from(&r.pos);
+                    (f.t, d.x, d.y)
+                })
+            })
+            .collect::<Vec<_>>(),
+    );
 
     let spans = &interpolated_imu_spans;
     let aided_clean = eval::summarize(aided_err.iter().filter(|e| {
@@ -712,6 +792,7 @@ pub fn evaluate(
         outage_end_yaw_rad: end.rpy.z,
         aided_at_outage_end_horizontal_m: aided_end,
         gps_vs_gt_horizontal_rms_m,
+        gps_error_model,
         read_wall_s,
         total_wall_s: 0.0,
         plots: Vec::new(),
@@ -1002,10 +1083,17 @@ impl fmt::Display for KittiReport {
             self.outage_max_horizontal_m,
             deg(self.outage_end_yaw_rad)
         )?;
+        let g = &self.gps_error_model;
         writeln!(
             f,
-            "GPS fixes vs the aligned GT: horizontal RMS {:.3} m",
-            self.gps_vs_gt_horizontal_rms_m
+            "GPS fixes vs the aligned GT: horizontal RMS {:.3} m (N {:.3}, E {:.3} m; consecutive-fix step {:.3}/{:.3} m; correlation time {:.0} s: {:.1} % of the variance correlated)",
+            self.gps_vs_gt_horizontal_rms_m,
+            g.rms_ne_m[0],
+            g.rms_ne_m[1],
+            g.step_ne_m[0],
+            g.step_ne_m[1],
+            g.correlation_time_s,
+            100.0 * g.correlated_fraction
         )?;
         writeln!(
             f,

@@ -9,6 +9,7 @@ pub mod euroc_eval;
 pub mod euroc_export;
 pub mod eval;
 pub mod geometry;
+pub mod installation;
 pub mod kitti;
 pub mod monitor;
 pub mod replay;

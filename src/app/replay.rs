@@ -215,6 +215,9 @@ pub fn replay(
             Some(d) if d.m_per_tick <= 0.0 => return Err(ReplayError::NoDmiScale),
             _ => {}
         }
+    } else {
+        // No readings: no DMI states to carry.
+        params.dmi = None;
     }
     if !opts.vo.is_empty() {
         match &params.vision {

@@ -29,6 +29,8 @@ use tokio::sync::{broadcast, watch};
 #[derive(Debug, Clone, Default)]
 pub struct RunOptions {
     pub config: Option<PathBuf>,
+    /// Installation sections in force over the configuration.
+    pub installation: Option<PathBuf>,
     pub imu_port: Option<PathBuf>,
     pub gps_port: Option<PathBuf>,
     pub imu_baud: Option<u32>,
@@ -50,6 +52,10 @@ pub fn configure(o: &RunOptions) -> Result<(Config, DaemonConfig)> {
     let (nav, mut d) = match &o.config {
         Some(p) => DaemonConfig::load(p)?,
         None => (Config::default(), DaemonConfig::default()),
+    };
+    let nav = match &o.installation {
+        Some(p) => nav.with_file(p)?,
+        None => nav,
     };
     let port = |path: &PathBuf, baud: u32, old: &Option<SerialConfig>| SerialConfig {
         path: path.clone(),

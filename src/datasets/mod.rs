@@ -250,14 +250,23 @@ pub fn read_imu(
 }
 
 /// Reads a GNSS file. KITTI fixes get the default σ [`KITTI00_GPS_SIGMA_NED_M`]; use
-/// [`read_kitti00_gps`] to choose another.
+/// [`read_gnss_with_sigma`] to choose another.
 pub fn read_gnss(path: impl AsRef<Path>, format: GnssFormat) -> Result<Vec<GnssFix>, DatasetError> {
+    read_gnss_with_sigma(path, format, KITTI00_GPS_SIGMA_NED_M)
+}
+
+/// Reads a GNSS file; fixes of a format that carries no σ (KITTI) get
+/// `unreported_sigma_ned` [m] (the configuration's `gnss.unreported_sigma_m`).
+pub fn read_gnss_with_sigma(
+    path: impl AsRef<Path>,
+    format: GnssFormat,
+    unreported_sigma_ned: [f64; 3],
+) -> Result<Vec<GnssFix>, DatasetError> {
     let path = path.as_ref();
     match format {
         GnssFormat::KfGins => kfgins::read_gnss(path),
         GnssFormat::Kitti00 => {
-            let [n, e, d] = KITTI00_GPS_SIGMA_NED_M;
-            read_kitti00_gps(path, nalgebra::Vector3::new(n, e, d))
+            read_kitti00_gps(path, nalgebra::Vector3::from(unreported_sigma_ned))
         }
     }
 }

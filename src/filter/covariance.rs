@@ -789,14 +789,23 @@ fn propagate_structured(
             let gr = &mut g[r0 + rr][..n];
             // One pass per block row; rows with a single non-zero (identity blocks, most
             // of ∂θ̇/∂v) take the one-column form.
+            let two = |gr: &mut [f64], (a, pa): (f64, &[f64]), (b, pb): (f64, &[f64])| {
+                for ((x, u), v) in gr.iter_mut().zip(pa).zip(pb) {
+                    *x += a * u + b * v;
+                }
+            };
             match (a0 != 0.0, a1 != 0.0, a2 != 0.0) {
                 (false, false, false) => {}
                 (true, false, false) => gr.iter_mut().zip(p0).for_each(|(x, p)| *x += a0 * p),
                 (false, true, false) => gr.iter_mut().zip(p1).for_each(|(x, p)| *x += a1 * p),
                 (false, false, true) => gr.iter_mut().zip(p2).for_each(|(x, p)| *x += a2 * p),
+                // Skew-symmetric blocks (∂v̇/∂φ, ∂φ̇/∂φ) have two per row.
+                (true, true, false) => two(gr, (a0, p0), (a1, p1)),
+                (true, false, true) => two(gr, (a0, p0), (a2, p2)),
+                (false, true, true) => two(gr, (a1, p1), (a2, p2)),
                 _ => {
-                    for i in 0..n {
-                        gr[i] += a0 * p0[i] + a1 * p1[i] + a2 * p2[i];
+                    for (((x, u), v), w) in gr.iter_mut().zip(p0).zip(p1).zip(p2) {
+                        *x += a0 * u + a1 * v + a2 * w;
                     }
                 }
             }
@@ -818,34 +827,37 @@ fn propagate_structured(
     let dt2 = dt * dt;
     let psd = f.psd(layout);
     let ps = p.as_mut_slice();
-    // Columns j < NAV, rows i ≥ j.
-    for (j, gj) in g.iter().enumerate() {
-        let pj = &mut ps[j * n..(j + 1) * n];
-        for i in j..NAV {
-            let s = gj[i] + g[i][j];
-            let hij = 0.5 * (h[j][i] + h[i][j]);
-            pj[i] += s * dt + hij * dt2;
+    // Every column in full, contiguous (no strided mirror pass). The entry (i, j) and
+    // its mirror (j, i) are the same sums with their terms commuted, so P' stays
+    // exactly symmetric.
+    for (j, pj) in ps.chunks_exact_mut(n).enumerate() {
+        if j < NAV {
+            let gj = &g[j];
+            for i in 0..NAV {
+                let s = gj[i] + g[i][j];
+                let hij = 0.5 * (h[j][i] + h[i][j]);
+                pj[i] += s * dt + hij * dt2;
+            }
+            // Rows below: G[i, j] = gj[i]; (FP)[i, j] = d_i P[i, j]; FPFᵀ = d_i G[i, j].
+            for ((x, gji), di) in pj[NAV..].iter_mut().zip(&gj[NAV..n]).zip(&d[NAV..n]) {
+                let s = gji + di * *x;
+                *x += s * dt + di * gji * dt2;
+            }
+        } else {
+            let dj = d[j];
+            // Rows above: the mirror of the case above.
+            for (i, x) in pj[..NAV].iter_mut().enumerate() {
+                let gij = g[i][j];
+                let s = dj * *x + gij;
+                *x += s * dt + dj * gij * dt2;
+            }
+            // Φ is diagonal here.
+            for (x, di) in pj[NAV..].iter_mut().zip(&d[NAV..n]) {
+                let s = (di + dj) * *x;
+                *x += s * dt + di * dj * *x * dt2;
+            }
         }
-        for i in NAV..n {
-            // G[j, i] = d_i P[j, i] = d_i P[i, j]; H[i, j] = d_i G[i, j].
-            let s = gj[i] + d[i] * pj[i];
-            pj[i] += s * dt + d[i] * gj[i] * dt2;
-        }
-    }
-    // Columns j ≥ NAV, rows i ≥ j: Φ is diagonal there.
-    for j in NAV..n {
-        let pj = &mut ps[j * n..(j + 1) * n];
-        for i in j..n {
-            let s = (d[j] + d[i]) * pj[i];
-            pj[i] += s * dt + d[i] * d[j] * pj[i] * dt2;
-        }
-    }
-    for i in 0..n {
-        ps[i * n + i] += psd[i] * dt;
-        for j in 0..i {
-            // Upper triangle (row j, column i) from the lower (row i, column j).
-            ps[i * n + j] = ps[j * n + i];
-        }
+        pj[j] += psd[j] * dt;
     }
 }
 

@@ -200,7 +200,14 @@ pub struct NavFilter {
     last_f_b: Vector3<f64>,
     /// Cached decay factors for the last `dt`: (dt, gyro bias, accel bias, receiver).
     bias_decay: (f64, f64, f64, f64),
+    /// Time integrated since the covariance was last propagated [s].
+    pending_dt: f64,
 }
+
+/// Shortest interval over which the covariance is propagated [s]: 100 Hz, half the
+/// LN-200's rate. The covariance costs three quarters of an INS step and changes on
+/// the time scale of the vehicle's motion, not of the IMU's samples.
+pub const COVARIANCE_STEP_S: f64 = 0.01;
 
 /// `clone_from` reuses the covariance's matrix (the fusion loop restores snapshots
 /// into existing filters without allocating).
@@ -224,6 +231,7 @@ impl Clone for NavFilter {
             last_w_ib_b: self.last_w_ib_b.clone(),
             last_f_b: self.last_f_b.clone(),
             bias_decay: self.bias_decay.clone(),
+            pending_dt: self.pending_dt.clone(),
         }
     }
 
@@ -242,6 +250,7 @@ impl Clone for NavFilter {
         self.last_w_ib_b = src.last_w_ib_b.clone();
         self.last_f_b = src.last_f_b.clone();
         self.bias_decay = src.bias_decay.clone();
+        self.pending_dt = src.pending_dt.clone();
     }
 }
 
@@ -269,6 +278,7 @@ impl NavFilter {
             last_w_ib_b: Vector3::zeros(),
             last_f_b: Vector3::zeros(),
             bias_decay: (f64::NAN, 1.0, 1.0, 1.0),
+            pending_dt: 0.0,
         }
     }
 
@@ -404,6 +414,7 @@ impl NavFilter {
     /// Starts logging the forward pass for [`smoother::SmootherLog::smooth`] (it
     /// allocates: offline use only).
     pub fn start_smoother_log(&mut self) {
+        self.propagate_covariance();
         self.log = Some(Box::new(smoother::SmootherLog::new(
             *self.cov.layout(),
             &self.nominal(),
@@ -475,6 +486,7 @@ impl NavFilter {
     /// constant τ averaged over T: var(ḡ) = 2(τ/T)²(T/τ − 1 + e^{−T/τ}) and
     /// cov(ḡ, g(T)) = (τ/T)(1 − e^{−T/τ}). Nothing when the error is white.
     pub fn couple_alignment_to_receiver_error(&mut self, fix_sigma: &Vector3<f64>, window: f64) {
+        self.propagate_covariance();
         let Some(g) = self.params.gnss_error else {
             return;
         };
@@ -514,6 +526,7 @@ impl NavFilter {
     /// Clones the current position and attitude (nominal and covariance) for a
     /// relative-pose measurement that will refer to this epoch.
     pub fn clone_pose(&mut self) {
+        self.propagate_covariance();
         self.clone = Some(self.current_pose());
         self.cov.clone_block(Block::Pos, Block::ClonePos);
         self.cov.clone_block(Block::Att, Block::CloneAtt);
@@ -536,6 +549,9 @@ impl NavFilter {
         &self.last_f_b
     }
 
+    /// 1σ of the navigation states from the covariance as last propagated: at most
+    /// [`COVARIANCE_STEP_S`] behind the state (σ grows by parts per thousand in that
+    /// time), and current after every update.
     pub fn sigma(&self) -> NavSigma {
         NavSigma {
             pos_ned: self.cov.sigma3(Block::Pos),
@@ -545,6 +561,10 @@ impl NavFilter {
     }
 
     /// One IMU interval: correct the raw body-frame sample, integrate, propagate P.
+    ///
+    /// The covariance follows over intervals of at least [`COVARIANCE_STEP_S`] (every
+    /// second sample at 200 Hz) and is brought up to date before anything updates or
+    /// clones it; see [`Self::sigma`].
     pub fn propagate(&mut self, raw_b: &ImuSample) {
         let imu = self.imu_errors.correct(raw_b);
         self.ins.step(&imu);
@@ -552,25 +572,39 @@ impl NavFilter {
             self.last_w_ib_b = imu.rate_b();
             self.last_f_b = imu.specific_force_b();
         }
-        let f = process::error_dynamics(
-            self.ins.nav(),
-            &self.last_w_ib_b,
-            &self.last_f_b,
-            &self.params,
-        );
-        self.cov.propagate(&f, imu.dt);
+        self.pending_dt += imu.dt;
+        if self.pending_dt >= COVARIANCE_STEP_S - 1e-9 {
+            self.propagate_covariance();
+        }
         if self.dmi_span.is_some() {
             let ds = self.dmi_forward_speed() * imu.dt;
             if let Some(span) = self.dmi_span.as_mut() {
                 span.distance += ds;
             }
         }
+        self.decay_imu_errors(imu.dt);
+    }
+
+    /// Propagates the covariance over the intervals since it last was, with the error
+    /// dynamics at the current state: Φ = I + F·Δt for Δt ≤ 10 ms differs from the
+    /// product of the per-sample Φ by O(F²Δt²), below 1e-3 of the cross terms.
+    fn propagate_covariance(&mut self) {
+        let dt = std::mem::take(&mut self.pending_dt);
+        if dt <= 0.0 {
+            return;
+        }
+        let f = process::error_dynamics(
+            self.ins.nav(),
+            &self.last_w_ib_b,
+            &self.last_f_b,
+            &self.params,
+        );
+        self.cov.propagate(&f, dt);
         if let Some(log) = self.log.as_mut() {
             let n = self.cov.layout().n();
-            let step = nalgebra::DMatrix::identity(n, n) + f.to_dense(self.cov.layout()) * imu.dt;
+            let step = nalgebra::DMatrix::identity(n, n) + f.to_dense(self.cov.layout()) * dt;
             log.propagated(&step);
         }
-        self.decay_imu_errors(imu.dt);
     }
 
     /// The Gauss–Markov states revert to zero mean; propagating the nominal estimates the
@@ -603,6 +637,7 @@ impl NavFilter {
         m: &Measurement<M>,
         gate: Option<f64>,
     ) -> Result<UpdateResult, CovarianceFault> {
+        self.propagate_covariance();
         if self.log.is_some() {
             let n = self.nominal();
             if let Some(log) = self.log.as_mut() {
@@ -625,14 +660,16 @@ impl NavFilter {
     /// The innovation covariance `H P Hᵀ + R` of `m` (`None` when it is not positive
     /// definite), for callers that estimate measurement noise from innovations.
     pub fn innovation_cov<const M: usize>(
-        &self,
+        &mut self,
         m: &Measurement<M>,
     ) -> Option<nalgebra::SMatrix<f64, M, M>> {
+        self.propagate_covariance();
         self.cov.innovation(m).map(|(s, _)| s)
     }
 
     /// NIS of a measurement against the current state, without updating.
-    pub fn nis<const M: usize>(&self, m: &Measurement<M>) -> Option<f64> {
+    pub fn nis<const M: usize>(&mut self, m: &Measurement<M>) -> Option<f64> {
+        self.propagate_covariance();
         self.cov.innovation(m).map(|(_, nis)| nis)
     }
 
@@ -729,6 +766,7 @@ impl NavFilter {
     /// block has been decaying meanwhile (its correlations with the navigation states
     /// are scaled with them, so the correlation coefficients are kept).
     pub fn inflate_navigation(&mut self, factor: f64) {
+        self.propagate_covariance();
         self.cov.inflate_navigation(factor);
     }
 
@@ -736,6 +774,7 @@ impl NavFilter {
     /// (interpolated or held samples): white rate and specific-force errors of the given
     /// 1σ [rad/s, m/s²], as if the sensor had that much noise over the interval.
     pub fn add_untrusted_imu_noise(&mut self, dt: f64, rate_sigma: f64, accel_sigma: f64) {
+        self.propagate_covariance();
         self.cov.add_variance(Block::Att, (rate_sigma * dt).powi(2));
         self.cov
             .add_variance(Block::Vel, (accel_sigma * dt).powi(2));
@@ -743,6 +782,7 @@ impl NavFilter {
 
     /// Restores a usable covariance after a failed health check.
     pub fn repair_covariance(&mut self) {
+        self.propagate_covariance();
         self.cov.repair();
     }
 

@@ -705,9 +705,10 @@ fn receiver_error_variance_follows_the_gauss_markov_solution() {
             let e = (-2.0 * t / tau).exp();
             for (i, p0) in [0.04, 0.01, 4.0].into_iter().enumerate() {
                 let expect = 1.0 + (p0 - 1.0) * e;
-                // First-order Φ = 1 − dt/τ: the discrete steady state is 1/(1 − dt/2τ).
+                // First-order Φ = 1 − Δt/τ over each 10 ms covariance step: the discrete
+                // steady state is 1/(1 − Δt/2τ), 8e-5 above 1.
                 assert!(
-                    (blk[(i, i)] - expect).abs() < 1e-4 * expect,
+                    (blk[(i, i)] - expect).abs() < 2e-4 * expect,
                     "t = {t} axis {i}: P = {} vs {expect}",
                     blk[(i, i)]
                 );

@@ -178,10 +178,13 @@ struct AidingState {
 const COVARIANCE_CHECK_EVERY: u64 = 200;
 /// Consecutive exactly linear samples after which the IMU data are not trusted.
 const SYNTHETIC_RUN: u32 = 10;
-/// Rate and specific-force uncertainty [rad/s, m/s²] assumed for untrusted samples: a
-/// road vehicle's manoeuvre envelope over the interpolated stretch.
-const UNTRUSTED_RATE_SIGMA: f64 = 0.1;
-const UNTRUSTED_ACCEL_SIGMA: f64 = 2.0;
+/// Rate and specific-force uncertainty [rad/s, m/s²] assumed for untrusted samples:
+/// what a linear fill misses of a road vehicle's motion. Measured on KITTI-00's own
+/// clean stretches (a car in town, 275 fills of 1.6 s, the exporter's span): the
+/// integrated rate error of a fill is 0.018–0.040 rad/s RMS per axis (yaw largest),
+/// the integrated specific-force error 0.27–0.36 m/s²; these σ are ≈ 1.3 × the larger.
+const UNTRUSTED_RATE_SIGMA: f64 = 0.05;
+const UNTRUSTED_ACCEL_SIGMA: f64 = 0.5;
 
 /// Seconds without an accepted fix after which the mode is dead reckoning.
 const OUTAGE_AFTER_S: f64 = 2.5;

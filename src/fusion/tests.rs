@@ -77,9 +77,10 @@ fn exactly_linear_imu_data_is_not_trusted() {
         .filter()
         .map(|f| f.sigma().att_ned.z)
         .unwrap_or_default();
-    // About 1 s of untrusted data at 0.1 rad/s: heading σ grows to ~0.1 rad.
+    // About 1 s of untrusted data at UNTRUSTED_RATE_SIGMA: heading σ grows to about
+    // that many radians.
     assert!(
-        att_after > 0.05 && att_before < 0.01,
+        att_after > 0.5 * UNTRUSTED_RATE_SIGMA && att_before < 0.01,
         "σ_yaw {att_before} → {att_after}"
     );
 }
