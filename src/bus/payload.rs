@@ -482,6 +482,13 @@ pub struct HealthMsg {
     pub late_applied: u64,
     pub late_dropped: u64,
     pub nav_dropped: u64,
+    /// The consistency monitors, per stream in `fusion::monitor::Stream::ALL` order
+    /// (GNSS, NHC, DMI, ZUPT, vision): mean NIS per degree of freedom since start (1
+    /// when consistent; NaN before the first update) and the noise scale in force.
+    pub nis_per_dof: [f32; 5],
+    pub noise_scale: [f32; 5],
+    /// Bit `k` set: stream `k` is flagged (outside its χ² band, de-weighted).
+    pub flagged_streams: u32,
 }
 
 /// Nanoseconds on the process's monotonic clock (since its first call).

@@ -46,6 +46,11 @@ pub struct LoopShared {
     /// Last solution: epoch [GPS s of week] and horizontal σ [m], as f64 bits.
     pub nav_t: AtomicU64,
     pub sigma_h: AtomicU64,
+    /// Each monitored stream's mean NIS per dof and noise scale (f64 bits) and the
+    /// flagged streams (bit per stream, `fusion::monitor::Stream::ALL` order).
+    pub nis_per_dof: [AtomicU64; 5],
+    pub noise_scale: [AtomicU64; 5],
+    pub flagged_streams: AtomicU32,
     /// Monotonic time of the last IMU message and of the last fix used [ns].
     pub last_imu_mono: AtomicU64,
     pub last_gnss_mono: AtomicU64,
@@ -79,6 +84,9 @@ impl Default for LoopShared {
             mode: AtomicU32::new(bus::mode::ALIGNING),
             nav_t: AtomicU64::new(f64::NAN.to_bits()),
             sigma_h: AtomicU64::new(f64::NAN.to_bits()),
+            nis_per_dof: std::array::from_fn(|_| AtomicU64::new(f64::NAN.to_bits())),
+            noise_scale: std::array::from_fn(|_| AtomicU64::new(1f64.to_bits())),
+            flagged_streams: AtomicU32::new(0),
             last_imu_mono: AtomicU64::new(0),
             last_gnss_mono: AtomicU64::new(0),
             latency: (0..LATENCY_BUCKETS).map(|_| AtomicU64::new(0)).collect(),
@@ -313,4 +321,13 @@ fn publish_counters(f: &Fusion, s: &LoopShared) {
         f.stats.relposes_unusable + f.stats.aiding_late_dropped,
         Relaxed,
     );
+    let mut flagged = 0u32;
+    for (k, m) in n.consistency.iter().enumerate() {
+        s.nis_per_dof[k].store(m.mean_nis_per_dof().to_bits(), Relaxed);
+        s.noise_scale[k].store(m.scale.max(1.0).to_bits(), Relaxed);
+        if m.flagged_since.is_some() {
+            flagged |= 1 << k;
+        }
+    }
+    s.flagged_streams.store(flagged, Relaxed);
 }

@@ -737,6 +737,39 @@ fn health(
     h.late_applied = s.late_applied.load(Relaxed);
     h.late_dropped = s.late_dropped.load(Relaxed);
     h.nav_dropped = s.nav_dropped.load(Relaxed);
+    // The consistency monitors: every stream that has been updated, with its mean
+    // NIS per dof, and the flagged ones with their noise scale and the cause.
+    h.flagged_streams = s.flagged_streams.load(Relaxed);
+    let mut consistency = String::new();
+    for (k, stream) in crate::fusion::monitor::Stream::ALL.iter().enumerate() {
+        let nis = f64::from_bits(s.nis_per_dof[k].load(Relaxed));
+        let scale = f64::from_bits(s.noise_scale[k].load(Relaxed));
+        h.nis_per_dof[k] = nis as f32;
+        h.noise_scale[k] = scale as f32;
+        if !nis.is_finite() {
+            continue;
+        }
+        let flagged = h.flagged_streams & (1 << k) != 0;
+        consistency.push_str(&format!(
+            " {} {nis:.2}{}",
+            stream.name(),
+            if flagged {
+                format!(" FLAGGED ×{scale:.1}")
+            } else {
+                String::new()
+            }
+        ));
+        if flagged {
+            tracing::warn!(
+                stream = stream.name(),
+                "{}; its noise is scaled ×{scale:.1}",
+                stream.cause(scale.sqrt())
+            );
+        }
+    }
+    if !consistency.is_empty() {
+        consistency.insert_str(0, " | NIS/dof");
+    }
     let aiding = format!(
         " | dmi used {} rejected {} | vision used {} rejected {} skipped {} dropped {}{}",
         s.dmi_used.load(Relaxed),
@@ -754,7 +787,7 @@ fn health(
     );
     tracing::info!(
         target: "georef::health",
-        "{line}mode {} σh {:.2} m | imu age {:.2} s gnss age {:.1} s | epochs {} missed {} | gnss used {} rejected {} late {}{aiding} | latency p50 {:.0} µs p99 {:.0} µs{}",
+        "{line}mode {} σh {:.2} m | imu age {:.2} s gnss age {:.1} s | epochs {} missed {} | gnss used {} rejected {} late {}{aiding}{consistency} | latency p50 {:.0} µs p99 {:.0} µs{}",
         bus::mode::name(h.mode),
         h.sigma_h_m,
         h.imu_age_s,
