@@ -13,6 +13,11 @@
 //! 4. [`simulate_gnss`] — antenna fixes with lever arm, white noise and outages;
 //!    [`outage_windows_for`] places the three standard acceptance outages.
 //!
+//! With an [`InstallationSpec`] ([`installation`]) the route is the path of the
+//! vehicle reference point (the rear-axle centre on the road) and the IMU sits at a
+//! lever arm from it with its axes turned against the vehicle's:
+//! [`generate_mounted`] gives the mounted IMU's truth and exact increments.
+//!
 //! Conventions are the crate's: NED navigation frame, body x forward / y right /
 //! z down, `q_nb`/`C_nb` map body → NED, Tate-Bryant `C_nb = Rz(yaw)Ry(pitch)Rx(roll)`,
 //! SI units (radians, metres, seconds). Everything is deterministic: the same inputs
@@ -24,6 +29,7 @@ mod error;
 pub mod faults;
 mod gnss;
 mod imu_errors;
+pub mod installation;
 pub mod laser;
 mod nmea;
 mod outages;
@@ -41,6 +47,7 @@ pub use gnss::{GnssSimConfig, simulate_gnss};
 pub use imu_errors::{
     G0, ImuErrorModel, ImuErrorSpec, ImuErrorTruth, LN200_ACCEL_QUANTUM_MPS, LN200_GYRO_QUANTUM_RAD,
 };
+pub use installation::{CrewLevers, InstallationSpec, InstallationTruth, Mount};
 pub use nmea::{EpochKind, NmeaSimConfig, NmeaSimEpoch, NmeaSimOutput, simulate_nmea};
 pub use outages::{
     AcceptanceOutages, LONG_CURVE_MIN_RADIUS_M, MAX_TANGENT_M, TIGHT_RADIUS_M, outage_windows_for,
@@ -51,4 +58,4 @@ pub use tapes::{
     SurveyPoint, TapeLayout, TapeMark, TapeSeries, TapeSimConfig, TapeSimOutput, TapeTarget,
     simulate_tapes,
 };
-pub use trajectory::{Trajectory, generate, generate_on_road};
+pub use trajectory::{Trajectory, generate, generate_mounted, generate_on_road};

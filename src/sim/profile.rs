@@ -533,7 +533,15 @@ impl Profile {
     /// piece used; updated).
     pub fn at_with_hint(&self, t: f64, hint: &mut usize) -> Kinematics {
         let t = t.max(0.0);
-        let p = &self.pieces[self.find(t, hint)];
+        let i = self.find(t, hint);
+        self.at_on_piece(t, i)
+    }
+
+    /// The analytic continuation of piece `piece` (as [`Profile::at_with_hint`]
+    /// leaves it in `hint`) at `t`, also a little outside the piece: derivatives by
+    /// differences around a point near a knot stay on one smooth piece.
+    pub(crate) fn at_on_piece(&self, t: f64, piece: usize) -> Kinematics {
+        let p = &self.pieces[piece.min(self.pieces.len() - 1)];
         let tau = t - p.t0;
         let (u, v, a) = p.motion_at(tau);
         let mut sh = p.shape_at(u);

@@ -14,8 +14,25 @@
 //!   jump in a higher derivative). These are plain integrals of body-frame
 //!   quantities — exactly what a real IMU's integrating outputs deliver, including
 //!   coning and sculling content.
+//!
+//! With a [`Mount`] (the scenario's `[installation]`), the profile is the motion of
+//! the vehicle reference point R (frame `v`, see [`super::installation`]) and the IMU
+//! sits at the lever arm l_v from R with its axes turned by `C_vb`. R is a point of the
+//! rigid vehicle, so in inertial space r_imu = r_R + C_iv l_v and, differentiating
+//! twice (l_v constant in `v`; ω̇_iv^v is the same in `v` and `i` since ω × ω = 0),
+//!
+//! * ω_ib^b = C_bv ω_iv^v,
+//! * f^b = C_bv (f_R^v + ω̇_iv^v × l_v + ω_iv^v × (ω_iv^v × l_v)) − C_bn ΔG^n,
+//!
+//! where f_R^v is the specific force at R (the expression above with `b` = `v`), ΔG
+//! the change of gravitation over the lever arm (normal gravity's,
+//! [`gravity_change_n`], ~3e-6 m/s² for a metre, to first order, plus the
+//! centrifugal part's Ω×(Ω×d), ~1e-8 m/s²), and ω̇_iv^v a central difference (±0.1 ms) of ω_iv^v
+//! on the quadrature node's own analytic piece, so it never straddles a knot. The
+//! truth is then the IMU's pose ([`Mount::imu_state`]); R's is kept beside it.
 
 use super::error::SimError;
+use super::installation::{Mount, gravity_change_n};
 use super::profile::{Kinematics, Profile, SegmentSpan};
 use super::road::RoadSpec;
 use super::route::Route;
@@ -59,6 +76,18 @@ pub struct Trajectory {
     pub imu_rate_hz: f64,
     /// The analytic motion, for queries between epochs.
     pub profile: Profile,
+    /// The IMU's mounting when it sits off the vehicle reference point; `None`: the
+    /// IMU is the reference point, square to the vehicle.
+    pub mount: Option<Mount>,
+    /// With a mount: the truth of the vehicle reference point R at every epoch
+    /// (position, velocity, `q_nb` = `q_nv` vehicle → NED), which the road-bound
+    /// sensors follow; see [`Trajectory::vehicle_truth`].
+    pub vehicle: Option<Vec<NavState>>,
+    /// With a mount: ∫ω_ev^v dt from the start to each epoch, the vehicle's rotation
+    /// relative to the Earth integrated in vehicle axes [rad] (a point p_v of the
+    /// vehicle has travelled s_R + (∫ω_ev^v dt × p_v)_x along v_x: the DMI wheel).
+    /// Empty without a mount.
+    pub turn_v: Vec<Vector3<f64>>,
 }
 
 impl Trajectory {
@@ -82,6 +111,51 @@ impl Trajectory {
     /// Time of the last truth epoch [s of week].
     pub fn t_end_sow(&self) -> f64 {
         self.truth.last().map_or(self.t0_sow, |s| s.t)
+    }
+
+    /// Truth of the vehicle reference point at every epoch (`q_nb` = `q_nv`): the
+    /// route's path, with the road below it. Without a mount, the IMU's truth.
+    pub fn vehicle_truth(&self) -> &[NavState] {
+        self.vehicle.as_deref().unwrap_or(&self.truth)
+    }
+
+    /// Depth of the road surface below the vehicle track along vehicle z [m]: 0 with
+    /// a mount (the reference point is on the road), else `unmounted_imu_height_m`,
+    /// the IMU's height above the road the scenario states.
+    pub fn road_depth_m(&self, unmounted_imu_height_m: f64) -> f64 {
+        if self.mount.is_some() {
+            0.0
+        } else {
+            unmounted_imu_height_m
+        }
+    }
+
+    /// Distance a point `p_v` of the vehicle (from R, vehicle axes) has rolled along
+    /// v_x by `t_sow` [m]: s_R + (∫ω_ev^v dt × p_v)_x, the integral linear between
+    /// epochs. Without a mount, the along-track distance.
+    pub fn point_distance_m(&self, p_v: &Vector3<f64>, t_sow: f64) -> f64 {
+        let s = self.kinematics_at(t_sow).distance_m;
+        if self.turn_v.len() < 2 {
+            return s;
+        }
+        let x =
+            ((t_sow - self.t0_sow) * self.imu_rate_hz).clamp(0.0, (self.turn_v.len() - 1) as f64);
+        let k = (x.floor() as usize).min(self.turn_v.len() - 2);
+        let f = x - k as f64;
+        let turn = self.turn_v[k] * (1.0 - f) + self.turn_v[k + 1] * f;
+        s + turn.cross(p_v).x
+    }
+
+    /// Cuts the trajectory after `n` truth epochs (and `n − 1` increments).
+    pub fn truncate(&mut self, n: usize) {
+        let n = n.min(self.truth.len());
+        self.truth.truncate(n);
+        self.distance_m.truncate(n);
+        self.imu.truncate(n.saturating_sub(1));
+        if let Some(v) = self.vehicle.as_mut() {
+            v.truncate(n);
+        }
+        self.turn_v.truncate(n);
     }
 }
 
@@ -120,6 +194,22 @@ pub fn generate_on_road(
     imu_rate_hz: f64,
     t0_sow: f64,
 ) -> Result<Trajectory, SimError> {
+    generate_mounted(route, road, None, imu_rate_hz, t0_sow)
+}
+
+/// Step of the central difference for ω̇_iv^v [s]: rounding ~1e-16·ω/h ≈ 3e-13
+/// rad/s², truncation h²ω⃛/6 far below that on the smooth pieces.
+const OMEGA_DOT_STEP_S: f64 = 1e-4;
+
+/// [`generate_on_road`] with the IMU mounted off the vehicle reference point by
+/// `mount` (see the module docs); `None` is exactly [`generate_on_road`].
+pub fn generate_mounted(
+    route: &Route,
+    road: Option<&RoadSpec>,
+    mount: Option<&Mount>,
+    imu_rate_hz: f64,
+    t0_sow: f64,
+) -> Result<Trajectory, SimError> {
     if !(imu_rate_hz.is_finite() && imu_rate_hz > 0.0) {
         return Err(SimError::Parameter {
             name: "imu_rate_hz",
@@ -144,6 +234,14 @@ pub fn generate_on_road(
     let mut truth = Vec::with_capacity(n + 1);
     let mut imu = Vec::with_capacity(n);
     let mut distance_m = Vec::with_capacity(n + 1);
+    let mut vehicle = mount.map(|_| Vec::with_capacity(n + 1));
+    let mut turn_v = Vec::with_capacity(if mount.is_some() { n + 1 } else { 0 });
+    let mut turn = Vector3::zeros();
+    // The IMU's epoch truth from R's (ω_ev^v = ω_nv^v + C_vn ω_en^n at R).
+    let imu_truth = |m: &Mount, r: &NavState, k: &Kinematics| {
+        let w_en = earth::omega_en_n(&r.pos, &k.v_n);
+        m.imu_state(r, &(k.omega_nb_b + k.c_nb.transpose() * w_en))
+    };
 
     let mut hint = 0usize;
     let start = Geodetic::from_degrees(route.start_lat_deg, route.start_lon_deg, route.start_h_m);
@@ -156,7 +254,15 @@ pub fn generate_on_road(
         v_n: k.v_n,
         q_nb: UnitQuaternion::from_euler_angles(k.euler.roll, k.euler.pitch, k.euler.yaw),
     };
-    truth.push(nav_state(t0_sow, &pos, &kin0));
+    let state0 = nav_state(t0_sow, &pos, &kin0);
+    match (mount, vehicle.as_mut()) {
+        (Some(m), Some(v)) => {
+            truth.push(imu_truth(m, &state0, &kin0));
+            v.push(state0);
+            turn_v.push(turn);
+        }
+        _ => truth.push(state0),
+    }
     distance_m.push(kin0.distance_m);
 
     let mut bounds: Vec<f64> = Vec::with_capacity(8);
@@ -224,8 +330,30 @@ pub fn generate_on_road(
                 let omega_ib_b = kin.omega_nb_b + c_bn * (w_ie + w_en);
                 let f_n = kin.a_n - earth::gravity_n(&geo) + (2.0 * w_ie + w_en).cross(&kin.v_n);
                 let f_b = c_bn * f_n;
-                dtheta += omega_ib_b * (wt * half);
-                dvel += f_b * (wt * half);
+                let Some(m) = mount else {
+                    dtheta += omega_ib_b * (wt * half);
+                    dvel += f_b * (wt * half);
+                    continue;
+                };
+                // Mounted: the above are ω_iv^v and f_R^v at the reference point.
+                let piece = hint;
+                let omega_iv = |tt: f64| {
+                    let k = profile.at_on_piece(tt, piece);
+                    let w_en = earth::omega_en_n(&geo, &k.v_n);
+                    k.omega_nb_b + k.c_nb.transpose() * (w_ie + w_en)
+                };
+                let h = OMEGA_DOT_STEP_S;
+                let omega_dot = (omega_iv(t + h) - omega_iv(t - h)) / (2.0 * h);
+                let l = &m.imu_v;
+                let f_lever = omega_dot.cross(l) + omega_ib_b.cross(&omega_ib_b.cross(l));
+                // Gravitation G = g + Ω×(Ω×r): the normal-gravity change plus the
+                // centrifugal one (~1e-8 m/s², 2e-7 m/s over a 25 s drive).
+                let d_n = kin.c_nb * l;
+                let dg_n = gravity_change_n(&geo, &d_n) + w_ie.cross(&w_ie.cross(&d_n));
+                let c_bv = m.c_bv();
+                dtheta += c_bv * omega_ib_b * (wt * half);
+                dvel += c_bv * (f_b + f_lever - c_bn * dg_n) * (wt * half);
+                turn += (kin.omega_nb_b + c_bn * w_en) * (wt * half);
             }
         }
         imu.push(ImuSample {
@@ -234,7 +362,15 @@ pub fn generate_on_road(
             dtheta_b: dtheta,
             dvel_b: dvel,
         });
-        truth.push(nav_state(t0_sow + (k + 1) as f64 * dt, &p, &kin_b));
+        let state = nav_state(t0_sow + (k + 1) as f64 * dt, &p, &kin_b);
+        match (mount, vehicle.as_mut()) {
+            (Some(m), Some(v)) => {
+                truth.push(imu_truth(m, &state, &kin_b));
+                v.push(state);
+                turn_v.push(turn);
+            }
+            _ => truth.push(state),
+        }
         distance_m.push(kin_b.distance_m);
         pos = p;
         rate_a = rate_b;
@@ -247,6 +383,9 @@ pub fn generate_on_road(
         t0_sow,
         imu_rate_hz,
         profile,
+        mount: mount.copied(),
+        vehicle,
+        turn_v,
     })
 }
 
@@ -470,10 +609,9 @@ mod tests {
     /// Independent check: integrate attitude and velocity from the increments with
     /// small steps (exact rotation-vector body update, nav-frame rotation at the
     /// midpoint, rotation compensation for Δv) and compare with the truth.
-    #[test]
-    fn increments_reintegrate_to_truth() {
-        let r = twisty(17.9);
-        let tr = generate(&r, 1000.0, 250_000.0).unwrap();
+    /// Largest attitude [rad] and velocity [m/s] errors of the independent
+    /// re-integration below against `tr.truth`.
+    fn reintegrate(tr: &Trajectory) -> (f64, f64) {
         let mut q = tr.truth[0].q_nb;
         let mut v = tr.truth[0].v_n;
         let mut max_att: f64 = 0.0;
@@ -498,6 +636,14 @@ mod tests {
             max_att = max_att.max(q.angle_to(&b.q_nb));
             max_vel = max_vel.max((v - b.v_n).norm());
         }
+        (max_att, max_vel)
+    }
+
+    #[test]
+    fn increments_reintegrate_to_truth() {
+        let r = twisty(17.9);
+        let tr = generate(&r, 1000.0, 250_000.0).unwrap();
+        let (max_att, max_vel) = reintegrate(&tr);
         eprintln!("re-integration: attitude {max_att:e} rad, velocity {max_vel:e} m/s");
         assert!(max_att < 1e-6, "attitude error {max_att:e} rad");
         assert!(max_vel < 1e-4, "velocity error {max_vel:e} m/s");
@@ -561,6 +707,129 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// An IMU pitched 3°, yawed 1°, rolled 1° against the vehicle, 1.3 m ahead of,
+    /// 0.2 m right of and 1 m above the rear-axle centre.
+    fn mount() -> Mount {
+        crate::sim::InstallationSpec {
+            imu_to_vehicle_rpy_deg: [1.0, 3.0, 1.0],
+            imu_v_m: [1.3, 0.2, -1.0],
+            ..Default::default()
+        }
+        .mount()
+    }
+
+    /// Largest position [m], velocity [m/s] and attitude [rad] errors of the project's
+    /// strapdown run on `tr.imu` from `tr.truth[0]`.
+    fn strapdown_errors(tr: &Trajectory) -> (f64, f64, f64) {
+        let mut ins = crate::ins::Strapdown::new(tr.truth[0]);
+        let (mut p, mut v, mut a) = (0.0f64, 0.0f64, 0.0f64);
+        for (k, s) in tr.imu.iter().enumerate() {
+            ins.step(s);
+            let (est, truth) = (ins.nav(), &tr.truth[k + 1]);
+            p = p.max(est.pos.ned_from(&truth.pos).norm());
+            v = v.max((est.v_n - truth.v_n).norm());
+            a = a.max(est.q_nb.angle_to(&truth.q_nb));
+        }
+        (p, v, a)
+    }
+
+    /// The mounted IMU's increments are exact for its offset, rotated axes: the same
+    /// independent re-integration as for the square IMU meets the same bounds, and
+    /// the project's strapdown follows the mounted IMU's truth as closely as the
+    /// square one's.
+    #[test]
+    fn mounted_increments_reintegrate_to_the_imu_truth() {
+        let r = twisty(17.9);
+        let m = mount();
+        let tr = generate_mounted(&r, None, Some(&m), 1000.0, 250_000.0).unwrap();
+        let (max_att, max_vel) = reintegrate(&tr);
+        eprintln!("mounted re-integration: attitude {max_att:e} rad, velocity {max_vel:e} m/s");
+        assert!(max_att < 1e-6, "attitude error {max_att:e} rad");
+        assert!(max_vel < 1e-4, "velocity error {max_vel:e} m/s");
+        let square = generate(&r, 1000.0, 250_000.0).unwrap();
+        let (ps, vs, as_) = strapdown_errors(&square);
+        let (pm, vm, am) = strapdown_errors(&tr);
+        eprintln!(
+            "strapdown: square {ps:.2e} m {vs:.2e} m/s {as_:.2e} rad; mounted {pm:.2e} m {vm:.2e} m/s {am:.2e} rad"
+        );
+        // (Both shrink as dt² with the rate: what is left is the algorithm's. Without
+        // the centrifugal change over the lever arm the mounted velocity error would
+        // stay at 2.6e-7 m/s at any rate.)
+        assert!(pm < 1.5 * ps + 1e-7, "position {pm:e} vs square {ps:e}");
+        assert!(vm < 1.5 * vs + 1e-8, "velocity {vm:e} vs square {vs:e}");
+        assert!(am < 2.0 * as_ + 1e-11, "attitude {am:e} vs square {as_:e}");
+        // The lever arm matters: the IMU's track is not the reference point's.
+        let r_track = tr.vehicle_truth();
+        assert_eq!(r_track.len(), tr.truth.len());
+        let off = tr.truth[0].pos.ned_from(&r_track[0].pos).norm();
+        assert!((off - m.imu_v.norm()).abs() < 1e-6, "{off}");
+        // And the increments differ from the square ones by more than the mount's turn
+        // alone: centripetal and tangential terms of the lever arm.
+        let mut worst: f64 = 0.0;
+        for (a, b) in tr.imu.iter().zip(&square.imu) {
+            let turned = m.c_bv() * b.dvel_b;
+            worst = worst.max((a.dvel_b - turned).norm() / a.dt);
+        }
+        assert!(worst > 0.01, "lever-arm specific force {worst} m/s²");
+    }
+
+    /// The reference point's velocity is purely along vehicle x (the non-holonomic
+    /// constraint holds there exactly); the IMU point's, 1.3 m ahead, has a lateral
+    /// part ω_z·l_x in turns, and a vertical one from the pitch and roll rates.
+    #[test]
+    fn only_the_reference_point_keeps_the_non_holonomic_constraint() {
+        let r = twisty(17.9);
+        let m = mount();
+        let tr = generate_mounted(&r, None, Some(&m), 200.0, 0.0).unwrap();
+        let (mut lat_imu, mut vert_imu): (f64, f64) = (0.0, 0.0);
+        for (imu, veh) in tr.truth.iter().zip(tr.vehicle_truth()) {
+            let c_vn = veh.q_nb.inverse();
+            let v_v = c_vn * veh.v_n;
+            assert!(v_v.y.abs() < 1e-12 && v_v.z.abs() < 1e-12, "{v_v}");
+            // The IMU point's velocity in vehicle axes (the NED frames at the two
+            // points differ by ~2e-7 rad, far below the lever-arm effect).
+            let w_v = c_vn * imu.v_n;
+            lat_imu = lat_imu.max(w_v.y.abs());
+            vert_imu = vert_imu.max(w_v.z.abs());
+        }
+        // R 110 m at 17.9 m/s: ω_z = 0.163 rad/s, 1.3 m ahead: 0.21 m/s sideways.
+        assert!(lat_imu > 0.2 && lat_imu < 0.23, "{lat_imu}");
+        assert!(vert_imu > 1e-3, "{vert_imu}");
+        // The body velocity of the mounted IMU is not along its own x either.
+        let worst = tr
+            .truth
+            .iter()
+            .map(|s| {
+                let v_b = s.q_nb.inverse() * s.v_n;
+                v_b.z.abs() / v_b.norm().max(1.0)
+            })
+            .fold(0.0, f64::max);
+        assert!(worst > 0.04, "{worst}");
+    }
+
+    /// A square mount with no lever arm gives the unmounted trajectory, to rounding.
+    #[test]
+    fn identity_mount_is_the_unmounted_trajectory() {
+        let r = twisty(12.0);
+        let m = crate::sim::InstallationSpec {
+            imu_v_m: [0.0; 3],
+            ..Default::default()
+        }
+        .mount();
+        let a = generate(&r, 200.0, 1000.0).unwrap();
+        let b = generate_mounted(&r, None, Some(&m), 200.0, 1000.0).unwrap();
+        for (x, y) in a.truth.iter().zip(&b.truth) {
+            assert!(x.pos.ned_from(&y.pos).norm() < 1e-8);
+            assert!((x.v_n - y.v_n).norm() < 1e-12);
+            assert!(x.q_nb.angle_to(&y.q_nb) < 1e-12);
+        }
+        for (x, y) in a.imu.iter().zip(&b.imu) {
+            assert!((x.dtheta_b - y.dtheta_b).norm() < 1e-15);
+            assert!((x.dvel_b - y.dvel_b).norm() < 1e-12);
+        }
+        assert!(a.mount.is_none() && a.vehicle.is_none() && a.turn_v.is_empty());
     }
 
     #[test]
