@@ -72,6 +72,9 @@ pub struct CaptureSimReport {
     pub outages: Vec<(f64, f64)>,
     pub dmi_scale_error_ppm: f64,
     pub imu_errors: Option<ImuErrorTruth>,
+    /// The true installation (with an `[installation]` section), as recorded in the
+    /// capture's `georef.simulator` metadata (`installation_truth`).
+    pub installation: Option<sim::InstallationTruth>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -160,13 +163,16 @@ pub fn imu_as_sent(
 > {
     let seed = opts.seed.unwrap_or(scenario.seed);
     let rate = scenario.ln200.rate_hz;
-    let mut traj =
-        sim::generate_on_road(&scenario.route, scenario.road.as_ref(), rate, SIM_T0_SOW)?;
+    let mount = scenario.installation.as_ref().map(|i| i.mount());
+    let mut traj = sim::generate_mounted(
+        &scenario.route,
+        scenario.road.as_ref(),
+        mount.as_ref(),
+        rate,
+        SIM_T0_SOW,
+    )?;
     if let Some(d) = opts.duration_s {
-        let n = ((d * rate).floor() as usize + 1).min(traj.truth.len());
-        traj.truth.truncate(n);
-        traj.distance_m.truncate(n);
-        traj.imu.truncate(n.saturating_sub(1));
+        traj.truncate((d * rate).floor() as usize + 1);
     }
     // The LN-200's own quantiser (residual carried) runs in the transmitter, so the
     // error model must not quantise a second time.
@@ -204,21 +210,35 @@ pub fn simulate_capture(
     };
 
     // Device streams from their simulators, with the run's week and outages.
+    let inst = scenario.installation.as_ref();
     let mut gps_cfg = scenario.gps.clone();
     gps_cfg.gps_week = SIM_WEEK;
     gps_cfg.outages = outages.clone();
+    if let Some(i) = inst {
+        gps_cfg.lever_b_m = i.levers_b()[0].into();
+    }
     let nmea = sim::simulate_nmea(&traj.truth, &gps_cfg, part_seed(seed, 2));
     let mut dmi_cfg = scenario.dmi.clone();
     dmi_cfg.gps_week = SIM_WEEK;
-    let dmi = sim::simulate_dmi(&traj, &dmi_cfg, part_seed(seed, 3));
+    let wheel = inst.map(|i| Vector3::from(i.dmi_wheel_v_m));
+    let dmi = sim::simulate_dmi_on_wheel(&traj, &dmi_cfg, wheel.as_ref(), part_seed(seed, 3));
     report.dmi_scale_error_ppm = dmi.scale_error_ppm;
     let mut tape_cfg = scenario.tapes.clone();
     tape_cfg.gps_week = SIM_WEEK;
     // One vehicle geometry: the photo-eye looks at the same road surface the camera
     // scene is built on.
     let imu_height = scenario.camera.scene.imu_height_m;
-    tape_cfg.trigger_height_m = imu_height - tape_cfg.trigger_lever_b_m[2];
-    let tapes = sim::simulate_tapes(&traj, &tape_cfg, part_seed(seed, 4));
+    let tapes = match &traj.mount {
+        Some(m) => {
+            tape_cfg.trigger_height_m = sim::TapeGeometry::eye_height_m(&tape_cfg, m);
+            let geometry = sim::TapeGeometry::mounted(&tape_cfg, m);
+            sim::simulate_tapes_at(&traj, &tape_cfg, &geometry, part_seed(seed, 4))
+        }
+        None => {
+            tape_cfg.trigger_height_m = imu_height - tape_cfg.trigger_lever_b_m[2];
+            sim::simulate_tapes(&traj, &tape_cfg, part_seed(seed, 4))
+        }
+    };
     // Lasers: their own noise and jitter streams (8, 9), so the other devices' bytes
     // do not depend on whether the van carries them.
     let laser = match (&scenario.laser, &scenario.road) {
@@ -297,8 +317,10 @@ pub fn simulate_capture(
     }
     report.imu_frames = imu.len() as u64 - report.imu_frames_dropped;
 
-    // Camera: scene, renderer, and each trigger's receive time.
-    let frame = LocalFrame::new(traj.truth[0].pos);
+    // Camera: scene, renderer, and each trigger's receive time. The camera hangs on
+    // the IMU (its Table 8 mount is a camera → IMU calibration); the scene's frame is
+    // the vehicle track's first point, where the scene puts its origin.
+    let frame = LocalFrame::new(traj.vehicle_truth()[0].pos);
     let mount = CameraMount::from_table8(
         scenario.camera.mount_rpy_rad[0],
         scenario.camera.mount_rpy_rad[1],
@@ -369,7 +391,23 @@ pub fn simulate_capture(
             ..Default::default()
         },
     )?;
+    let crew = inst.map(|i| i.crew_levers(part_seed(seed, 10)));
+    if let (Some(i), Some(c)) = (inst, &crew) {
+        report.installation = Some(i.truth(
+            c,
+            scenario.gps.solution_latency_s,
+            scenario.dmi.latency_s,
+            dmi.scale_error_ppm,
+            1.0 / scenario.dmi.ticks_per_m,
+        ));
+    }
     let mut devices = device_config(scenario, &mount);
+    if let (Some(m), Some(c)) = (&traj.mount, &crew) {
+        // The recorder's record of the crew's set-up; the truth is the simulator's.
+        devices.gps.lever_b_m = c.in_imu_axes(c.gnss);
+        let spot_v = sim::TapeGeometry::mounted(&tape_cfg, m).spot_v;
+        devices.events.trigger_lever_b_m = m.lever_b(&spot_v).into();
+    }
     if let (Some(l), Some(out)) = (&scenario.laser, &laser) {
         devices.laser = Some(capture::devices::LaserDevice {
             rate_hz: l.rate_hz,
@@ -381,7 +419,7 @@ pub fn simulate_capture(
         capture::META_DEVICES,
         BTreeMap::from([("toml".to_owned(), devices.to_toml())]),
     )?;
-    let installation = installation_toml(scenario);
+    let installation = installation_toml(scenario, crew.as_ref());
     w.write_metadata(
         capture::META_CONFIG,
         BTreeMap::from([("toml".to_owned(), installation)]),
@@ -598,14 +636,25 @@ pub fn device_config(s: &Scenario, mount: &CameraMount) -> capture::devices::Dev
 /// The navigation configuration for this installation: IMU rate, antenna lever arm,
 /// and the receiver's error model (the time-correlated share of its reported σ²),
 /// which a crew sets from the receiver's characterisation as it sets the IMU's noise
-/// from the LN-200 datasheet.
-pub fn installation_toml(s: &Scenario) -> String {
+/// from the LN-200 datasheet. With an `[installation]`, `crew` holds what the crew
+/// measured: the antenna, NHC-point (rear-axle centre on the road) and DMI-wheel lever
+/// arms with their tape-measure errors, in the crew's frame, and the mounting angles
+/// only if the scenario says they were measured; the latencies and unmeasured angles
+/// are left at their defaults for the estimator to find. A non-LN-200 `[imu]` (a MEMS
+/// profile) is written as its datasheet figures.
+pub fn installation_toml(s: &Scenario, crew: Option<&sim::CrewLevers>) -> String {
     let mut cfg = crate::config::Config::default();
     cfg.imu.rate_hz = s.ln200.rate_hz;
+    if s.imu != sim::ImuErrorSpec::ln200() {
+        cfg.imu = s.imu.to_imu_config(s.ln200.rate_hz);
+    }
     cfg.gnss.lever_arm_m = s.gps.lever_b_m;
     if s.gps.correlated_fraction > 0.0 {
         cfg.gnss.correlated_fraction = s.gps.correlated_fraction;
         cfg.gnss.correlation_time_s = s.gps.correlation_time_s;
+    }
+    if let (Some(i), Some(c)) = (&s.installation, crew) {
+        i.apply_to_config(c, &mut cfg);
     }
     format!(
         "# Navigation configuration matching the simulated installation.\n{}",
@@ -643,6 +692,9 @@ fn simulator_metadata(
     if let Some(e) = &r.imu_errors {
         m.insert("imu_errors".into(), format!("{e:?}"));
     }
+    if let Some(i) = &r.installation {
+        m.insert("installation_truth".into(), i.to_toml());
+    }
     m
 }
 
@@ -658,7 +710,7 @@ mod tests {
         for (name, c) in [("seed-i4", 0.5), ("seed-sr26", 0.0)] {
             let s = Scenario::shipped(name).unwrap().unwrap();
             assert_eq!(s.gps.correlated_fraction, c, "{name}");
-            let cfg = crate::config::Config::from_toml(&installation_toml(&s)).unwrap();
+            let cfg = crate::config::Config::from_toml(&installation_toml(&s, None)).unwrap();
             assert_eq!(cfg.gnss.correlated_fraction, c, "{name}");
             assert_eq!(
                 cfg.gnss.correlation_time_s, s.gps.correlation_time_s,

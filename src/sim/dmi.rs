@@ -16,11 +16,35 @@
 //!   `latch_age_jitter_s` (quantized to the frame's 10 µs units) and received
 //!   `bus_latency_s` later; frames may be dropped with `drop_probability` (the
 //!   sequence counter still advances, so the decoder counts the gap).
+//!
+//! The wheel and the installation's errors (all off by default, so a scenario that
+//! does not name them gives the bytes it gave before):
+//!
+//! * On a wheel ([`simulate_dmi_on_wheel`], the installation's `dmi_wheel_v_m`): the
+//!   distance is the wheel contact point's rolled distance along the vehicle's x,
+//!   s_w = s_R + (∫ω_ev^v dt × p_w)_x ([`Trajectory::point_distance_m`]) — in a turn
+//!   of radius R the wheel a track half-width b inside travels (R − b)/R of the
+//!   centre's distance, the outside one (R + b)/R.
+//! * Tyre scale with slow drift: ε(t) = ε₀ + ε_GM(t) + ε_warm·(1 − e^{−t/τ_warm}),
+//!   ε_GM a first-order Gauss–Markov process of σ `scale_drift_ppm` and time constant
+//!   `scale_drift_tau_s` (pressure and load), ε_warm the tyre's warm-up growth of its
+//!   rolling radius (`warmup_ppm` over `warmup_tau_s`, a temperature-like ramp).
+//! * Slip proportional to the longitudinal acceleration: the wheel turns
+//!   (1 + k·a_x) times the ground distance, k = `slip_per_mps2` (a driven tyre's
+//!   longitudinal stiffness of ~20 per unit slip per g of load gives k ≈ 5e-3 s²/m;
+//!   a free-rolling survey wheel only under braking, an order less).
+//! * The counted distance then integrates (1 + ε + k·a_x)·ds latch to latch, and the
+//!   ticks are ⌊counted·`ticks_per_m`⌋ as before.
+//! * Uncompensated latency `latency_s` τ: the count in the frame latched at t is the
+//!   count at t − τ (the encoder's or gateway's sampling ahead of the latch the
+//!   frame's age describes), so a reading the decoder stamps t counts the ticks up
+//!   to t − τ — what the navigation config's `dmi.latency_s` estimates.
 
 use super::trajectory::Trajectory;
 use crate::drivers::can::CandumpLine;
 use crate::drivers::dmi::{AGE_UNIT_NS, DmiFrame, STATUS_REVERSE};
 use crate::gpstime::GpsTime;
+use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -48,6 +72,33 @@ pub struct DmiSimConfig {
     /// Counter value at the trajectory's zero distance.
     pub initial_count: i32,
     pub iface: String,
+    /// Uncompensated latency: the frame latched at t carries the count at t − this [s].
+    #[serde(skip_serializing_if = "super::is_zero")]
+    pub latency_s: f64,
+    /// σ of the tyre scale's slow Gauss–Markov drift [ppm] and its time constant [s].
+    #[serde(skip_serializing_if = "super::is_zero")]
+    pub scale_drift_ppm: f64,
+    #[serde(skip_serializing_if = "is_default_drift_tau")]
+    pub scale_drift_tau_s: f64,
+    /// Warm-up growth of the rolling radius [ppm] and its time constant [s].
+    #[serde(skip_serializing_if = "super::is_zero")]
+    pub warmup_ppm: f64,
+    #[serde(skip_serializing_if = "is_default_warmup_tau")]
+    pub warmup_tau_s: f64,
+    /// Longitudinal slip per unit longitudinal acceleration [1/(m/s²)].
+    #[serde(skip_serializing_if = "super::is_zero")]
+    pub slip_per_mps2: f64,
+}
+
+const DEFAULT_DRIFT_TAU_S: f64 = 600.0;
+const DEFAULT_WARMUP_TAU_S: f64 = 900.0;
+
+fn is_default_drift_tau(x: &f64) -> bool {
+    *x == DEFAULT_DRIFT_TAU_S
+}
+
+fn is_default_warmup_tau(x: &f64) -> bool {
+    *x == DEFAULT_WARMUP_TAU_S
 }
 
 impl Default for DmiSimConfig {
@@ -65,7 +116,41 @@ impl Default for DmiSimConfig {
             drop_probability: 0.0,
             initial_count: 0,
             iface: "can0".into(),
+            latency_s: 0.0,
+            scale_drift_ppm: 0.0,
+            scale_drift_tau_s: DEFAULT_DRIFT_TAU_S,
+            warmup_ppm: 0.0,
+            warmup_tau_s: DEFAULT_WARMUP_TAU_S,
+            slip_per_mps2: 0.0,
         }
+    }
+}
+
+impl DmiSimConfig {
+    /// Checks the values.
+    pub fn validate(&self) -> Result<(), String> {
+        let ok = self.ticks_per_m > 0.0
+            && self.latency_s.is_finite()
+            && self.latency_s.abs() <= 1.0
+            && self.scale_drift_ppm >= 0.0
+            && self.scale_drift_tau_s > 0.0
+            && self.warmup_ppm.is_finite()
+            && self.warmup_tau_s > 0.0
+            && self.slip_per_mps2.is_finite()
+            && self.slip_per_mps2.abs() < 0.1
+            && (0.0..1.0).contains(&self.drop_probability);
+        if ok {
+            Ok(())
+        } else {
+            Err(format!(
+                "dmi: ticks_per_m > 0, |latency_s| ≤ 1 s, drift σ ≥ 0, time constants > 0, |slip_per_mps2| < 0.1, drop probability in [0, 1) required; got {self:?}"
+            ))
+        }
+    }
+
+    /// Whether the tyre model (drift, warm-up, slip) is in use.
+    fn tyre_model(&self) -> bool {
+        self.scale_drift_ppm != 0.0 || self.warmup_ppm != 0.0 || self.slip_per_mps2 != 0.0
     }
 }
 
@@ -77,41 +162,93 @@ pub struct DmiSimOutput {
     /// Scale-factor error in force [ppm].
     pub scale_error_ppm: f64,
     /// Truth per latch (also of dropped frames): time [GPS s of week], truth
-    /// distance [m], ticks counted since zero distance.
+    /// distance of the wheel at the time the count was taken (t − latency) [m],
+    /// ticks counted since zero distance.
     pub latches: Vec<(f64, f64, i64)>,
+    /// Whether each latch's frame was sent (false: dropped), parallel to `latches`.
+    pub sent: Vec<bool>,
+    /// Tyre scale error in force at each latch [ppm] (ε₀ + drift + warm-up).
+    pub scale_ppm: Vec<f64>,
     /// Frames dropped.
     pub dropped: u64,
 }
 
-/// Simulates the DMI's CAN output over the trajectory.
+/// Simulates the DMI's CAN output over the trajectory (on the vehicle's centre line,
+/// the along-track distance).
 pub fn simulate_dmi(tr: &Trajectory, cfg: &DmiSimConfig, seed: u64) -> DmiSimOutput {
+    simulate_dmi_on_wheel(tr, cfg, None, seed)
+}
+
+/// [`simulate_dmi`] on the wheel whose contact point is `wheel_v` (from the vehicle
+/// reference point, vehicle axes [m]; needs a mounted trajectory to follow turns).
+pub fn simulate_dmi_on_wheel(
+    tr: &Trajectory,
+    cfg: &DmiSimConfig,
+    wheel_v: Option<&Vector3<f64>>,
+    seed: u64,
+) -> DmiSimOutput {
     let mut out = DmiSimOutput::default();
     if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0) {
         return out;
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(4);
+    // The tyre's drift draws from its own stream: the frames' jitter stays.
+    let mut drift_rng = ChaCha8Rng::seed_from_u64(seed);
+    drift_rng.set_stream(7);
     let drawn: f64 = rng.sample::<f64, _>(StandardNormal) * cfg.scale_sigma_ppm;
     let eps_ppm = cfg.scale_error_ppm.unwrap_or(drawn);
     out.scale_error_ppm = eps_ppm;
     let scale = (1.0 + eps_ppm * 1e-6) * cfg.ticks_per_m;
+    let tyre = cfg.tyre_model();
+    let mut drift = drift_rng.sample::<f64, _>(StandardNormal) * cfg.scale_drift_ppm;
+    let period = 1.0 / cfg.rate_hz;
+    let phi = (-period / cfg.scale_drift_tau_s).exp();
+    let distance = |t: f64| match wheel_v {
+        Some(w) => tr.point_distance_m(w, t),
+        None => tr.kinematics_at(t).distance_m,
+    };
     let m_first = (tr.t0_sow * cfg.rate_hz - 1e-6).ceil() as i64;
     let m_last = (tr.t_end_sow() * cfg.rate_hz + 1e-6).floor() as i64;
     let (mut last_ticks, mut reverse) = (0i64, false);
+    // Tyre model: the rolled distance counted so far [m] and where it was taken.
+    let (mut counted, mut s_prev, mut t_prev) = (0.0f64, 0.0f64, None::<f64>);
     for (seq, m) in (m_first..=m_last).enumerate() {
         let t = m as f64 / cfg.rate_hz;
-        let s = tr.kinematics_at(t).distance_m;
-        let ticks = (s * scale).floor() as i64;
+        let t_count = t - cfg.latency_s;
+        let s = distance(t_count);
+        let eps = eps_ppm
+            + drift
+            + cfg.warmup_ppm * (1.0 - (-(t_count - tr.t0_sow).max(0.0) / cfg.warmup_tau_s).exp());
+        let ticks = if tyre {
+            // Slip at the interval's middle (the acceleration changes slowly).
+            let a_x = match t_prev {
+                Some(tp) => tr.kinematics_at(0.5 * (tp + t_count)).accel_mps2,
+                None => 0.0,
+            };
+            let ds = if t_prev.is_some() { s - s_prev } else { s };
+            counted += ds * (1.0 + eps * 1e-6 + cfg.slip_per_mps2 * a_x);
+            (s_prev, t_prev) = (s, Some(t_count));
+            (counted * cfg.ticks_per_m).floor() as i64
+        } else {
+            (s * scale).floor() as i64
+        };
+        drift = drift * phi
+            + drift_rng.sample::<f64, _>(StandardNormal)
+                * cfg.scale_drift_ppm
+                * (1.0 - phi * phi).sqrt();
         if ticks != last_ticks {
             reverse = ticks < last_ticks;
         }
         last_ticks = ticks;
         out.latches.push((t, s, ticks));
+        out.scale_ppm.push(if tyre { eps } else { eps_ppm });
         let jitter: f64 = rng.random_range(-1.0..1.0);
         let drop = rng.random::<f64>() < cfg.drop_probability;
         let age_units = ((cfg.latch_age_s + cfg.latch_age_jitter_s * jitter) * 1e5)
             .round()
             .clamp(0.0, 65535.0) as u16;
+        out.sent.push(!drop);
         if drop {
             out.dropped += 1;
             continue;

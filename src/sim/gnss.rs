@@ -1,4 +1,5 @@
-//! GNSS antenna fixes from a truth trajectory: lever arm, white noise, outages.
+//! GNSS antenna fixes from a truth trajectory: lever arm, white or partly
+//! time-correlated noise, a solution latency, outages.
 
 use crate::attitude::rotvec_from_quat;
 use crate::ins::NavState;
@@ -29,6 +30,16 @@ pub struct GnssSimConfig {
     pub with_velocity: bool,
     /// 1σ white velocity noise along north, east, down [m/s] (with `with_velocity`).
     pub sigma_vel_mps: [f64; 3],
+    /// Share c of the position error variance in a first-order Gauss–Markov part of
+    /// correlation time `correlation_time_s` (the rest, 1 − c, white), so the marginal
+    /// σ stays `sigma_ned_m` (the NMEA simulator's model); 0: white.
+    #[serde(skip_serializing_if = "super::is_zero")]
+    pub correlated_fraction: f64,
+    pub correlation_time_s: f64,
+    /// The receiver's time tag lags its solution: a fix tagged t is the antenna's
+    /// position (and velocity) at t − `solution_latency_s` [s] (0: none).
+    #[serde(skip_serializing_if = "super::is_zero")]
+    pub solution_latency_s: f64,
 }
 
 impl Default for GnssSimConfig {
@@ -40,11 +51,39 @@ impl Default for GnssSimConfig {
             outages: Vec::new(),
             with_velocity: false,
             sigma_vel_mps: [0.05, 0.05, 0.1],
+            correlated_fraction: 0.0,
+            correlation_time_s: 60.0,
+            solution_latency_s: 0.0,
         }
     }
 }
 
 impl GnssSimConfig {
+    /// A consumer receiver (single-frequency, code-only, no corrections; u-blox M8/M9
+    /// standalone class): 10 Hz, 1σ 1.5 m per horizontal axis (2.1 m horizontal
+    /// RMS, CEP ≈ 2.5 m) and 3.4 m vertical, 70 % of the variance correlated over
+    /// 60 s (multipath, ionosphere, the receiver's own smoothing) — the
+    /// [`NmeaSimConfig::consumer`](super::NmeaSimConfig::consumer) figures.
+    pub fn consumer() -> Self {
+        Self {
+            rate_hz: 10.0,
+            sigma_ned_m: [1.5, 1.5, 3.4],
+            sigma_vel_mps: [0.1, 0.1, 0.2],
+            correlated_fraction: 0.7,
+            correlation_time_s: 60.0,
+            ..Self::default()
+        }
+    }
+
+    /// A named profile: `default` (the DGPS-class default) or `consumer`.
+    pub fn profile(name: &str) -> Option<Self> {
+        match name {
+            "default" => Some(Self::default()),
+            "consumer" => Some(Self::consumer()),
+            _ => None,
+        }
+    }
+
     /// Whether `t` [s of week] falls inside one of the outage windows.
     pub fn in_outage(&self, t: f64) -> bool {
         self.outages.iter().any(|&(a, b)| a <= t && t < b)
@@ -62,6 +101,33 @@ fn omega_nb_b(truth: &[NavState], k: usize) -> Vector3<f64> {
     rotvec_from_quat(&dq) / (truth[b].t - truth[a].t)
 }
 
+/// The truth at `t` between epochs: position by cubic Hermite from the epochs'
+/// positions and velocities, velocity linear, attitude by SLERP (at 200 Hz all well
+/// below a micrometre and a microradian). Clamped to the record.
+pub(crate) fn state_at(truth: &[NavState], t: f64) -> NavState {
+    let n = truth.len();
+    let (t_first, t_last) = (truth[0].t, truth[n - 1].t);
+    let dt = (t_last - t_first) / (n - 1).max(1) as f64;
+    let t = t.clamp(t_first, t_last);
+    let k = (((t - t_first) / dt).floor().max(0.0) as usize).min(n.saturating_sub(2));
+    let (a, b) = (&truth[k], &truth[(k + 1).min(n - 1)]);
+    let h = b.t - a.t;
+    if h <= 0.0 {
+        return NavState { t, ..*a };
+    }
+    let s = ((t - a.t) / h).clamp(0.0, 1.0);
+    let (s2, s3) = (s * s, s * s * s);
+    let d = b.pos.ned_from(&a.pos);
+    let p =
+        a.v_n * (h * (s3 - 2.0 * s2 + s)) + d * (-2.0 * s3 + 3.0 * s2) + b.v_n * (h * (s3 - s2));
+    NavState {
+        t,
+        pos: a.pos.offset_ned(&p),
+        v_n: a.v_n.lerp(&b.v_n, s),
+        q_nb: crate::attitude::slerp(&a.q_nb, &b.q_nb, s),
+    }
+}
+
 /// Simulates GNSS fixes of the antenna.
 ///
 /// For every fix time t = m/`rate_hz` (m integer) that coincides with a truth epoch
@@ -70,7 +136,12 @@ fn omega_nb_b(truth: &[NavState], k: usize) -> Vector3<f64> {
 ///   N(0, σ_ned²) per NED axis, via [`Geodetic::offset_ned`](crate::earth::Geodetic::offset_ned);
 /// * `sigma_ned` = the configured σ;
 /// * with `with_velocity`: v_n + C_nb(ω_nb^b × l_b) + white noise, where ω_nb^b is
-///   taken from the truth attitude by central differences.
+///   taken from the truth attitude by central differences;
+/// * with `correlated_fraction` c > 0 the unit noise is √(1−c)·white + √c·g, g a
+///   unit-variance first-order Gauss–Markov process (time constant
+///   `correlation_time_s`) on its own stream, scaled by σ;
+/// * with `solution_latency_s` τ the antenna state is the truth's at t − τ
+///   (interpolated between epochs), the fix still tagged t.
 ///
 /// `fix.t` is exactly m/rate. Deterministic in `seed`; the position and velocity noise
 /// come from separate ChaCha streams, and noise is drawn for every fix slot (also
@@ -89,6 +160,12 @@ pub fn simulate_gnss(truth: &[NavState], cfg: &GnssSimConfig, seed: u64) -> Vec<
     pos_rng.set_stream(1);
     let mut vel_rng = ChaCha8Rng::seed_from_u64(seed);
     vel_rng.set_stream(2);
+    // The correlated part's driving noise: its own stream, so the white draws stay.
+    let mut gm_rng = ChaCha8Rng::seed_from_u64(seed);
+    gm_rng.set_stream(3);
+    let c = cfg.correlated_fraction.clamp(0.0, 1.0);
+    let mut gm = Vector3::zeros();
+    let mut t_prev: Option<f64> = None;
     let sigma = Vector3::from(cfg.sigma_ned_m);
     let sigma_v = Vector3::from(cfg.sigma_vel_mps);
     let lever_b = Vector3::from(cfg.lever_b_m);
@@ -112,17 +189,39 @@ pub fn simulate_gnss(truth: &[NavState], cfg: &GnssSimConfig, seed: u64) -> Vec<
         if (truth[k].t - t).abs() > 1e-6 {
             continue; // no truth epoch at this fix time
         }
-        let noise = normal3(&mut pos_rng).component_mul(&sigma);
+        let white = normal3(&mut pos_rng);
+        let noise = if c > 0.0 {
+            let phi = match t_prev {
+                Some(tp) if cfg.correlation_time_s > 0.0 => {
+                    (-(t - tp) / cfg.correlation_time_s).exp()
+                }
+                _ => 0.0,
+            };
+            gm = gm * phi + normal3(&mut gm_rng) * (1.0 - phi * phi).sqrt();
+            t_prev = Some(t);
+            (white * (1.0 - c).sqrt() + gm * c.sqrt()).component_mul(&sigma)
+        } else {
+            white.component_mul(&sigma)
+        };
         let noise_v = normal3(&mut vel_rng).component_mul(&sigma_v);
         if cfg.in_outage(t) {
             continue;
         }
-        let s = &truth[k];
+        let s = if cfg.solution_latency_s != 0.0 {
+            state_at(truth, t - cfg.solution_latency_s)
+        } else {
+            truth[k]
+        };
+        let kw = if cfg.solution_latency_s != 0.0 {
+            (((s.t - t_first) / dt).round().max(0.0) as usize).min(truth.len() - 1)
+        } else {
+            k
+        };
         let lever_n = s.q_nb * lever_b;
         let pos = s.pos.offset_ned(&(lever_n + noise));
         let v_n = cfg
             .with_velocity
-            .then(|| s.v_n + s.q_nb * omega_nb_b(truth, k).cross(&lever_b) + noise_v);
+            .then(|| s.v_n + s.q_nb * omega_nb_b(truth, kw).cross(&lever_b) + noise_v);
         fixes.push(GnssFix {
             t,
             pos,

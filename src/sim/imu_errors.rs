@@ -84,6 +84,58 @@ impl ImuErrorSpec {
         }
     }
 
+    /// An automotive / industrial MEMS IMU, datasheet-class figures (the class of
+    /// Bosch SMI230, ST ASM330LHH, Murata SCHA63T, Analog Devices ADIS16465-1 at its
+    /// cheaper end; 1σ per axis): gyro turn-on bias (bias repeatability) 0.2 °/s
+    /// (720 °/h), in-run bias instability 5 °/h (Gauss–Markov, τ 500 s), ARW
+    /// 0.3 °/√h, scale factor 0.2 % (2000 ppm); accelerometer turn-on bias 3 mg
+    /// (3000 µg), instability 40 µg (τ 500 s), VRW 0.06 m/s/√h, scale factor 0.15 %
+    /// (1500 ppm); no quantisation (16-bit rate samples integrated by the host are
+    /// finer than the noise). Runs at about 100 Hz (`SimOptions::imu_rate_hz`).
+    pub fn mems() -> Self {
+        Self {
+            gyro_bias_deg_per_h: 720.0,
+            gyro_bias_instability_deg_per_h: 5.0,
+            gyro_bias_tau_s: 500.0,
+            gyro_arw_deg_per_sqrt_h: 0.3,
+            gyro_scale_factor_ppm: 2000.0,
+            accel_bias_ug: 3000.0,
+            accel_bias_instability_ug: 40.0,
+            accel_bias_tau_s: 500.0,
+            accel_vrw_mps_per_sqrt_h: 0.06,
+            accel_scale_factor_ppm: 1500.0,
+            quantize: false,
+        }
+    }
+
+    /// A named profile: `ln200` or `mems`.
+    pub fn profile(name: &str) -> Option<Self> {
+        match name {
+            "ln200" => Some(Self::ln200()),
+            "mems" => Some(Self::mems()),
+            _ => None,
+        }
+    }
+
+    /// The navigation config's `[imu]` section with these datasheet figures at
+    /// `rate_hz` (the estimator's model of the unit, not tuned).
+    pub fn to_imu_config(&self, rate_hz: f64) -> crate::config::ImuConfig {
+        crate::config::ImuConfig {
+            rate_hz,
+            gyro_bias_deg_h: self.gyro_bias_deg_per_h,
+            gyro_bias_instability_deg_h: self.gyro_bias_instability_deg_per_h,
+            gyro_bias_tau_s: self.gyro_bias_tau_s,
+            arw_deg_sqrt_h: self.gyro_arw_deg_per_sqrt_h,
+            accel_bias_ug: self.accel_bias_ug,
+            accel_bias_instability_ug: self.accel_bias_instability_ug,
+            accel_bias_tau_s: self.accel_bias_tau_s,
+            vrw_mps_sqrt_h: self.accel_vrw_mps_per_sqrt_h,
+            gyro_scale_ppm: self.gyro_scale_factor_ppm,
+            accel_scale_ppm: self.accel_scale_factor_ppm,
+            ..crate::config::ImuConfig::default()
+        }
+    }
+
     /// Converts to the SI model.
     pub fn to_model(&self) -> ImuErrorModel {
         ImuErrorModel {

@@ -97,6 +97,36 @@ impl LaserSimConfig {
         }
     }
 
+    /// The channels with a mounted IMU, from the IMU's centre in IMU axes (as the
+    /// device record holds them): the windows at `front_x_m` / `rear_x_m` ahead of and
+    /// `right_corner_y_m` … right of the IMU along the car, at their heights above the
+    /// road, beams plumb down the vehicle's z axis.
+    pub fn channels_mounted(&self, m: &super::Mount) -> Vec<LaserChannel> {
+        self.channels_in_vehicle(m)
+            .into_iter()
+            .map(|c| LaserChannel {
+                mount_b_m: m.lever_b(&Vector3::from(c.mount_b_m)).into(),
+                beam_b: (m.c_bv() * Vector3::from(c.beam_b)).into(),
+                ..c
+            })
+            .collect()
+    }
+
+    /// [`LaserSimConfig::channels_mounted`] from the vehicle reference point in
+    /// vehicle axes (what the simulation traces from the vehicle track).
+    fn channels_in_vehicle(&self, m: &super::Mount) -> Vec<LaserChannel> {
+        self.channels(0.0)
+            .into_iter()
+            .map(|c| {
+                let [x, y, z] = c.mount_b_m;
+                LaserChannel {
+                    mount_b_m: [m.imu_v.x + x, m.imu_v.y + y, z],
+                    ..c
+                }
+            })
+            .collect()
+    }
+
     /// The channels as installed on a van whose IMU is `imu_height_m` above the
     /// road: bumper lasers right to left, then the rear laser.
     pub fn channels(&self, imu_height_m: f64) -> Vec<LaserChannel> {
@@ -175,7 +205,8 @@ impl Track<'_> {
     /// velocities), straight on along the end attitude beyond the run.
     fn imu_at(&self, s: f64) -> (Vector3<f64>, f64, f64) {
         let tr = &self.traj;
-        let origin = &tr.truth[self.k].pos;
+        let track = tr.vehicle_truth();
+        let origin = &track[self.k].pos;
         let d = &tr.distance_m;
         let last = d.len() - 1;
         let angles = |t: f64| {
@@ -183,8 +214,8 @@ impl Track<'_> {
             (e.yaw, e.pitch)
         };
         let end = |i: usize| {
-            let (psi, gamma) = angles(tr.truth[i].t);
-            let p = tr.truth[i].pos.ned_from(origin) + tangent(psi, gamma) * (s - d[i]);
+            let (psi, gamma) = angles(track[i].t);
+            let p = track[i].pos.ned_from(origin) + tangent(psi, gamma) * (s - d[i]);
             (p, psi, gamma)
         };
         if s <= d[0] {
@@ -196,7 +227,7 @@ impl Track<'_> {
         // First epoch past s; stops make equal distances, which this skips.
         let j = d.partition_point(|&x| x <= s).clamp(1, last);
         let i = j - 1;
-        let (a, b) = (&tr.truth[i], &tr.truth[j]);
+        let (a, b) = (&track[i], &track[j]);
         let f = (s - d[i]) / (d[j] - d[i]);
         let h = b.t - a.t;
         let (pa, pb) = (a.pos.ned_from(origin), b.pos.ned_from(origin));
@@ -261,6 +292,10 @@ impl Track<'_> {
 }
 
 /// Simulates the lasers over `traj` on `road`; `seed` drives the noise only.
+/// `imu_height_m` is the IMU's height above the road without a mount; with one
+/// (`traj.mount`) the channels come from the mounted IMU
+/// ([`LaserSimConfig::channels_mounted`], also the returned channels), traced from
+/// the vehicle reference point on the road.
 pub fn simulate_laser(
     traj: &Trajectory,
     road: &RoadSpec,
@@ -269,14 +304,19 @@ pub fn simulate_laser(
     seed: u64,
 ) -> Result<LaserSimOutput, String> {
     cfg.validate(traj.imu_rate_hz)?;
-    let channels = cfg.channels(imu_height_m);
+    let (traced, channels) = match &traj.mount {
+        Some(m) => (cfg.channels_in_vehicle(m), cfg.channels_mounted(m)),
+        None => (cfg.channels(imu_height_m), cfg.channels(imu_height_m)),
+    };
+    let imu_height_m = traj.road_depth_m(imu_height_m);
     let step = (traj.imu_rate_hz / cfg.rate_hz).round() as usize;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let noise = Normal::new(0.0, cfg.noise_m).map_err(|e| e.to_string())?;
-    let mut samples = Vec::with_capacity(traj.truth.len() / step + 1);
+    let track = traj.vehicle_truth();
+    let mut samples = Vec::with_capacity(track.len() / step + 1);
     let mut counter = 0u32;
-    for k in (0..traj.truth.len()).step_by(step) {
-        let st = &traj.truth[k];
+    for k in (0..track.len()).step_by(step) {
+        let st = &track[k];
         let c_nb: Matrix3<f64> = st.q_nb.to_rotation_matrix().into_inner();
         let track = Track {
             traj,
@@ -286,7 +326,7 @@ pub fn simulate_laser(
         };
         let mut true_m = Vec::with_capacity(channels.len());
         let mut bumper_s = Vec::new();
-        for ch in &channels {
+        for ch in &traced {
             let mount = c_nb * Vector3::from(ch.mount_b_m);
             let u = c_nb * Vector3::from(ch.beam_b).normalize();
             let got = track.range(&mount, &u, traj.distance_m[k] + ch.mount_b_m[0]);

@@ -41,7 +41,7 @@ mod tapes;
 pub mod target;
 mod trajectory;
 
-pub use dmi::{DmiSimConfig, DmiSimOutput, simulate_dmi};
+pub use dmi::{DmiSimConfig, DmiSimOutput, simulate_dmi, simulate_dmi_on_wheel};
 pub use error::{SegmentProblem, SimError};
 pub use gnss::{GnssSimConfig, simulate_gnss};
 pub use imu_errors::{
@@ -55,7 +55,13 @@ pub use outages::{
 pub use profile::{Kinematics, Profile, SegmentSpan};
 pub use route::{MAX_GRADE, MAX_SUPERELEVATION, Route, SHIPPED_ROUTES, Segment, Turn};
 pub use tapes::{
-    SurveyPoint, TapeLayout, TapeMark, TapeSeries, TapeSimConfig, TapeSimOutput, TapeTarget,
-    simulate_tapes,
+    SurveyPoint, TapeGeometry, TapeLayout, TapeMark, TapeSeries, TapeSimConfig, TapeSimOutput,
+    TapeTarget, simulate_tapes, simulate_tapes_at,
 };
 pub use trajectory::{Trajectory, generate, generate_mounted, generate_on_road};
+
+/// For `skip_serializing_if`: a new setting at its zero default is not written, so
+/// scenarios that do not use it serialise (and their captures' bytes stay) as before.
+pub(crate) fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}

@@ -4,7 +4,9 @@
 //! Per epoch t = m/`rate_hz` (GPS seconds of week of the truth):
 //!
 //! * truth antenna position and velocity from [`simulate_gnss`] without noise:
-//!   p_ant = p_imu + C_nb·lever_b, v_ant = v_n + C_nb(ω_nb^b × lever_b);
+//!   p_ant = p_imu + C_nb·lever_b, v_ant = v_n + C_nb(ω_nb^b × lever_b), taken at
+//!   t − `solution_latency_s` (a receiver whose time tag lags its solution; 0 by
+//!   default);
 //! * a degradation factor f ≥ 1: 1 in the open, rising linearly to
 //!   `degrade_max_factor` over `degrade_before_s` before each outage and falling back
 //!   over `degrade_after_s` after it (re-acquisition is slower than loss). HDOP is
@@ -99,6 +101,11 @@ pub struct NmeaSimConfig {
     /// Send GST and VTG (RMC and GGA are always sent).
     pub gst: bool,
     pub vtg: bool,
+    /// The receiver's time tag lags its solution: the epoch tagged t reports the
+    /// antenna's position and velocity at t − this [s] (a different thing from
+    /// `latency_s`, the bytes' arrival after the epoch).
+    #[serde(skip_serializing_if = "super::is_zero")]
+    pub solution_latency_s: f64,
 }
 
 impl Default for NmeaSimConfig {
@@ -129,6 +136,37 @@ impl Default for NmeaSimConfig {
             baud: 115_200,
             gst: true,
             vtg: true,
+            solution_latency_s: 0.0,
+        }
+    }
+}
+
+impl NmeaSimConfig {
+    /// A consumer receiver (single-frequency code solution, no corrections; u-blox
+    /// M8/M9 standalone class): 10 Hz, GPS fix quality 1, UERE 2.5 m at HDOP 0.85 —
+    /// σ 1.5 m per horizontal axis (2.1 m horizontal RMS) and 3.4 m vertical — with
+    /// 70 % of the variance correlated over 60 s, slower velocity (0.15 m/s UERE);
+    /// it still reports an honest GST.
+    pub fn consumer() -> Self {
+        Self {
+            rate_hz: 10.0,
+            quality: 1,
+            uere_m: 2.5,
+            hdop: 0.85,
+            satellites: 12,
+            velocity_uere_mps: 0.15,
+            correlated_fraction: 0.7,
+            correlation_time_s: 60.0,
+            ..Self::default()
+        }
+    }
+
+    /// A named profile: `default` (a DGPS-class receiver) or `consumer`.
+    pub fn profile(name: &str) -> Option<Self> {
+        match name {
+            "default" => Some(Self::default()),
+            "consumer" => Some(Self::consumer()),
+            _ => None,
         }
     }
 }
@@ -239,6 +277,8 @@ pub fn simulate_nmea(truth: &[NavState], cfg: &NmeaSimConfig, seed: u64) -> Nmea
             outages: Vec::new(),
             with_velocity: true,
             sigma_vel_mps: [0.0; 3],
+            solution_latency_s: cfg.solution_latency_s,
+            ..GnssSimConfig::default()
         },
         0,
     );

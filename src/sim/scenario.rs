@@ -17,7 +17,12 @@
 //! [camera]                      # trigger, mount (Table 8), scene
 //! [road]                        # optional: crown, lanes, superelevation runoff
 //! [laser]                       # optional: the bumper and rear lasers (needs [road])
+//! [installation]                # optional: IMU mount angles, IMU / antenna / DMI
+//!                               # wheel positions on the vehicle, tape-measure error
 //! ```
+//!
+//! `imu` and `gps` may also name a profile instead of a table: `imu = "mems"`,
+//! `gps = "consumer"`.
 //!
 //! Every section has defaults (the seed's hardware), so a scenario names only what
 //! differs. Times inside the device sections that the simulator fills in (GPS week,
@@ -123,6 +128,59 @@ fn one() -> u64 {
     1
 }
 
+/// Something a scenario may name by a profile instead of writing out its table.
+pub trait NamedProfile: Sized {
+    /// The known names, for the error message.
+    const PROFILES: &'static str;
+    fn named(name: &str) -> Option<Self>;
+}
+
+impl NamedProfile for ImuErrorSpec {
+    const PROFILES: &'static str = "ln200, mems";
+    fn named(name: &str) -> Option<Self> {
+        ImuErrorSpec::profile(name)
+    }
+}
+
+impl NamedProfile for NmeaSimConfig {
+    const PROFILES: &'static str = "default, consumer";
+    fn named(name: &str) -> Option<Self> {
+        NmeaSimConfig::profile(name)
+    }
+}
+
+impl NamedProfile for super::GnssSimConfig {
+    const PROFILES: &'static str = "default, consumer";
+    fn named(name: &str) -> Option<Self> {
+        super::GnssSimConfig::profile(name)
+    }
+}
+
+/// `deserialize_with` for a section that may be a table or a profile's name
+/// (`imu = "mems"`, `gps = "consumer"`); a table keeps the table's own error messages.
+pub fn profile_or_table<'de, D, T>(d: D) -> Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de> + NamedProfile,
+{
+    struct V<T>(std::marker::PhantomData<T>);
+    impl<'de, T: Deserialize<'de> + NamedProfile> serde::de::Visitor<'de> for V<T> {
+        type Value = T;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            write!(f, "a table or one of the profiles {}", T::PROFILES)
+        }
+        fn visit_str<E: serde::de::Error>(self, name: &str) -> Result<T, E> {
+            T::named(name).ok_or_else(|| {
+                E::custom(format!("unknown profile `{name}` (known: {})", T::PROFILES))
+            })
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
+            T::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+        }
+    }
+    d.deserialize_any(V(std::marker::PhantomData))
+}
+
 /// A complete simulated run description.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -136,13 +194,18 @@ pub struct Scenario {
     pub route: Route,
     #[serde(default)]
     pub outages: Vec<OutageSpec>,
-    #[serde(default = "ImuErrorSpec::ln200")]
+    /// The IMU's error figures: a table, or a profile's name (`imu = "mems"`). The
+    /// capture carries them on the LN-200 link at its rate (an error-model
+    /// experiment for `mems`; a real MEMS unit's ~100 Hz stream is the text path's,
+    /// `simulate --route … --imu-profile mems`).
+    #[serde(default = "ImuErrorSpec::ln200", deserialize_with = "profile_or_table")]
     pub imu: ImuErrorSpec,
     #[serde(default)]
     pub ln200: Ln200Config,
     #[serde(default)]
     pub ln200_sim: Ln200SimConfig,
-    #[serde(default)]
+    /// The receiver: a table, or a profile's name (`gps = "consumer"`).
+    #[serde(default, deserialize_with = "profile_or_table")]
     pub gps: NmeaSimConfig,
     #[serde(default)]
     pub dmi: DmiSimConfig,
@@ -159,6 +222,11 @@ pub struct Scenario {
     /// The laser profile system (needs `road`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub laser: Option<super::laser::LaserSimConfig>,
+    /// Where the IMU, antenna and DMI wheel sit on the vehicle and how the IMU is
+    /// turned ([`super::installation`]); without it the IMU is the vehicle reference
+    /// point, square, as before the model existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub installation: Option<super::InstallationSpec>,
 }
 
 /// Scenarios shipped in `config/scenarios/` (embedded in the library).
@@ -213,6 +281,21 @@ impl Scenario {
     /// Checks what serde cannot.
     pub fn validate(&self) -> Result<(), SimError> {
         self.route.validate()?;
+        self.dmi.validate().map_err(SimError::Invalid)?;
+        if let Some(i) = &self.installation {
+            i.validate().map_err(SimError::Invalid)?;
+            if self.gps.lever_b_m != NmeaSimConfig::default().lever_b_m {
+                return Err(SimError::Invalid(
+                    "scenario: with an [installation] the antenna is installation.antenna_v_m; leave gps.lever_b_m out".into(),
+                ));
+            }
+        }
+        let g = self.gps.solution_latency_s;
+        if !(g.is_finite() && g.abs() <= 1.0) {
+            return Err(SimError::Invalid(format!(
+                "gps.solution_latency_s must be within ±1 s, got {g}"
+            )));
+        }
         self.ln200.validate().map_err(SimError::Invalid)?;
         if !self.gps.outages.is_empty() {
             return Err(SimError::Invalid(
@@ -270,6 +353,30 @@ impl Scenario {
             ));
         }
         Ok(())
+    }
+
+    /// The installation, creating it from the square geometry when the scenario has
+    /// none: the IMU `camera.scene.imu_height_m` above the reference point, the
+    /// antenna at `gps.lever_b_m` from the IMU, the DMI on the centre line (so a
+    /// mount or latency override has something to apply to). The reference point
+    /// then moves from the IMU to the road below it: not the unmounted bytes.
+    pub fn installation_mut(&mut self) -> &mut super::InstallationSpec {
+        let imu_height = self.camera.scene.imu_height_m;
+        let lever = self.gps.lever_b_m;
+        let default_lever = NmeaSimConfig::default().lever_b_m;
+        let created = self.installation.is_none();
+        let inst = self
+            .installation
+            .get_or_insert_with(|| super::InstallationSpec {
+                imu_v_m: [0.0, 0.0, -imu_height],
+                antenna_v_m: [lever[0], lever[1], lever[2] - imu_height],
+                dmi_wheel_v_m: [0.0; 3],
+                ..super::InstallationSpec::default()
+            });
+        if created {
+            self.gps.lever_b_m = default_lever;
+        }
+        inst
     }
 
     /// Outage windows in seconds of week for a run starting at `t0_sow`.

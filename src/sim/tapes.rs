@@ -16,6 +16,10 @@
 //!   changes sign, found by bracketing on the truth epochs and bisection to 1 ns.
 //!   Between truth epochs the IMU position is the cubic Hermite interpolant of the
 //!   truth positions and velocities, the attitude the analytic one.
+//! * With a mount ([`TapeGeometry::mounted`]) the track is the vehicle reference
+//!   point's, on the road (imu_height = 0), the eye sits at `trigger_lever_b_m` from
+//!   the IMU in IMU axes and looks plumb down the vehicle's z axis; `C_nb` above is
+//!   then the vehicle's `C_nv` (the road's frame), not the IMU's.
 //!
 //! Marks are numbered in along-track order from `first_id`; the frame's counter is
 //! the id modulo 2¹⁶, so the decoder's unwrapped id equals [`TapeMark::id`].
@@ -231,18 +235,19 @@ pub struct TapeSimOutput {
     pub not_crossed: usize,
 }
 
-/// Truth IMU position at `t` (cubic Hermite between truth epochs).
+/// Truth position of the vehicle track (the IMU without a mount, else the reference
+/// point) at `t` (cubic Hermite between truth epochs).
 fn imu_pos_at(tr: &Trajectory, t: f64) -> Geodetic {
-    let n = tr.truth.len();
+    let track = tr.vehicle_truth();
+    let n = track.len();
     if n < 2 {
-        return tr
-            .truth
+        return track
             .first()
             .map_or(Geodetic::new(0.0, 0.0, 0.0), |s| s.pos);
     }
     let dt = 1.0 / tr.imu_rate_hz;
     let k = (((t - tr.t0_sow) / dt).floor().max(0.0) as usize).min(n - 2);
-    let (a, b) = (&tr.truth[k], &tr.truth[k + 1]);
+    let (a, b) = (&track[k], &track[k + 1]);
     let h = b.t - a.t;
     let s = ((t - a.t) / h).clamp(0.0, 1.0);
     let (s2, s3) = (s * s, s * s * s);
@@ -270,17 +275,64 @@ fn time_at_distance(tr: &Trajectory, s: f64) -> Option<f64> {
     Some(hi)
 }
 
-/// Simulates the marks of `cfg.layout` on the trajectory and the trigger's frames.
+/// Where the photo-eye's spot and the road lie against the vehicle track.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TapeGeometry {
+    /// The photo-eye's spot on the road from the track point, vehicle axes [m].
+    pub spot_v: Vector3<f64>,
+    /// Depth of the road below the track point along vehicle z [m].
+    pub road_depth_m: f64,
+}
+
+impl TapeGeometry {
+    /// Without a mount: the track is the IMU's, the eye at `trigger_lever_b_m`
+    /// looking down body z from `trigger_height_m` above the road.
+    pub fn unmounted(cfg: &TapeSimConfig) -> Self {
+        let lever = Vector3::from(cfg.trigger_lever_b_m);
+        Self {
+            spot_v: lever + Vector3::new(0.0, 0.0, cfg.trigger_height_m),
+            road_depth_m: cfg.trigger_height_m + lever.z,
+        }
+    }
+
+    /// With a mount: the eye at `trigger_lever_b_m` from the IMU in IMU axes, aimed
+    /// plumb down the *vehicle's* z axis (it is set up against the car, not the IMU
+    /// plate); the track point is the reference point on the road.
+    pub fn mounted(cfg: &TapeSimConfig, m: &super::Mount) -> Self {
+        let eye_v = m.imu_v + m.c_vb * Vector3::from(cfg.trigger_lever_b_m);
+        Self {
+            spot_v: Vector3::new(eye_v.x, eye_v.y, 0.0),
+            road_depth_m: 0.0,
+        }
+    }
+
+    /// The eye's height above the road [m] with a mount (its spot's depth below it).
+    pub fn eye_height_m(cfg: &TapeSimConfig, m: &super::Mount) -> f64 {
+        -(m.imu_v + m.c_vb * Vector3::from(cfg.trigger_lever_b_m)).z
+    }
+}
+
+/// Simulates the marks of `cfg.layout` on the trajectory and the trigger's frames
+/// (the geometry without a mount, [`TapeGeometry::unmounted`]).
 pub fn simulate_tapes(tr: &Trajectory, cfg: &TapeSimConfig, seed: u64) -> TapeSimOutput {
+    simulate_tapes_at(tr, cfg, &TapeGeometry::unmounted(cfg), seed)
+}
+
+/// [`simulate_tapes`] with the eye and road at `geometry` against the vehicle track.
+pub fn simulate_tapes_at(
+    tr: &Trajectory,
+    cfg: &TapeSimConfig,
+    geometry: &TapeGeometry,
+    seed: u64,
+) -> TapeSimOutput {
     let mut out = TapeSimOutput::default();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(5);
     // The survey draws from its own stream: the trigger's jitter stays as it was.
     let mut survey_rng = ChaCha8Rng::seed_from_u64(seed);
     survey_rng.set_stream(6);
-    let lever = Vector3::from(cfg.trigger_lever_b_m);
-    let imu_height = cfg.trigger_height_m + lever.z;
-    let spot_b = lever + Vector3::new(0.0, 0.0, cfg.trigger_height_m);
+    let imu_height = geometry.road_depth_m;
+    let spot_b = geometry.spot_v;
     let dt = 1.0 / tr.imu_rate_hz;
     let (t_first, t_last) = (tr.t0_sow, tr.t_end_sow());
     let mut id = cfg.layout.first_id;

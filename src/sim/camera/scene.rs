@@ -317,8 +317,10 @@ impl Scene {
         params: &SceneParams,
         seed: u64,
     ) -> Result<Scene, SimError> {
-        let first = traj
-            .truth
+        // The road hangs on the vehicle track (the reference point's with a mount).
+        let track = traj.vehicle_truth();
+        let road_depth = traj.road_depth_m(params.imu_height_m);
+        let first = track
             .first()
             .ok_or(param_err("truth.len", 0.0, "trajectory is empty"))?;
         let p = params;
@@ -347,7 +349,7 @@ impl Scene {
                 return Err(param_err(name, v, "must be finite and ≥ 0"));
             }
         }
-        if traj.distance_m.len() != traj.truth.len() {
+        if traj.distance_m.len() != track.len() {
             return Err(param_err(
                 "distance_m.len",
                 traj.distance_m.len() as f64,
@@ -363,14 +365,15 @@ impl Scene {
         let n_after = (ext / ds).ceil() as usize;
         let mut stations = Vec::with_capacity(n_before + n_route + n_after + 1);
 
-        // Road station at an epoch: surface point imu_height below along body z.
+        // Road station at an epoch: surface point imu_height below along body z
+        // (with a mount: the reference point itself, on the road, vehicle axes).
         let at_epoch = |k: usize| {
-            let st = &traj.truth[k];
+            let st = &track[k];
             let c_lb = frame.c_lb(st);
             let p_l = frame.to_local(&st.pos);
             let down_l = frame.c_ln(&st.pos) * Vector3::z();
             (
-                p_l + c_lb.column(2) * p.imu_height_m,
+                p_l + c_lb.column(2) * road_depth,
                 c_lb.column(0).into_owned(),
                 c_lb.column(1).into_owned(),
                 down_l,
@@ -388,7 +391,7 @@ impl Scene {
             });
         }
         let mut k = 0usize;
-        let last = traj.truth.len() - 1;
+        let last = track.len() - 1;
         for i in 0..=n_route {
             let s = i as f64 * ds;
             while k + 1 < last && traj.distance_m[k + 1] <= s {
