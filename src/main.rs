@@ -387,11 +387,51 @@ struct SimulateArgs {
     /// `calibrate camera-imu` at a fraction of the rendering time.
     #[arg(long, requires = "scenario", value_name = "SECONDS")]
     camera_around_tapes: Option<f64>,
-    #[arg(long, default_value_t = 200.0)]
-    imu_rate: f64,
+    /// IMU rate of a --route run [Hz] (default: 200, or 100 with --imu-profile mems).
+    #[arg(long, conflicts_with = "scenario")]
+    imu_rate: Option<f64>,
+    /// IMU error figures: ln200 or mems (datasheet-class automotive MEMS). With
+    /// --route also its rate and the config's [imu]; with --scenario the figures on
+    /// the LN-200 link.
+    #[arg(long, value_name = "PROFILE")]
+    imu_profile: Option<String>,
+    /// Receiver: default (DGPS class) or consumer (10 Hz, 1.5 m per axis, 70 % of it
+    /// correlated over 60 s).
+    #[arg(long, value_name = "PROFILE")]
+    gnss_profile: Option<String>,
+    /// The IMU's mounting against the vehicle, roll,pitch,yaw [deg] (C_vb): `0,0,0`
+    /// gives the square twin of a mounted drive (same seed, same everything else). A
+    /// scenario or route without an [installation] gets one (the reference point then
+    /// moves to the road below the IMU).
+    #[arg(long, value_name = "R,P,Y", value_parser = parse_rpy, allow_hyphen_values = true)]
+    imu_to_vehicle_deg: Option<[f64; 3]>,
+    /// Receiver solution latency [s]: a fix tagged t is the antenna position at t − this.
+    #[arg(long, value_name = "SECONDS", allow_hyphen_values = true)]
+    gnss_latency: Option<f64>,
+    /// Uncompensated DMI latency [s]: a reading stamped t counts the ticks up to t − this.
+    #[arg(long, value_name = "SECONDS", allow_hyphen_values = true)]
+    dmi_latency: Option<f64>,
+    /// 1σ jitter of the imu.txt stamps about their true times [s] (--route).
+    #[arg(long, value_name = "SECONDS", conflicts_with = "scenario")]
+    imu_stamp_jitter: Option<f64>,
+    /// Probability that an imu.txt row is lost (--route).
+    #[arg(long, value_name = "P", conflicts_with = "scenario")]
+    imu_drop_probability: Option<f64>,
     /// Output: FILE.mcap with --scenario, a folder with --route.
     #[arg(long)]
     out: PathBuf,
+}
+
+/// `R,P,Y` in degrees.
+fn parse_rpy(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("`{x}`: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [r, p, y] if v.iter().all(|a| a.is_finite()) => Ok([*r, *p, *y]),
+        _ => Err(format!("`{s}`: expected roll,pitch,yaw in degrees")),
+    }
 }
 
 #[derive(Args, Debug)]
@@ -677,27 +717,65 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
     Ok(())
 }
 
-fn route_from(arg: &str) -> Result<georef::sim::Route> {
-    if let Some(r) = georef::sim::Route::shipped(arg) {
-        return Ok(r?);
-    }
-    Ok(georef::sim::Route::load(arg)?)
-}
-
 fn cmd_simulate(a: SimulateArgs) -> Result<()> {
     if let Some(path) = &a.scenario {
         return cmd_simulate_capture(path, &a);
     }
-    let route = route_from(a.route.as_deref().unwrap_or("highway-a"))?;
-    let seed = a.seed.unwrap_or(1);
-    let run = simulate::simulate(
-        &route,
-        &SimOptions {
-            seed,
-            imu_rate_hz: a.imu_rate,
-            ..Default::default()
-        },
-    )?;
+    let run_file =
+        georef::sim::scenario::RouteRun::load(a.route.as_deref().unwrap_or("highway-a"))?;
+    let route = run_file.route;
+    let sim = run_file.sim;
+    let seed = a.seed.or(sim.seed).unwrap_or(1);
+    let profile = match &a.imu_profile {
+        Some(name) => Some(
+            georef::sim::ImuErrorSpec::profile(name)
+                .with_context(|| format!("--imu-profile {name}: ln200 or mems"))?,
+        ),
+        None => sim.imu.clone(),
+    };
+    let mems = profile.as_ref() == Some(&georef::sim::ImuErrorSpec::mems());
+    let default_rate = if mems { 100.0 } else { 200.0 };
+    let mut gnss = match &a.gnss_profile {
+        Some(name) => georef::sim::GnssSimConfig::profile(name)
+            .with_context(|| format!("--gnss-profile {name}: default or consumer"))?,
+        None => sim.gnss.clone().unwrap_or_default(),
+    };
+    if let Some(l) = a.gnss_latency {
+        gnss.solution_latency_s = l;
+    }
+    let mut installation = run_file.installation;
+    if let Some(rpy) = a.imu_to_vehicle_deg {
+        installation
+            .get_or_insert_with(|| georef::sim::InstallationSpec {
+                antenna_v_m: {
+                    let l = gnss.lever_b_m;
+                    let imu = georef::sim::InstallationSpec::default().imu_v_m;
+                    [imu[0] + l[0], imu[1] + l[1], imu[2] + l[2]]
+                },
+                ..Default::default()
+            })
+            .imu_to_vehicle_rpy_deg = rpy;
+    }
+    let mut dmi = sim.dmi.clone();
+    if let Some(l) = a.dmi_latency {
+        dmi.get_or_insert_with(Default::default).latency_s = l;
+    }
+    let opts = SimOptions {
+        seed,
+        imu_rate_hz: a.imu_rate.or(sim.imu_rate_hz).unwrap_or(default_rate),
+        imu_model: profile
+            .as_ref()
+            .map_or_else(georef::sim::ImuErrorModel::ln200, |p| p.to_model()),
+        imu_datasheet: profile.filter(|p| *p != georef::sim::ImuErrorSpec::ln200()),
+        gnss,
+        outages: (!sim.outages.is_empty()).then_some(sim.outages.clone()),
+        installation,
+        dmi,
+        imu_stamp_jitter_s: a.imu_stamp_jitter.unwrap_or(sim.imu_stamp_jitter_s),
+        imu_drop_probability: a.imu_drop_probability.unwrap_or(sim.imu_drop_probability),
+        ..Default::default()
+    };
+    let run = simulate::simulate(&route, &opts)?;
     simulate::write_kfgins(&run, &a.out)?;
     println!(
         "simulated {} (seed {}): {} IMU samples, {} GNSS fixes, motion starts at {:.3} s; files in {}",
@@ -708,8 +786,32 @@ fn cmd_simulate(a: SimulateArgs) -> Result<()> {
         run.motion_start,
         a.out.display()
     );
+    let kind = if opts.outages.is_some() {
+        "outage"
+    } else {
+        "acceptance outage"
+    };
     for (s, e) in &run.outages {
-        println!("  acceptance outage {s:.3}:{e:.3}");
+        println!("  {kind} {s:.3}:{e:.3}");
+    }
+    if run.imu_dropped > 0 || opts.imu_stamp_jitter_s > 0.0 {
+        println!(
+            "  IMU rows: {} lost, stamps jittered by {} s (1σ)",
+            run.imu_dropped, opts.imu_stamp_jitter_s
+        );
+    }
+    if !run.dmi.is_empty() {
+        println!(
+            "  DMI: {} readings in dmi.csv, {} m per tick",
+            run.dmi.len(),
+            run.dmi_m_per_tick
+        );
+    }
+    if let Some(t) = &run.installation {
+        println!(
+            "  installation: IMU at {:?} deg to the vehicle, GNSS latency {} s, DMI latency {} s (truth in truth_installation.toml)",
+            t.imu_to_vehicle_rpy_deg, t.gnss_latency_s, t.dmi_latency_s
+        );
     }
     println!(
         "  replay with --config {}",
@@ -901,7 +1003,28 @@ impl georef::daemon::replay::NavSink for ReplaySink {
 
 fn cmd_simulate_capture(path: &Path, a: &SimulateArgs) -> Result<()> {
     use georef::app::capture_sim::{CaptureSimOptions, simulate_capture};
-    let scenario = georef::sim::scenario::Scenario::load(path)?;
+    let mut scenario = georef::sim::scenario::Scenario::load(path)?;
+    if let Some(name) = &a.imu_profile {
+        scenario.imu = georef::sim::ImuErrorSpec::profile(name)
+            .with_context(|| format!("--imu-profile {name}: ln200 or mems"))?;
+    }
+    if let Some(name) = &a.gnss_profile {
+        let keep = scenario.gps.clone();
+        scenario.gps = georef::sim::NmeaSimConfig::profile(name)
+            .with_context(|| format!("--gnss-profile {name}: default or consumer"))?;
+        scenario.gps.lever_b_m = keep.lever_b_m;
+        scenario.gps.solution_latency_s = keep.solution_latency_s;
+    }
+    if let Some(rpy) = a.imu_to_vehicle_deg {
+        scenario.installation_mut().imu_to_vehicle_rpy_deg = rpy;
+    }
+    if let Some(l) = a.gnss_latency {
+        scenario.gps.solution_latency_s = l;
+    }
+    if let Some(l) = a.dmi_latency {
+        scenario.dmi.latency_s = l;
+    }
+    scenario.validate()?;
     tracing::info!(scenario = %scenario.name, "{}", scenario.description);
     let opts = CaptureSimOptions {
         seed: a.seed,

@@ -1,12 +1,27 @@
 //! `georef simulate`: a simulated run (truth, corrupted IMU, GNSS) written in the
 //! KF-GINS text formats, so the same files feed `georef replay`, KF-GINS itself and
 //! any other tool that reads them.
+//!
+//! With an installation (a route file's `[installation]`, or `--imu-to-vehicle-deg`)
+//! the truth is the mounted IMU's, the antenna and DMI wheel sit where the
+//! installation puts them, `georef.toml` carries what the crew measured and
+//! `truth_installation.toml` the truth. A DMI (`[sim.dmi]`, or any installation)
+//! adds `dmi.csv` (`sow,ticks`, for `replay --dmi`). The host's IMU stamps may
+//! jitter and rows may be lost (`imu_stamp_jitter_s`, `imu_drop_probability`): each
+//! row still holds the increments of its true interval.
 
 use crate::ins::{ImuSample, NavState};
 use crate::measurement::GnssFix;
 use crate::output::fixed::push_fixed;
 use crate::output::{KfGinsNavWriter, SolutionRecord, SolutionWriter};
-use crate::sim::{self, GnssSimConfig, ImuErrorModel, ImuErrorTruth, Route, SimError};
+use crate::sim::scenario::OutageSpec;
+use crate::sim::{
+    self, CrewLevers, DmiSimConfig, GnssSimConfig, ImuErrorModel, ImuErrorSpec, ImuErrorTruth,
+    InstallationSpec, InstallationTruth, Route, SimError,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
 
@@ -32,6 +47,23 @@ pub struct SimRun {
     pub gnss_lever_b: nalgebra::Vector3<f64>,
     /// IMU rate of the simulation [Hz].
     pub imu_rate_hz: f64,
+    /// True end time of each row of `imu` [s of week] (its stamp is `imu[k].t`).
+    pub imu_true_t: Vec<f64>,
+    /// IMU rows lost (not in `imu`).
+    pub imu_dropped: usize,
+    /// DMI readings `(stamp [s of week], ticks)` (empty without a DMI) and the
+    /// configured distance per tick [m].
+    pub dmi: Vec<(f64, i64)>,
+    pub dmi_m_per_tick: f64,
+    /// The true installation and what the crew measured (with an installation).
+    pub installation: Option<InstallationTruth>,
+    pub crew: Option<CrewLevers>,
+    /// The installation as simulated, to write the crew's config.
+    pub installation_spec: Option<InstallationSpec>,
+    /// The IMU's datasheet figures for the config's `[imu]` (`None`: the defaults).
+    pub imu_datasheet: Option<ImuErrorSpec>,
+    /// The receiver's correlated share and its time (for the config's `[gnss]`).
+    pub gnss_correlation: Option<(f64, f64)>,
 }
 
 /// Options of a simulated run.
@@ -44,6 +76,22 @@ pub struct SimOptions {
     /// Length of each acceptance outage [s] (they are returned, not applied, so the
     /// same files serve aided and outage replays).
     pub outage_s: f64,
+    /// Outage windows of the route file (seconds from the start) instead of the
+    /// acceptance windows; returned, not applied, as those.
+    pub outages: Option<Vec<OutageSpec>>,
+    /// The installation; `None`: the IMU is the reference point, square.
+    pub installation: Option<InstallationSpec>,
+    /// A DMI (with an installation, on its wheel); `None`: none, unless there is an
+    /// installation, which brings the default one.
+    pub dmi: Option<DmiSimConfig>,
+    /// 1σ of each row's stamp about its true time [s] (Gaussian, held within ±0.45
+    /// of an interval so the rows stay in order).
+    pub imu_stamp_jitter_s: f64,
+    /// Probability that a row is lost.
+    pub imu_drop_probability: f64,
+    /// The IMU's datasheet figures, written into the config's `[imu]` (`None`: the
+    /// config's LN-200 defaults).
+    pub imu_datasheet: Option<ImuErrorSpec>,
 }
 
 impl Default for SimOptions {
@@ -54,30 +102,134 @@ impl Default for SimOptions {
             imu_model: ImuErrorModel::ln200(),
             gnss: GnssSimConfig::default(),
             outage_s: 60.0,
+            outages: None,
+            installation: None,
+            dmi: None,
+            imu_stamp_jitter_s: 0.0,
+            imu_drop_probability: 0.0,
+            imu_datasheet: None,
         }
     }
 }
 
+/// The seed of one part of a text run (independent streams).
+fn part_seed(seed: u64, part: u64) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ part
+}
+
+/// The host's view of the IMU rows: stamps with jitter, lost rows left out; the
+/// increments of each kept row cover its true interval, and its `dt` is the stamp
+/// difference a reader of `imu.txt` computes. Returns the rows, their true end times
+/// and the count lost.
+fn host_rows(
+    imu: Vec<crate::ins::ImuSample>,
+    jitter_s: f64,
+    drop_probability: f64,
+    seed: u64,
+) -> (Vec<crate::ins::ImuSample>, Vec<f64>, usize) {
+    let true_t: Vec<f64> = imu.iter().map(|s| s.t).collect();
+    if jitter_s == 0.0 && drop_probability == 0.0 {
+        return (imu, true_t, 0);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut rows = Vec::with_capacity(imu.len());
+    let mut kept_t = Vec::with_capacity(imu.len());
+    let mut dropped = 0;
+    let mut last_stamp: Option<f64> = None;
+    for s in imu {
+        let bound = 0.45 * s.dt;
+        let e = (rng.sample::<f64, _>(StandardNormal) * jitter_s).clamp(-bound, bound);
+        if rng.random::<f64>() < drop_probability {
+            dropped += 1;
+            continue;
+        }
+        let stamp = s.t + e;
+        let dt = last_stamp.map_or(s.dt, |l| stamp - l);
+        last_stamp = Some(stamp);
+        kept_t.push(s.t);
+        rows.push(crate::ins::ImuSample { t: stamp, dt, ..s });
+    }
+    (rows, kept_t, dropped)
+}
+
 /// Generates truth, measurements and the acceptance outage windows for `route`.
 pub fn simulate(route: &Route, opts: &SimOptions) -> Result<SimRun, SimError> {
-    let traj = sim::generate(route, opts.imu_rate_hz, SIM_T0_SOW)?;
+    let inst = opts.installation.as_ref();
+    let mount = inst.map(|i| i.mount());
+    let traj = sim::generate_mounted(route, None, mount.as_ref(), opts.imu_rate_hz, SIM_T0_SOW)?;
     // Independent streams: changing the IMU model does not change the GNSS noise.
     let (imu, imu_errors) = opts.imu_model.corrupt(&traj.imu, opts.seed);
+    let mut gnss_cfg = opts.gnss.clone();
+    if let Some(i) = inst {
+        gnss_cfg.lever_b_m = i.levers_b()[0].into();
+    }
     let gnss = sim::simulate_gnss(
         &traj.truth,
-        &opts.gnss,
+        &gnss_cfg,
         opts.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5EED,
     );
-    let outages = sim::outage_windows_for(&traj, opts.outage_s)
-        .map(|o| o.to_vec())
-        .unwrap_or_default();
+    let outages = match &opts.outages {
+        Some(o) => o
+            .iter()
+            .map(|o| {
+                (
+                    SIM_T0_SOW + o.start_s,
+                    SIM_T0_SOW + o.start_s + o.duration_s,
+                )
+            })
+            .collect(),
+        None => sim::outage_windows_for(&traj, opts.outage_s)
+            .map(|o| o.to_vec())
+            .unwrap_or_default(),
+    };
+    let (imu, imu_true_t, imu_dropped) = host_rows(
+        imu,
+        opts.imu_stamp_jitter_s,
+        opts.imu_drop_probability,
+        part_seed(opts.seed, 0x57A3),
+    );
+    let dmi_cfg = opts
+        .dmi
+        .clone()
+        .or_else(|| inst.map(|_| DmiSimConfig::default()));
+    let (dmi, dmi_m_per_tick, dmi_scale_ppm) = match &dmi_cfg {
+        Some(cfg) => {
+            let wheel = inst.map(|i| nalgebra::Vector3::from(i.dmi_wheel_v_m));
+            let out = sim::simulate_dmi_on_wheel(
+                &traj,
+                cfg,
+                wheel.as_ref(),
+                part_seed(opts.seed, 0xD111),
+            );
+            let readings = out
+                .latches
+                .iter()
+                .zip(&out.sent)
+                .filter(|(_, sent)| **sent)
+                .map(|(l, _)| (l.0, l.2))
+                .collect();
+            (readings, 1.0 / cfg.ticks_per_m, out.scale_error_ppm)
+        }
+        None => (Vec::new(), 0.0, 0.0),
+    };
+    let crew = inst.map(|i| i.crew_levers(part_seed(opts.seed, 0x7A9E)));
+    let installation = match (inst, &crew) {
+        (Some(i), Some(c)) => Some(i.truth(
+            c,
+            opts.gnss.solution_latency_s,
+            dmi_cfg.as_ref().map_or(0.0, |d| d.latency_s),
+            dmi_scale_ppm,
+            dmi_m_per_tick,
+        )),
+        _ => None,
+    };
     let motion_start = traj
         .segment_spans
         .iter()
         .find(|s| !matches!(s.segment, sim::Segment::Stop { .. }))
         .map(|s| s.t_start)
         .unwrap_or(SIM_T0_SOW);
-    let l = opts.gnss.lever_b_m;
+    let l = gnss_cfg.lever_b_m;
     Ok(SimRun {
         truth: traj.truth,
         imu,
@@ -87,33 +239,98 @@ pub fn simulate(route: &Route, opts: &SimOptions) -> Result<SimRun, SimError> {
         motion_start,
         gnss_lever_b: nalgebra::Vector3::new(l[0], l[1], l[2]),
         imu_rate_hz: opts.imu_rate_hz,
+        imu_true_t,
+        imu_dropped,
+        dmi,
+        dmi_m_per_tick,
+        installation,
+        crew,
+        installation_spec: opts.installation.clone(),
+        imu_datasheet: opts.imu_datasheet.clone(),
+        gnss_correlation: (opts.gnss.correlated_fraction > 0.0)
+            .then_some((opts.gnss.correlated_fraction, opts.gnss.correlation_time_s)),
     })
 }
 
 /// The installation a simulated run implies (IMU rate, antenna lever arm), as the
-/// configuration `georef replay --config` should be given for its files.
+/// configuration `georef replay --config` should be given for its files. With an
+/// installation: the crew's lever arms (antenna, NHC point, DMI wheel) in the crew's
+/// frame, never the true mounting angles or latencies; with a DMI its distance per
+/// tick; with a datasheet (`--imu-profile mems`) its `[imu]` figures; with a
+/// correlated receiver its share and time.
 pub fn installation_config(run: &SimRun) -> crate::config::Config {
     let mut cfg = crate::config::Config::default();
+    if let Some(spec) = &run.imu_datasheet {
+        cfg.imu = spec.to_imu_config(run.imu_rate_hz);
+    }
     cfg.imu.rate_hz = run.imu_rate_hz;
     cfg.gnss.lever_arm_m = [run.gnss_lever_b.x, run.gnss_lever_b.y, run.gnss_lever_b.z];
+    if let Some((c, tau)) = run.gnss_correlation {
+        cfg.gnss.correlated_fraction = c;
+        cfg.gnss.correlation_time_s = tau;
+    }
+    if let (Some(i), Some(crew)) = (&run.installation_spec, &run.crew) {
+        i.apply_to_config(crew, &mut cfg);
+    }
+    if !run.dmi.is_empty() {
+        cfg.dmi.m_per_tick = run.dmi_m_per_tick;
+    }
     cfg
 }
 
 /// Writes `imu.txt`, `gnss.txt`, `truth.nav` (KF-GINS formats), `outages.txt` and the
-/// matching `georef.toml` into `dir`.
+/// matching `georef.toml` into `dir`; with a DMI `dmi.csv`, with an installation
+/// `truth_installation.toml` (and the truth as a comment in `georef.toml`).
 pub fn write_kfgins(run: &SimRun, dir: &Path) -> io::Result<()> {
     let cfg = toml::to_string(&installation_config(run)).map_err(io::Error::other)?;
+    let header = match &run.installation {
+        None => "# Configuration matching this simulated run (IMU rate, antenna lever arm).\n"
+            .to_owned(),
+        Some(t) => {
+            let truth: String = t.to_toml().lines().map(|l| format!("#   {l}\n")).collect();
+            format!(
+                "# Configuration a survey crew would write for this simulated run: IMU rate,\n\
+                 # the lever arms as measured (antenna, NHC point, DMI wheel), the DMI scale.\n\
+                 # The mounting angles and latencies are left for the estimator to find.\n\
+                 # The truth (also in truth_installation.toml):\n{truth}"
+            )
+        }
+    };
     write_kfgins_parts(
         dir,
         &run.imu,
         &run.gnss,
         &run.truth,
         SIM_WEEK,
-        &format!(
-            "# Configuration matching this simulated run (IMU rate, antenna lever arm).\n{cfg}"
-        ),
+        &format!("{header}{cfg}"),
     )?;
+    if let Some(t) = &run.installation {
+        std::fs::write(
+            dir.join("truth_installation.toml"),
+            format!(
+                "# The true installation of this simulated run (lever arms from the IMU; _b_m in IMU axes, _v_m in vehicle axes).\n{}",
+                t.to_toml()
+            ),
+        )?;
+    }
+    if !run.dmi.is_empty() {
+        write_dmi(dir, &run.dmi)?;
+    }
     write_outages(dir, &run.outages)
+}
+
+/// `dmi.csv`: `sow,ticks` (the format `replay --dmi` reads).
+fn write_dmi(dir: &Path, readings: &[(f64, i64)]) -> io::Result<()> {
+    let mut out = BufWriter::new(std::fs::File::create(dir.join("dmi.csv"))?);
+    let mut line = Vec::with_capacity(40);
+    out.write_all(b"sow,ticks\n")?;
+    for (t, ticks) in readings {
+        push_fixed(&mut line, *t, 6);
+        line.extend_from_slice(format!(",{ticks}\n").as_bytes());
+        out.write_all(&line)?;
+        line.clear();
+    }
+    out.flush()
 }
 
 /// Writes `imu.txt`, `gnss.txt`, `truth.nav` (when `truth` is not empty) and

@@ -388,6 +388,115 @@ impl Scenario {
     }
 }
 
+/// `deserialize_with` for an optional section that may be a table or a profile name.
+pub fn opt_profile_or_table<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de> + NamedProfile,
+{
+    profile_or_table(d).map(Some)
+}
+
+/// The text path's run settings in a route file's optional `[sim]` table
+/// (`georef simulate --route FILE`); the command line overrides them.
+///
+/// ```toml
+/// [sim]
+/// seed = 3
+/// imu = "mems"                 # or an [sim.imu] table (datasheet units)
+/// imu_rate_hz = 100.0
+/// imu_stamp_jitter_s = 0.002   # each imu.txt stamp = true time + N(0, σ²)
+/// imu_drop_probability = 0.001 # rows lost
+/// gnss = "consumer"            # or an [sim.gnss] table
+/// [sim.dmi]                    # a DMI: dmi.csv (sow,ticks)
+/// ticks_per_m = 50.0
+/// [[sim.outages]]              # GNSS outage windows (written, not applied)
+/// start_s = 200.0
+/// duration_s = 40.0
+/// ```
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RouteSim {
+    pub seed: Option<u64>,
+    #[serde(
+        deserialize_with = "opt_profile_or_table",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub imu: Option<ImuErrorSpec>,
+    pub imu_rate_hz: Option<f64>,
+    pub imu_stamp_jitter_s: f64,
+    pub imu_drop_probability: f64,
+    #[serde(
+        deserialize_with = "opt_profile_or_table",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub gnss: Option<super::GnssSimConfig>,
+    pub dmi: Option<DmiSimConfig>,
+    pub outages: Vec<OutageSpec>,
+}
+
+/// A route file for the text path: the route's own keys, and optionally an
+/// `[installation]` and a `[sim]` table ([`RouteSim`]). A plain route file is one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RouteRun {
+    pub route: Route,
+    pub installation: Option<super::InstallationSpec>,
+    pub sim: RouteSim,
+}
+
+impl RouteRun {
+    /// Parses a route file with the optional run sections.
+    pub fn from_toml_str(text: &str) -> Result<RouteRun, SimError> {
+        let mut table: toml::Table = toml::from_str(text)?;
+        let take = |t: &mut toml::Table, k: &str| t.remove(k);
+        let installation = match take(&mut table, "installation") {
+            Some(v) => {
+                let i: super::InstallationSpec = v.try_into()?;
+                i.validate().map_err(SimError::Invalid)?;
+                Some(i)
+            }
+            None => None,
+        };
+        let sim: RouteSim = match take(&mut table, "sim") {
+            Some(v) => v.try_into()?,
+            None => RouteSim::default(),
+        };
+        if let Some(d) = &sim.dmi {
+            d.validate().map_err(SimError::Invalid)?;
+        }
+        let j = sim.imu_stamp_jitter_s;
+        let p = sim.imu_drop_probability;
+        if !(j.is_finite() && j >= 0.0 && (0.0..0.5).contains(&p)) {
+            return Err(SimError::Invalid(format!(
+                "sim: imu_stamp_jitter_s ≥ 0 and imu_drop_probability in [0, 0.5) required, got {j} and {p}"
+            )));
+        }
+        let route: Route = table.try_into()?;
+        route.validate()?;
+        Ok(RouteRun {
+            route,
+            installation,
+            sim,
+        })
+    }
+
+    /// A shipped route by name, else a route file.
+    pub fn load(arg: &str) -> Result<RouteRun, SimError> {
+        if let Some(r) = Route::shipped(arg) {
+            return Ok(RouteRun {
+                route: r?,
+                installation: None,
+                sim: RouteSim::default(),
+            });
+        }
+        let text = std::fs::read_to_string(arg).map_err(|source| SimError::Io {
+            path: arg.into(),
+            source,
+        })?;
+        Self::from_toml_str(&text)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
