@@ -358,6 +358,157 @@ mod tests {
         assert_eq!(ticks, (s * 1.0015 * 1000.0).floor() as i64);
     }
 
+    fn circle_mounted(radius: f64, v: f64, turn: crate::sim::Turn) -> Trajectory {
+        let route = Route {
+            name: "c".into(),
+            start_lat_deg: 29.65,
+            start_lon_deg: -82.32,
+            start_h_m: 30.0,
+            start_heading_deg: 0.0,
+            start_speed_mps: v,
+            segments: vec![Segment::Curve {
+                radius_m: radius,
+                direction: turn,
+                arc_length_m: 600.0,
+                spiral_in_m: 0.0,
+                spiral_out_m: 0.0,
+                superelevation: 0.0,
+            }],
+        };
+        let m = crate::sim::InstallationSpec::default().mount();
+        crate::sim::generate_mounted(&route, None, Some(&m), 100.0, 0.0).unwrap()
+    }
+
+    fn exact() -> DmiSimConfig {
+        DmiSimConfig {
+            scale_error_ppm: Some(0.0),
+            ..DmiSimConfig::default()
+        }
+    }
+
+    /// On a circle the wheel b off the centre line rolls (R ± b)/R of the centre's
+    /// distance: the inside one less, the outside one more, each to a tick.
+    #[test]
+    fn a_wheel_off_the_centre_line_rolls_its_own_circle() {
+        let (r, b) = (60.0, 0.85);
+        for turn in [crate::sim::Turn::Right, crate::sim::Turn::Left] {
+            let tr = circle_mounted(r, 10.0, turn);
+            let centre = simulate_dmi(&tr, &exact(), 1);
+            let s = centre.latches.last().unwrap().1;
+            for y in [-b, b] {
+                let w = Vector3::new(0.0, y, 0.0);
+                let out = simulate_dmi_on_wheel(&tr, &exact(), Some(&w), 1);
+                let (_, sw, ticks) = *out.latches.last().unwrap();
+                // Right turn: the centre of the circle is to the right (+y).
+                let inside = (y > 0.0) == (turn == crate::sim::Turn::Right);
+                let expect = s * if inside { (r - b) / r } else { (r + b) / r };
+                // (To the transport rate: the heading turns against the Earth by
+                // ~v·tan(lat)/R_E besides, ~1e-5 m here.)
+                assert!(
+                    (sw - expect).abs() < 1e-4,
+                    "{turn:?} y {y}: {sw} vs {expect}"
+                );
+                assert!(((ticks as f64) - expect * 1000.0).abs() <= 1.0);
+            }
+        }
+    }
+
+    /// A straight with a speed change: slip adds k·∫a ds, the uncompensated latency
+    /// makes the count at t the latency-free count at t − τ, the warm-up ramps the
+    /// scale, the Gauss–Markov drift has its σ; with none of them the ticks are the
+    /// old ones exactly.
+    #[test]
+    fn tyre_drift_slip_and_latency() {
+        let tr = drive();
+        let base = simulate_dmi(&tr, &exact(), 3);
+        // Latency: the same counts, τ later.
+        let tau = 0.03;
+        let late = simulate_dmi(
+            &tr,
+            &DmiSimConfig {
+                latency_s: tau,
+                ..exact()
+            },
+            3,
+        );
+        for ((t, s, _), (tl, sl, _)) in base.latches.iter().zip(&late.latches) {
+            assert_eq!(t, tl, "stamps on the same grid");
+            let expect = tr.kinematics_at(t - tau).distance_m;
+            assert!((sl - expect).abs() < 1e-9 && *sl <= *s);
+        }
+        assert_eq!(base.frames.len(), late.frames.len());
+        // Slip: k·∫a ds over the run. Speed 0 → 20 (1.5 m/s² mean) and 20 → 0
+        // (2 m/s²): ∫a ds = ½v² up and −½v² down, so the net is ~0 but the count
+        // runs ahead at the top of the acceleration.
+        let k = 0.002;
+        let slip = simulate_dmi(
+            &tr,
+            &DmiSimConfig {
+                slip_per_mps2: k,
+                ..exact()
+            },
+            3,
+        );
+        // Ticks of the last latch at or before t.
+        let at = |o: &DmiSimOutput, t: f64| {
+            o.latches
+                .iter()
+                .rev()
+                .find(|l| l.0 <= t)
+                .map(|l| l.2)
+                .unwrap()
+        };
+        let t_top = tr.segment_spans[1].t_end;
+        let extra = (at(&slip, t_top) - at(&base, t_top)) as f64 / 1000.0;
+        let expect = k * 0.5 * 20.0 * 20.0;
+        assert!((extra - expect).abs() < 0.01, "slip {extra} m vs {expect}");
+        let end = tr.t_end_sow();
+        let net = (at(&slip, end) - at(&base, end)) as f64 / 1000.0;
+        assert!(net.abs() < 0.01, "net slip {net}");
+        // Warm-up: the scale rises to warmup_ppm·(1 − e^{−t/τ}).
+        let warm = simulate_dmi(
+            &tr,
+            &DmiSimConfig {
+                warmup_ppm: 1000.0,
+                warmup_tau_s: 60.0,
+                ..exact()
+            },
+            3,
+        );
+        let last = *warm.scale_ppm.last().unwrap();
+        let t_run = end - tr.t0_sow;
+        assert!(
+            (last - 1000.0 * (1.0 - (-t_run / 60.0).exp())).abs() < 1.0,
+            "{last}"
+        );
+        // Drift: a Gauss–Markov of σ 500 ppm, τ 2 s, over ~110 s at 100 Hz.
+        let drift = simulate_dmi(
+            &tr,
+            &DmiSimConfig {
+                scale_drift_ppm: 500.0,
+                scale_drift_tau_s: 2.0,
+                ..exact()
+            },
+            3,
+        );
+        let n = drift.scale_ppm.len() as f64;
+        let sd = (drift.scale_ppm.iter().map(|x| x * x).sum::<f64>() / n).sqrt();
+        assert!((sd / 500.0 - 1.0).abs() < 0.25, "drift σ {sd}");
+        // With none of them, the old formula holds bit for bit, and the frames too.
+        assert!(
+            base.latches
+                .iter()
+                .all(|(_, s, t)| *t == (s * 1000.0).floor() as i64)
+        );
+        let with_defaults = simulate_dmi(&tr, &exact(), 3);
+        assert_eq!(with_defaults.frames, base.frames);
+        assert!(
+            !toml::to_string(&DmiSimConfig::default())
+                .unwrap()
+                .contains("slip")
+        );
+    }
+
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(16))]
         /// DMI lines with garbage lines between them, cut anywhere: the same samples

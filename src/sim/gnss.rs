@@ -458,6 +458,114 @@ mod tests {
         assert!((speed - r * (radius * radius + 4.0).sqrt()).abs() < 1e-6);
     }
 
+    /// A receiver whose time tag lags its solution by τ: on a straight at v the fix
+    /// tagged t lies v·τ behind the antenna's position at t, exactly where the
+    /// antenna was at t − τ; the tags stay on the whole seconds.
+    #[test]
+    fn solution_latency_shifts_the_fix_back_along_the_track() {
+        let v = 20.0;
+        let route = Route {
+            name: "s".into(),
+            start_lat_deg: 29.65,
+            start_lon_deg: -82.32,
+            start_h_m: 30.0,
+            start_heading_deg: 30.0,
+            start_speed_mps: v,
+            segments: vec![Segment::Straight { length_m: 400.0 }],
+        };
+        let tr = generate(&route, 200.0, 1000.0).unwrap();
+        for tau in [0.05, 0.0333, 0.12] {
+            let cfg = GnssSimConfig {
+                solution_latency_s: tau,
+                with_velocity: true,
+                ..quiet()
+            };
+            let late = simulate_gnss(&tr.truth, &cfg, 1);
+            let now = simulate_gnss(&tr.truth, &quiet(), 1);
+            assert_eq!(late.len(), now.len());
+            let dir = Vector3::new(30f64.to_radians().cos(), 30f64.to_radians().sin(), 0.0);
+            for (a, b) in late.iter().zip(&now).skip(1) {
+                assert_eq!(a.t, b.t, "tags unchanged");
+                let d = a.pos.ned_from(&b.pos);
+                assert!((d + dir * (v * tau)).norm() < 1e-6, "τ {tau}: {d}");
+                assert!((a.v_n.unwrap() - dir * v).norm() < 1e-9);
+            }
+        }
+    }
+
+    /// The correlated share: the marginal σ is the configured one, the lag-1
+    /// correlation at 1 Hz is c·e^{−1/τ}, the white draws are those of the white
+    /// model (so switching it on changes only the error, deterministically).
+    #[test]
+    fn correlated_error_has_the_configured_share_and_time() {
+        let truth = still(0.0, 1.0, 40_000, Euler::default());
+        let (c, tau) = (0.7, 30.0);
+        let cfg = GnssSimConfig {
+            lever_b_m: [0.0; 3],
+            correlated_fraction: c,
+            correlation_time_s: tau,
+            ..GnssSimConfig::consumer()
+        };
+        let cfg = GnssSimConfig {
+            rate_hz: 1.0,
+            ..cfg
+        };
+        let fixes = simulate_gnss(&truth, &cfg, 5);
+        assert_eq!(fixes, simulate_gnss(&truth, &cfg, 5));
+        let e: Vec<f64> = fixes
+            .iter()
+            .map(|f| f.pos.ned_from(&truth[0].pos).y / cfg.sigma_ned_m[1])
+            .collect();
+        let n = e.len() as f64;
+        let var = e.iter().map(|x| x * x).sum::<f64>() / n;
+        let lag1 = e.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / (n - 1.0) / var;
+        eprintln!(
+            "correlated GNSS error: σ ratio {:.3}, lag-1 ρ {lag1:.3}",
+            var.sqrt()
+        );
+        // 40 000 samples of a process correlated over 30 s: ~1300 independent ones.
+        assert!((var.sqrt() - 1.0).abs() < 0.08, "σ ratio {}", var.sqrt());
+        assert!((lag1 - c * (-1.0 / tau).exp()).abs() < 0.05, "ρ₁ {lag1}");
+        // The white part keeps the white model's draws: what is left over is the
+        // correlated part alone, smooth from fix to fix.
+        let white = simulate_gnss(
+            &truth,
+            &GnssSimConfig {
+                correlated_fraction: 0.0,
+                ..cfg.clone()
+            },
+            5,
+        );
+        let g: Vec<f64> = fixes
+            .iter()
+            .zip(&white)
+            .map(|(a, b)| {
+                let (ea, eb) = (a.pos.ned_from(&truth[0].pos), b.pos.ned_from(&truth[0].pos));
+                (ea.y - (1.0 - c).sqrt() * eb.y) / (c.sqrt() * cfg.sigma_ned_m[1])
+            })
+            .collect();
+        let var_g = g.iter().map(|x| x * x).sum::<f64>() / n;
+        let rho_g = g.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / (n - 1.0) / var_g;
+        assert!(
+            (rho_g - (-1.0 / tau).exp()).abs() < 0.01,
+            "ρ₁ of the GM part {rho_g}"
+        );
+    }
+
+    #[test]
+    fn profiles() {
+        let c = GnssSimConfig::consumer();
+        assert_eq!(c.rate_hz, 10.0);
+        let h = c.sigma_ned_m[0].hypot(c.sigma_ned_m[1]);
+        assert!((1.5..=3.0).contains(&h), "horizontal σ {h}");
+        assert!(c.correlated_fraction > 0.5);
+        assert_eq!(GnssSimConfig::profile("consumer"), Some(c));
+        assert!(GnssSimConfig::profile("rtk").is_none());
+        // A profile-free config serialises as before (no new keys).
+        let text = toml::to_string(&GnssSimConfig::default()).unwrap();
+        assert!(!text.contains("solution_latency") && !text.contains("correlated"));
+    }
+
     #[test]
     fn outages_are_respected() {
         let truth = still(1000.0, 10.0, 2001, Euler::default());

@@ -650,6 +650,94 @@ mod tests {
         }
     }
 
+    /// Allan deviation of the rate (or specific force) at cluster time `tau` from a
+    /// record of increments over `dt`, one axis.
+    fn allan_dev(x: &[f64], dt: f64, tau: f64) -> f64 {
+        let m = (tau / dt).round() as usize;
+        let means: Vec<f64> = x
+            .chunks_exact(m)
+            .map(|c| c.iter().sum::<f64>() / (m as f64 * dt))
+            .collect();
+        let d: Vec<f64> = means.windows(2).map(|w| w[1] - w[0]).collect();
+        (0.5 * d.iter().map(|v| v * v).sum::<f64>() / d.len() as f64).sqrt()
+    }
+
+    /// The MEMS profile's noise as an Allan analysis of a stationary record shows it:
+    /// at τ = 1 s the deviation is the white noise's, ARW/√τ and VRW/√τ (the turn-on
+    /// bias cancels in the differences, the 5 °/h Gauss–Markov instability adds
+    /// < 0.1 %); the turn-on biases and scale factors are drawn with their datasheet σ.
+    #[test]
+    fn mems_profile_noise_levels() {
+        let spec = ImuErrorSpec::mems();
+        let m = spec.to_model();
+        let rate = 100.0;
+        let dt = 1.0 / rate;
+        let input = samples(
+            200_000,
+            rate,
+            Vector3::zeros(),
+            Vector3::new(0.0, 0.0, -G0 * dt),
+        );
+        let (out, truth) = m.corrupt(&input, 17);
+        for axis in 0..3 {
+            let g: Vec<f64> = out.iter().map(|s| s.dtheta_b[axis]).collect();
+            let a: Vec<f64> = out
+                .iter()
+                .zip(&input)
+                .map(|(s, x)| s.dvel_b[axis] - (1.0 + truth.accel_scale[axis]) * x.dvel_b[axis])
+                .collect();
+            let arw = allan_dev(&g, dt, 1.0) / DEG * 60.0; // °/√h
+            let vrw = allan_dev(&a, dt, 1.0) * 60.0; // m/s/√h
+            eprintln!("MEMS axis {axis}: ARW {arw:.3} °/√h, VRW {vrw:.4} m/s/√h");
+            // 2000 clusters: the estimate's own spread is ~1.6 %.
+            assert!((arw / 0.3 - 1.0).abs() < 0.06, "ARW {arw}");
+            assert!((vrw / 0.06 - 1.0).abs() < 0.06, "VRW {vrw}");
+        }
+        // Turn-on bias and scale factor σ over seeds.
+        let one = samples(1, rate, Vector3::zeros(), Vector3::zeros());
+        let (mut bg, mut ba, mut sg) = (Vec::new(), Vec::new(), Vec::new());
+        for seed in 0..1000 {
+            let (_, t) = m.corrupt(&one, seed);
+            bg.push(t.gyro_bias_const_b);
+            ba.push(t.accel_bias_const_b);
+            sg.push(t.gyro_scale);
+        }
+        let (sbg, sba, ssg) = (std3(&bg), std3(&ba), std3(&sg));
+        for i in 0..3 {
+            assert!(
+                (sbg[i] / DEG / 0.2 - 1.0).abs() < 0.08,
+                "gyro bias σ {} °/s",
+                sbg[i] / DEG
+            );
+            assert!(
+                (sba[i] / (3e-3 * G0) - 1.0).abs() < 0.08,
+                "accel bias σ {}",
+                sba[i]
+            );
+            assert!(
+                (ssg[i] / 2e-3 - 1.0).abs() < 0.08,
+                "gyro scale σ {}",
+                ssg[i]
+            );
+        }
+        // A few hundred times the LN-200's turn-on gyro bias, ~4× its ARW.
+        let ln = ImuErrorSpec::ln200();
+        assert!(spec.gyro_bias_deg_per_h / ln.gyro_bias_deg_per_h > 500.0);
+        assert_eq!(ImuErrorSpec::profile("mems"), Some(spec));
+        assert!(ImuErrorSpec::profile("hg1700").is_none());
+    }
+
+    /// `config/mems.toml` describes the same unit: its `[imu]` section is the
+    /// profile's datasheet figures.
+    #[test]
+    fn mems_config_matches_the_profile() {
+        let cfg = crate::config::Config::from_toml(include_str!("../../config/mems.toml")).unwrap();
+        assert_eq!(cfg.imu, ImuErrorSpec::mems().to_imu_config(100.0));
+        let g = crate::sim::GnssSimConfig::consumer();
+        assert_eq!(cfg.gnss.correlated_fraction, g.correlated_fraction);
+        assert_eq!(cfg.gnss.correlation_time_s, g.correlation_time_s);
+    }
+
     #[test]
     fn quantization_counts_without_bias() {
         let mut m = ImuErrorModel::ln200();

@@ -558,6 +558,70 @@ mod tests {
         assert_eq!(simulate_nmea(&tr.truth, &cfg, 11).bursts, out.bursts);
     }
 
+    /// The time tag lags the solution by τ: the decoded fix tagged t is the antenna's
+    /// position at t − τ (v·τ back along the track), its receive time unchanged in
+    /// kind (the serial latency comes on top of the tag, not of the solution).
+    #[test]
+    fn solution_latency_reports_the_antenna_where_it_was() {
+        let (v, tau) = (25.0, 0.08);
+        let tr = straight(30.0, v);
+        let cfg = NmeaSimConfig {
+            uere_m: 1e-6,
+            velocity_uere_mps: 1e-6,
+            ..NmeaSimConfig::default()
+        };
+        let late_cfg = NmeaSimConfig {
+            solution_latency_s: tau,
+            ..cfg.clone()
+        };
+        let now = simulate_nmea(&tr.truth, &cfg, 4);
+        let late = simulate_nmea(&tr.truth, &late_cfg, 4);
+        let (eps_now, _) = decode(&now);
+        let (eps_late, _) = decode(&late);
+        assert_eq!(eps_now.len(), eps_late.len());
+        let dir = Vector3::new(60f64.to_radians().cos(), 60f64.to_radians().sin(), 0.0);
+        let policy = FixPolicy::default();
+        for (a, b) in eps_late.iter().zip(&eps_now).skip(1) {
+            assert_eq!(a.gps.unwrap().sow, b.gps.unwrap().sow);
+            let (fa, fb) = (
+                a.to_gnss_fix(&policy).unwrap(),
+                b.to_gnss_fix(&policy).unwrap(),
+            );
+            let d = fa.pos.ned_from(&fb.pos);
+            // Printed to 1e-7 arc-minute (0.2 mm) and mm in height.
+            assert!((d + dir * (v * tau)).norm() < 2e-3, "{d}");
+        }
+        assert!(
+            toml::to_string(&cfg)
+                .unwrap()
+                .find("solution_latency")
+                .is_none()
+        );
+        assert!(
+            toml::to_string(&late_cfg)
+                .unwrap()
+                .contains("solution_latency_s = 0.08")
+        );
+    }
+
+    #[test]
+    fn consumer_profile() {
+        let c = NmeaSimConfig::consumer();
+        let s_h = c.hdop * c.uere_m / std::f64::consts::SQRT_2;
+        assert!((s_h - 1.5).abs() < 0.01, "{s_h}");
+        assert!((1.5..=3.0).contains(&(s_h * std::f64::consts::SQRT_2)));
+        assert_eq!((c.rate_hz, c.quality), (10.0, 1));
+        assert_eq!(NmeaSimConfig::profile("consumer").as_ref(), Some(&c));
+        // The text path's consumer receiver has the same σ and correlation.
+        let g = crate::sim::GnssSimConfig::consumer();
+        assert!((g.sigma_ned_m[0] - s_h).abs() < 0.01);
+        assert!((g.sigma_ned_m[2] - c.vdop_per_hdop * c.hdop * c.uere_m).abs() < 0.01);
+        assert_eq!(
+            (g.correlated_fraction, g.correlation_time_s),
+            (c.correlated_fraction, c.correlation_time_s)
+        );
+    }
+
     #[test]
     fn degradation_ramps_and_silence() {
         let cfg = NmeaSimConfig {

@@ -230,7 +230,7 @@ pub struct Scenario {
 }
 
 /// Scenarios shipped in `config/scenarios/` (embedded in the library).
-pub const SHIPPED_SCENARIOS: [(&str, &str); 4] = [
+pub const SHIPPED_SCENARIOS: [(&str, &str); 5] = [
     (
         "seed-sr26",
         include_str!("../../config/scenarios/seed-sr26.toml"),
@@ -244,7 +244,18 @@ pub const SHIPPED_SCENARIOS: [(&str, &str); 4] = [
         "cross-slope",
         include_str!("../../config/scenarios/cross-slope.toml"),
     ),
+    (
+        "mount-ln200",
+        include_str!("../../config/scenarios/mount-ln200.toml"),
+    ),
 ];
+
+/// Route files for the text path shipped in `config/routes/` with run sections
+/// (embedded; `simulate --route NAME`).
+pub const SHIPPED_ROUTE_RUNS: [(&str, &str); 1] = [(
+    "mount-mems",
+    include_str!("../../config/routes/mount-mems.toml"),
+)];
 
 impl Scenario {
     /// Parses and validates scenario TOML.
@@ -480,8 +491,12 @@ impl RouteRun {
         })
     }
 
-    /// A shipped route by name, else a route file.
+    /// A shipped route (or route run, [`SHIPPED_ROUTE_RUNS`]) by name, else a route
+    /// file.
     pub fn load(arg: &str) -> Result<RouteRun, SimError> {
+        if let Some((_, text)) = SHIPPED_ROUTE_RUNS.iter().find(|(n, _)| *n == arg) {
+            return Self::from_toml_str(text);
+        }
         if let Some(r) = Route::shipped(arg) {
             return Ok(RouteRun {
                 route: r?,
