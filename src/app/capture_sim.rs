@@ -710,13 +710,65 @@ mod tests {
         for (name, c) in [("seed-i4", 0.5), ("seed-sr26", 0.0)] {
             let s = Scenario::shipped(name).unwrap().unwrap();
             assert_eq!(s.gps.correlated_fraction, c, "{name}");
-            let cfg = crate::config::Config::from_toml(&installation_toml(&s, None)).unwrap();
+            let inst = s.installation.as_ref().unwrap();
+            let crew = inst.crew_levers(part_seed(s.seed, 10));
+            let cfg =
+                crate::config::Config::from_toml(&installation_toml(&s, Some(&crew))).unwrap();
             assert_eq!(cfg.gnss.correlated_fraction, c, "{name}");
             assert_eq!(
                 cfg.gnss.correlation_time_s, s.gps.correlation_time_s,
                 "{name}"
             );
-            assert_eq!(cfg.gnss.lever_arm_m, s.gps.lever_b_m, "{name}");
+            // No tape error in the seed scenarios: the true lever arms, IMU axes.
+            let [g, n, d] = inst.levers_b().map(<[f64; 3]>::from);
+            assert_eq!(cfg.gnss.lever_arm_m, g, "{name}");
+            assert_eq!((cfg.nhc.lever_arm_m, cfg.dmi.lever_arm_m), (n, d), "{name}");
         }
+    }
+
+    /// What the crew writes for a mounted drive: its tape-measured lever arms
+    /// (within a few σ of the truth), never the true mounting angles or latencies;
+    /// the truth goes with the capture's simulator metadata.
+    #[test]
+    fn the_crew_config_leaves_the_mount_and_latencies_to_the_estimator() {
+        let s = Scenario::shipped("mount-ln200").unwrap().unwrap();
+        let inst = s.installation.as_ref().unwrap();
+        let crew = inst.crew_levers(part_seed(s.seed, 10));
+        let text = installation_toml(&s, Some(&crew));
+        let cfg = crate::config::Config::from_toml(&text).unwrap();
+        assert_eq!(cfg.installation.imu_to_vehicle_rpy_deg, [0.0; 3]);
+        assert_eq!((cfg.gnss.latency_s, cfg.dmi.latency_s), (0.0, 0.0));
+        assert!(s.gps.solution_latency_s > 0.0 && s.dmi.latency_s > 0.0);
+        let truth = inst.levers_b();
+        for (got, want) in [
+            cfg.gnss.lever_arm_m,
+            cfg.nhc.lever_arm_m,
+            cfg.dmi.lever_arm_m,
+        ]
+        .iter()
+        .zip(truth)
+        {
+            let err = nalgebra::Vector3::from(*got) - want;
+            assert!(
+                err.norm() > 0.0 && err.amax() < 5.0 * inst.tape_sigma_m,
+                "{err}"
+            );
+        }
+        // A crew that measured along the car, and the mounting with a protractor.
+        let mut v = s.clone();
+        if let Some(i) = v.installation.as_mut() {
+            i.crew_lever_arm_frame = crate::config::LeverArmFrame::Vehicle;
+            i.crew_imu_to_vehicle_rpy_deg = Some([0.0, 2.9, 1.1]);
+        }
+        let vi = v.installation.as_ref().unwrap();
+        let crew = vi.crew_levers(1);
+        let cfg = crate::config::Config::from_toml(&installation_toml(&v, Some(&crew))).unwrap();
+        assert_eq!(
+            cfg.installation.lever_arm_frame,
+            crate::config::LeverArmFrame::Vehicle
+        );
+        assert_eq!(cfg.installation.imu_to_vehicle_rpy_deg, [0.0, 2.9, 1.1]);
+        let err = nalgebra::Vector3::from(cfg.nhc.lever_arm_m) - vi.levers_v()[1];
+        assert!(err.amax() < 0.05, "{err}");
     }
 }

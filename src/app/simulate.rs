@@ -403,3 +403,197 @@ fn write_outages(dir: &Path, outages: &[(f64, f64)]) -> io::Result<()> {
     }
     std::fs::write(dir.join("outages.txt"), o)
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::sim::{Segment, Turn};
+
+    fn short_route() -> Route {
+        Route {
+            name: "t".into(),
+            start_lat_deg: 29.65,
+            start_lon_deg: -82.32,
+            start_h_m: 30.0,
+            start_heading_deg: 40.0,
+            start_speed_mps: 0.0,
+            segments: vec![
+                Segment::Stop { duration_s: 5.0 },
+                Segment::Speed {
+                    to_mps: 15.0,
+                    accel_mps2: 1.5,
+                },
+                Segment::Curve {
+                    radius_m: 80.0,
+                    direction: Turn::Left,
+                    arc_length_m: 100.0,
+                    spiral_in_m: 30.0,
+                    spiral_out_m: 30.0,
+                    superelevation: 0.04,
+                },
+                Segment::Straight { length_m: 100.0 },
+            ],
+        }
+    }
+
+    /// Host stamps: each row's stamp scatters about its true time with the
+    /// configured σ (mean 0), rows are lost at the configured rate, the increments
+    /// are the true intervals' and `dt` is the stamp difference; deterministic.
+    #[test]
+    fn stamp_jitter_and_lost_rows() {
+        let n = 40_000;
+        let dt = 0.01;
+        let rows: Vec<crate::ins::ImuSample> = (0..n)
+            .map(|k| crate::ins::ImuSample {
+                t: 1000.0 + (k + 1) as f64 * dt,
+                dt,
+                dtheta_b: nalgebra::Vector3::new(k as f64, 0.0, 0.0),
+                dvel_b: nalgebra::Vector3::zeros(),
+            })
+            .collect();
+        let (sigma, p) = (0.001, 0.01);
+        let (out, true_t, dropped) = host_rows(rows.clone(), sigma, p, 9);
+        assert_eq!(out.len() + dropped, n);
+        let expect = p * n as f64;
+        assert!(
+            (dropped as f64 - expect).abs() < 4.0 * expect.sqrt(),
+            "{dropped} lost"
+        );
+        let e: Vec<f64> = out.iter().zip(&true_t).map(|(s, t)| s.t - t).collect();
+        let m = e.iter().sum::<f64>() / e.len() as f64;
+        let sd = (e.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / e.len() as f64).sqrt();
+        eprintln!("stamps: mean {m:.2e} s, σ {sd:.3e} s; {dropped} of {n} rows lost");
+        assert!(m.abs() < 3.0 * sigma / (e.len() as f64).sqrt());
+        assert!((sd / sigma - 1.0).abs() < 0.03, "σ {sd}");
+        for (w, tt) in out.windows(2).zip(true_t.windows(2)) {
+            assert!(w[1].t > w[0].t, "stamps in order");
+            assert!((w[1].dt - (w[1].t - w[0].t)).abs() < 1e-12);
+            // The increments are the row's own: its true index.
+            let k = ((tt[1] - 1000.0) / dt).round() as usize - 1;
+            assert_eq!(w[1].dtheta_b.x, k as f64);
+        }
+        assert_eq!(host_rows(rows.clone(), sigma, p, 9).0, out);
+        // Off: the rows pass through untouched.
+        assert_eq!(host_rows(rows.clone(), 0.0, 0.0, 9).0, rows);
+    }
+
+    /// A mounted text run: the crew's config (lever arms, DMI scale, the MEMS
+    /// figures) reads back and carries no true angle or latency, dmi.csv reads back
+    /// with `replay`'s reader, the truth file round-trips; the square twin has the
+    /// same DMI readings (the wheel is on the vehicle) and the same GNSS noise.
+    #[test]
+    fn a_mounted_text_run_writes_what_the_crew_and_the_truth_know() {
+        let installation = InstallationSpec {
+            imu_to_vehicle_rpy_deg: [0.6, 3.0, 1.0],
+            tape_sigma_m: 0.01,
+            ..Default::default()
+        };
+        let opts = SimOptions {
+            imu_rate_hz: 100.0,
+            imu_model: ImuErrorSpec::mems().to_model(),
+            imu_datasheet: Some(ImuErrorSpec::mems()),
+            gnss: GnssSimConfig {
+                solution_latency_s: 0.1,
+                ..GnssSimConfig::consumer()
+            },
+            installation: Some(installation.clone()),
+            dmi: Some(DmiSimConfig {
+                ticks_per_m: 50.0,
+                rate_hz: 50.0,
+                latency_s: 0.04,
+                ..Default::default()
+            }),
+            imu_stamp_jitter_s: 0.001,
+            imu_drop_probability: 0.002,
+            outages: Some(vec![OutageSpec {
+                start_s: 10.0,
+                duration_s: 5.0,
+            }]),
+            ..Default::default()
+        };
+        let run = simulate(&short_route(), &opts).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        write_kfgins(&run, dir.path()).unwrap();
+        let cfg = crate::config::Config::load(&dir.path().join("georef.toml")).unwrap();
+        assert_eq!(cfg.imu, ImuErrorSpec::mems().to_imu_config(100.0));
+        assert_eq!(cfg.installation.imu_to_vehicle_rpy_deg, [0.0; 3]);
+        assert_eq!((cfg.gnss.latency_s, cfg.dmi.latency_s), (0.0, 0.0));
+        assert_eq!(cfg.dmi.m_per_tick, 0.02);
+        assert_eq!(cfg.gnss.correlated_fraction, 0.7);
+        let crew = run.crew.unwrap();
+        assert_eq!(cfg.nhc.lever_arm_m, crew.nhc);
+        let truth = InstallationTruth::from_toml(
+            &std::fs::read_to_string(dir.path().join("truth_installation.toml")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(Some(&truth), run.installation.as_ref());
+        assert_eq!((truth.gnss_latency_s, truth.dmi_latency_s), (0.1, 0.04));
+        assert_eq!(truth.imu_to_vehicle_rpy_deg, [0.6, 3.0, 1.0]);
+        let text = std::fs::read_to_string(dir.path().join("georef.toml")).unwrap();
+        assert!(
+            text.contains("#   imu_to_vehicle_rpy_deg = [0.6, 3.0, 1.0]"),
+            "{text}"
+        );
+        let dmi = crate::datasets::read_dmi_csv(dir.path().join("dmi.csv")).unwrap();
+        assert_eq!(dmi.len(), run.dmi.len());
+        assert!(
+            dmi.iter()
+                .zip(&run.dmi)
+                .all(|(a, b)| (a.t - b.0).abs() < 1e-6 && a.ticks == b.1)
+        );
+        let imu = crate::datasets::read_imu(
+            dir.path().join("imu.txt"),
+            crate::datasets::ImuFormat::KfGins,
+            Some(100.0),
+        )
+        .unwrap();
+        assert_eq!(imu.len(), run.imu.len());
+        assert!(run.imu_dropped > 0);
+        // The outages of the run file are the windows written (not applied).
+        assert_eq!(run.outages, vec![(SIM_T0_SOW + 10.0, SIM_T0_SOW + 15.0)]);
+        assert!(
+            run.gnss
+                .iter()
+                .any(|f| f.t > SIM_T0_SOW + 10.0 && f.t < SIM_T0_SOW + 15.0)
+        );
+
+        // The square twin.
+        let twin = simulate(
+            &short_route(),
+            &SimOptions {
+                installation: Some(InstallationSpec {
+                    imu_to_vehicle_rpy_deg: [0.0; 3],
+                    ..installation
+                }),
+                ..opts.clone()
+            },
+        )
+        .unwrap();
+        assert_eq!(twin.dmi, run.dmi);
+        assert_eq!(
+            twin.imu_errors.gyro_bias_const_b,
+            run.imu_errors.gyro_bias_const_b
+        );
+        assert_eq!(twin.imu.len(), run.imu.len());
+        assert!(twin.imu.iter().zip(&run.imu).all(|(a, b)| a.t == b.t));
+        // Same noise, same antenna point: the fixes differ only by the turned
+        // lever arm's rounding.
+        let d = twin.gnss[3].pos.ned_from(&run.gnss[3].pos).norm();
+        assert!(d < 1e-6, "{d}");
+        assert!(twin.truth[500].q_nb.angle_to(&run.truth[500].q_nb) > 0.05);
+    }
+
+    /// Without any of the new settings, a run is what it was: no DMI, no truth
+    /// file, the old config.
+    #[test]
+    fn the_plain_run_is_unchanged() {
+        let run = simulate(&short_route(), &SimOptions::default()).unwrap();
+        assert!(run.dmi.is_empty() && run.installation.is_none() && run.imu_dropped == 0);
+        let mut expect = crate::config::Config::default();
+        expect.imu.rate_hz = 200.0;
+        expect.gnss.lever_arm_m = [0.0, 0.0, -1.5];
+        assert_eq!(installation_config(&run), expect);
+        assert!(run.imu.iter().zip(&run.imu_true_t).all(|(s, t)| s.t == *t));
+    }
+}

@@ -408,6 +408,40 @@ mod tests {
         }
     }
 
+    /// With a mounted IMU (turned 3° in pitch, 1° in yaw) the windows stay at their
+    /// heights above the road and the beams plumb in the vehicle: the same ranges as
+    /// the square van's; the device record gives the windows and beams from the
+    /// mounted IMU in its own axes, which put them back at the same places.
+    #[test]
+    fn a_mounted_imu_keeps_the_lasers_on_the_vehicle() {
+        let road = RoadSpec::default();
+        let r = route(vec![Segment::Straight { length_m: 200.0 }]);
+        let spec = crate::sim::InstallationSpec {
+            imu_to_vehicle_rpy_deg: [0.5, 3.0, 1.0],
+            ..Default::default()
+        };
+        let m = spec.mount();
+        let tr = crate::sim::generate_mounted(&r, Some(&road), Some(&m), 200.0, 1000.0).unwrap();
+        let cfg = LaserSimConfig {
+            noise_m: 0.0,
+            ..Default::default()
+        };
+        let out = simulate_laser(&tr, &road, &cfg, 1.0, 1).unwrap();
+        for s in &out.samples[5..] {
+            for (r, ch) in s.true_m.iter().zip(&out.channels) {
+                let want = if ch.bumper { 0.40 } else { 0.45 };
+                assert!((r.unwrap() - want).abs() < 1e-7, "{} {r:?}", ch.name);
+            }
+        }
+        for (ch, v) in out.channels.iter().zip(cfg.channels_in_vehicle(&m)) {
+            let back = m.imu_v + m.c_vb * Vector3::from(ch.mount_b_m);
+            assert!((back - Vector3::from(v.mount_b_m)).norm() < 1e-12);
+            assert!((m.c_vb * Vector3::from(ch.beam_b) - Vector3::z()).norm() < 1e-12);
+        }
+        // The bumper is ahead of the IMU by front_x, the IMU ahead of the axle.
+        assert!((cfg.channels_in_vehicle(&m)[0].mount_b_m[0] - 1.3 - cfg.front_x_m).abs() < 1e-12);
+    }
+
     #[test]
     fn a_parabolic_crown_and_a_superelevated_arc_shape_the_ranges() {
         let road = RoadSpec {

@@ -27,7 +27,7 @@ pub mod camera;
 mod dmi;
 mod error;
 pub mod faults;
-mod gnss;
+pub(crate) mod gnss;
 mod imu_errors;
 pub mod installation;
 pub mod laser;

@@ -529,6 +529,85 @@ mod tests {
         }
     }
 
+    /// `imu` and `gps` by profile name; the installation section, round trips
+    /// through the TOML a capture's metadata carries, and its refusals.
+    #[test]
+    fn profiles_and_the_installation_section() {
+        let demo = SHIPPED_SCENARIOS[2].1;
+        let s = Scenario::from_toml_str(&format!("imu = \"mems\"\n{demo}")).unwrap();
+        assert_eq!(s.imu, ImuErrorSpec::mems());
+        let e = Scenario::from_toml_str(&format!("imu = \"hg1700\"\n{demo}")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("unknown profile `hg1700` (known: ln200, mems)"),
+            "{e}"
+        );
+        let no_gps = demo.split("[gps]").next().unwrap();
+        let s = Scenario::from_toml_str(&format!("gps = \"consumer\"\n{no_gps}")).unwrap();
+        assert_eq!(s.gps, NmeaSimConfig::consumer());
+        for name in ["mount-ln200", "seed-sr26", "seed-i4"] {
+            let s = Scenario::shipped(name).unwrap().unwrap();
+            let i = s.installation.as_ref().unwrap();
+            assert!(i.imu_to_vehicle_rpy_deg.iter().any(|a| *a != 0.0), "{name}");
+            let back = Scenario::from_toml_str(&toml::to_string(&s).unwrap()).unwrap();
+            assert_eq!(back, s, "{name}");
+        }
+        let m = Scenario::shipped("mount-ln200").unwrap().unwrap();
+        assert_eq!(
+            m.installation.unwrap().imu_to_vehicle_rpy_deg,
+            [0.4, 3.0, 1.0]
+        );
+        assert!(m.route.segments.len() > 20 && m.outages.len() == 3);
+        let sr26 = SHIPPED_SCENARIOS[0].1;
+        let e = Scenario::from_toml_str(&sr26.replacen(
+            "[gps]",
+            "[gps]\nlever_b_m = [0.0, 0.0, -1.0]",
+            1,
+        ))
+        .unwrap_err();
+        assert!(e.to_string().contains("installation.antenna_v_m"), "{e}");
+        let e = Scenario::from_toml_str(&sr26.replace(
+            "dmi_wheel_v_m = [0.0, -0.85, 0.0]",
+            "dmi_wheel_v_m = [0.0, -0.85, -0.3]",
+        ))
+        .unwrap_err();
+        assert!(e.to_string().contains("on the road"), "{e}");
+        // A scenario without one gets the square geometry as a starting point.
+        let mut d = Scenario::shipped("demo").unwrap().unwrap();
+        let lever = d.gps.lever_b_m;
+        let i = d.installation_mut().clone();
+        assert_eq!(i.imu_v_m, [0.0, 0.0, -d.camera.scene.imu_height_m]);
+        assert_eq!(i.antenna_v_m[2], lever[2] - d.camera.scene.imu_height_m);
+        assert!(d.validate().is_ok());
+    }
+
+    /// Route files for the text path: the shipped MEMS drive with its run settings,
+    /// plain routes as before, unknown run keys refused.
+    #[test]
+    fn route_runs() {
+        let r = RouteRun::load("mount-mems").unwrap();
+        assert_eq!(r.sim.imu, Some(ImuErrorSpec::mems()));
+        assert_eq!(r.sim.imu_rate_hz, Some(100.0));
+        let g = r.sim.gnss.as_ref().unwrap();
+        assert_eq!((g.rate_hz, g.solution_latency_s), (10.0, 0.1));
+        assert_eq!(r.sim.outages.len(), 3);
+        assert_eq!(r.sim.dmi.as_ref().unwrap().ticks_per_m, 50.0);
+        let i = r.installation.unwrap();
+        assert_eq!(i.imu_to_vehicle_rpy_deg, [0.6, 3.0, 1.0]);
+        // The same road as mount-ln200.
+        let m = Scenario::shipped("mount-ln200").unwrap().unwrap();
+        assert_eq!(r.route.segments, m.route.segments);
+        let plain = RouteRun::load("highway-a").unwrap();
+        assert!(plain.installation.is_none() && plain.sim == RouteSim::default());
+        let text = SHIPPED_ROUTE_RUNS[0].1;
+        let e = RouteRun::from_toml_str(&text.replace("imu_rate_hz = 100.0", "imu_hz = 100.0"))
+            .unwrap_err();
+        assert!(e.to_string().contains("imu_hz"), "{e}");
+        let e = RouteRun::from_toml_str(&text.replace("imu = \"mems\"", "imu = \"tactical\""))
+            .unwrap_err();
+        assert!(e.to_string().contains("unknown profile"), "{e}");
+    }
+
     #[test]
     fn bad_scenarios_are_refused_with_the_reason() {
         let base = SHIPPED_SCENARIOS[2].1;

@@ -517,6 +517,57 @@ mod tests {
         );
     }
 
+    /// With a mounted IMU the marks lie on the road at the route's path (the
+    /// reference point is on the road) and the eye, fixed to the IMU but aimed down
+    /// the vehicle's z, crosses a mark when the reference point is the spot's forward
+    /// offset short of it.
+    #[test]
+    fn a_mounted_imu_moves_the_eye_with_it() {
+        let v = 12.0;
+        let spec = crate::sim::InstallationSpec {
+            imu_to_vehicle_rpy_deg: [0.4, 3.0, 1.0],
+            ..Default::default()
+        };
+        let m = spec.mount();
+        let tr = crate::sim::generate_mounted(
+            &route(vec![Segment::Straight { length_m: 300.0 }], v),
+            None,
+            Some(&m),
+            100.0,
+            0.0,
+        )
+        .unwrap();
+        let cfg = TapeSimConfig {
+            layout: TapeLayout {
+                at_m: vec![100.0, 200.0],
+                ..TapeLayout::default()
+            },
+            ..TapeSimConfig::default()
+        };
+        let g = TapeGeometry::mounted(&cfg, &m);
+        // 1.3 + 2.5·cos 1°·cos 3° … ahead, 2.5·sin 1° to the right.
+        assert!((g.spot_v.x - (1.3 + (m.c_vb * Vector3::new(2.5, 0.0, 0.4)).x)).abs() < 1e-12);
+        assert!(g.spot_v.y > 0.04 && g.spot_v.z == 0.0);
+        let out = simulate_tapes_at(&tr, &cfg, &g, 1);
+        assert_eq!(out.marks.len(), 2);
+        for mk in &out.marks {
+            let t_expect = (mk.s_m - g.spot_v.x) / v;
+            assert!(
+                (mk.t_cross_sow - t_expect).abs() < 1e-6,
+                "{} vs {t_expect}",
+                mk.t_cross_sow
+            );
+            // On the road at the path: no depth below the reference track.
+            let on_path = crate::sim::gnss::state_at(tr.vehicle_truth(), mk.s_m / v);
+            assert!(mk.pos.ned_from(&on_path.pos).norm() < 1e-6);
+        }
+        let h = TapeGeometry::eye_height_m(&cfg, &m);
+        assert!((h - (1.0 - (m.c_vb * Vector3::new(2.5, 0.0, 0.4)).z)).abs() < 1e-12);
+        // The unmounted geometry is the old one.
+        let u = TapeGeometry::unmounted(&cfg);
+        assert_eq!(u.road_depth_m, cfg.trigger_height_m + 0.4);
+    }
+
     #[test]
     fn crossing_on_a_curve_is_a_root_of_the_geometry() {
         let tr = generate(
