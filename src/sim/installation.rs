@@ -243,7 +243,8 @@ impl InstallationSpec {
                 .iter()
                 .chain(self.crew_imu_to_vehicle_rpy_deg.iter().flatten())
                 .all(|a| a.is_finite() && a.abs() <= 45.0);
-        if !finite || !(self.tape_sigma_m.is_finite() && (0.0..=0.5).contains(&self.tape_sigma_m)) {
+        let tape = self.tape_sigma_m.is_finite() && (0.0..=0.5).contains(&self.tape_sigma_m);
+        if !(finite && tape) {
             return Err(format!(
                 "installation: finite positions within 20 m of the reference point, angles within ±45°, tape_sigma_m in [0, 0.5] m required; got {self:?}"
             ));
