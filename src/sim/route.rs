@@ -119,11 +119,12 @@ impl Segment {
 #[serde(deny_unknown_fields)]
 pub struct Route {
     pub name: String,
-    /// Geodetic latitude of the IMU at the start [deg].
+    /// Geodetic latitude of the IMU at the start [deg] (with an installation: of the
+    /// vehicle reference point, the rear-axle centre on the road).
     pub start_lat_deg: f64,
-    /// Longitude of the IMU at the start [deg].
+    /// Longitude of the IMU (reference point) at the start [deg].
     pub start_lon_deg: f64,
-    /// Ellipsoidal height of the IMU at the start [m].
+    /// Ellipsoidal height of the IMU (reference point: the road) at the start [m].
     pub start_h_m: f64,
     /// Initial heading (yaw), clockwise from north [deg].
     pub start_heading_deg: f64,

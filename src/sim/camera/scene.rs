@@ -24,7 +24,9 @@ use serde::{Deserialize, Serialize};
 #[serde(default, deny_unknown_fields)]
 pub struct SceneParams {
     /// Height of the IMU above the road surface [m] (see
-    /// [`CameraMount::survey_van`](super::CameraMount::survey_van)).
+    /// [`CameraMount::survey_van`](super::CameraMount::survey_van)). Without an
+    /// installation only: with one the road passes through the vehicle reference
+    /// point and the IMU's height is the installation's.
     pub imu_height_m: f64,
     /// Lane width [m].
     pub lane_width_m: f64,
