@@ -1,4 +1,5 @@
-//! GNSS antenna fixes from a truth trajectory: lever arm, white noise, outages.
+//! GNSS antenna fixes from a truth trajectory: lever arm, white or partly
+//! time-correlated noise, a solution latency, outages.
 
 use crate::attitude::rotvec_from_quat;
 use crate::ins::NavState;
@@ -29,6 +30,16 @@ pub struct GnssSimConfig {
     pub with_velocity: bool,
     /// 1σ white velocity noise along north, east, down [m/s] (with `with_velocity`).
     pub sigma_vel_mps: [f64; 3],
+    /// Share c of the position error variance in a first-order Gauss–Markov part of
+    /// correlation time `correlation_time_s` (the rest, 1 − c, white), so the marginal
+    /// σ stays `sigma_ned_m` (the NMEA simulator's model); 0: white.
+    #[serde(skip_serializing_if = "super::is_zero")]
+    pub correlated_fraction: f64,
+    pub correlation_time_s: f64,
+    /// The receiver's time tag lags its solution: a fix tagged t is the antenna's
+    /// position (and velocity) at t − `solution_latency_s` [s] (0: none).
+    #[serde(skip_serializing_if = "super::is_zero")]
+    pub solution_latency_s: f64,
 }
 
 impl Default for GnssSimConfig {
@@ -40,11 +51,39 @@ impl Default for GnssSimConfig {
             outages: Vec::new(),
             with_velocity: false,
             sigma_vel_mps: [0.05, 0.05, 0.1],
+            correlated_fraction: 0.0,
+            correlation_time_s: 60.0,
+            solution_latency_s: 0.0,
         }
     }
 }
 
 impl GnssSimConfig {
+    /// A consumer receiver (single-frequency, code-only, no corrections; u-blox M8/M9
+    /// standalone class): 10 Hz, 1σ 1.5 m per horizontal axis (2.1 m horizontal
+    /// RMS, CEP ≈ 2.5 m) and 3.4 m vertical, 70 % of the variance correlated over
+    /// 60 s (multipath, ionosphere, the receiver's own smoothing) — the
+    /// [`NmeaSimConfig::consumer`](super::NmeaSimConfig::consumer) figures.
+    pub fn consumer() -> Self {
+        Self {
+            rate_hz: 10.0,
+            sigma_ned_m: [1.5, 1.5, 3.4],
+            sigma_vel_mps: [0.1, 0.1, 0.2],
+            correlated_fraction: 0.7,
+            correlation_time_s: 60.0,
+            ..Self::default()
+        }
+    }
+
+    /// A named profile: `default` (the DGPS-class default) or `consumer`.
+    pub fn profile(name: &str) -> Option<Self> {
+        match name {
+            "default" => Some(Self::default()),
+            "consumer" => Some(Self::consumer()),
+            _ => None,
+        }
+    }
+
     /// Whether `t` [s of week] falls inside one of the outage windows.
     pub fn in_outage(&self, t: f64) -> bool {
         self.outages.iter().any(|&(a, b)| a <= t && t < b)
@@ -62,6 +101,33 @@ fn omega_nb_b(truth: &[NavState], k: usize) -> Vector3<f64> {
     rotvec_from_quat(&dq) / (truth[b].t - truth[a].t)
 }
 
+/// The truth at `t` between epochs: position by cubic Hermite from the epochs'
+/// positions and velocities, velocity linear, attitude by SLERP (at 200 Hz all well
+/// below a micrometre and a microradian). Clamped to the record.
+pub(crate) fn state_at(truth: &[NavState], t: f64) -> NavState {
+    let n = truth.len();
+    let (t_first, t_last) = (truth[0].t, truth[n - 1].t);
+    let dt = (t_last - t_first) / (n - 1).max(1) as f64;
+    let t = t.clamp(t_first, t_last);
+    let k = (((t - t_first) / dt).floor().max(0.0) as usize).min(n.saturating_sub(2));
+    let (a, b) = (&truth[k], &truth[(k + 1).min(n - 1)]);
+    let h = b.t - a.t;
+    if h <= 0.0 {
+        return NavState { t, ..*a };
+    }
+    let s = ((t - a.t) / h).clamp(0.0, 1.0);
+    let (s2, s3) = (s * s, s * s * s);
+    let d = b.pos.ned_from(&a.pos);
+    let p =
+        a.v_n * (h * (s3 - 2.0 * s2 + s)) + d * (-2.0 * s3 + 3.0 * s2) + b.v_n * (h * (s3 - s2));
+    NavState {
+        t,
+        pos: a.pos.offset_ned(&p),
+        v_n: a.v_n.lerp(&b.v_n, s),
+        q_nb: crate::attitude::slerp(&a.q_nb, &b.q_nb, s),
+    }
+}
+
 /// Simulates GNSS fixes of the antenna.
 ///
 /// For every fix time t = m/`rate_hz` (m integer) that coincides with a truth epoch
@@ -70,7 +136,12 @@ fn omega_nb_b(truth: &[NavState], k: usize) -> Vector3<f64> {
 ///   N(0, σ_ned²) per NED axis, via [`Geodetic::offset_ned`](crate::earth::Geodetic::offset_ned);
 /// * `sigma_ned` = the configured σ;
 /// * with `with_velocity`: v_n + C_nb(ω_nb^b × l_b) + white noise, where ω_nb^b is
-///   taken from the truth attitude by central differences.
+///   taken from the truth attitude by central differences;
+/// * with `correlated_fraction` c > 0 the unit noise is √(1−c)·white + √c·g, g a
+///   unit-variance first-order Gauss–Markov process (time constant
+///   `correlation_time_s`) on its own stream, scaled by σ;
+/// * with `solution_latency_s` τ the antenna state is the truth's at t − τ
+///   (interpolated between epochs), the fix still tagged t.
 ///
 /// `fix.t` is exactly m/rate. Deterministic in `seed`; the position and velocity noise
 /// come from separate ChaCha streams, and noise is drawn for every fix slot (also
@@ -89,6 +160,12 @@ pub fn simulate_gnss(truth: &[NavState], cfg: &GnssSimConfig, seed: u64) -> Vec<
     pos_rng.set_stream(1);
     let mut vel_rng = ChaCha8Rng::seed_from_u64(seed);
     vel_rng.set_stream(2);
+    // The correlated part's driving noise: its own stream, so the white draws stay.
+    let mut gm_rng = ChaCha8Rng::seed_from_u64(seed);
+    gm_rng.set_stream(3);
+    let c = cfg.correlated_fraction.clamp(0.0, 1.0);
+    let mut gm = Vector3::zeros();
+    let mut t_prev: Option<f64> = None;
     let sigma = Vector3::from(cfg.sigma_ned_m);
     let sigma_v = Vector3::from(cfg.sigma_vel_mps);
     let lever_b = Vector3::from(cfg.lever_b_m);
@@ -112,17 +189,39 @@ pub fn simulate_gnss(truth: &[NavState], cfg: &GnssSimConfig, seed: u64) -> Vec<
         if (truth[k].t - t).abs() > 1e-6 {
             continue; // no truth epoch at this fix time
         }
-        let noise = normal3(&mut pos_rng).component_mul(&sigma);
+        let white = normal3(&mut pos_rng);
+        let noise = if c > 0.0 {
+            let phi = match t_prev {
+                Some(tp) if cfg.correlation_time_s > 0.0 => {
+                    (-(t - tp) / cfg.correlation_time_s).exp()
+                }
+                _ => 0.0,
+            };
+            gm = gm * phi + normal3(&mut gm_rng) * (1.0 - phi * phi).sqrt();
+            t_prev = Some(t);
+            (white * (1.0 - c).sqrt() + gm * c.sqrt()).component_mul(&sigma)
+        } else {
+            white.component_mul(&sigma)
+        };
         let noise_v = normal3(&mut vel_rng).component_mul(&sigma_v);
         if cfg.in_outage(t) {
             continue;
         }
-        let s = &truth[k];
+        let s = if cfg.solution_latency_s != 0.0 {
+            state_at(truth, t - cfg.solution_latency_s)
+        } else {
+            truth[k]
+        };
+        let kw = if cfg.solution_latency_s != 0.0 {
+            (((s.t - t_first) / dt).round().max(0.0) as usize).min(truth.len() - 1)
+        } else {
+            k
+        };
         let lever_n = s.q_nb * lever_b;
         let pos = s.pos.offset_ned(&(lever_n + noise));
         let v_n = cfg
             .with_velocity
-            .then(|| s.v_n + s.q_nb * omega_nb_b(truth, k).cross(&lever_b) + noise_v);
+            .then(|| s.v_n + s.q_nb * omega_nb_b(truth, kw).cross(&lever_b) + noise_v);
         fixes.push(GnssFix {
             t,
             pos,
@@ -357,6 +456,114 @@ mod tests {
         // Antenna speed on a circle of radius √(R² + 2²) about the same centre.
         let speed = fixes[5].v_n.unwrap().norm();
         assert!((speed - r * (radius * radius + 4.0).sqrt()).abs() < 1e-6);
+    }
+
+    /// A receiver whose time tag lags its solution by τ: on a straight at v the fix
+    /// tagged t lies v·τ behind the antenna's position at t, exactly where the
+    /// antenna was at t − τ; the tags stay on the whole seconds.
+    #[test]
+    fn solution_latency_shifts_the_fix_back_along_the_track() {
+        let v = 20.0;
+        let route = Route {
+            name: "s".into(),
+            start_lat_deg: 29.65,
+            start_lon_deg: -82.32,
+            start_h_m: 30.0,
+            start_heading_deg: 30.0,
+            start_speed_mps: v,
+            segments: vec![Segment::Straight { length_m: 400.0 }],
+        };
+        let tr = generate(&route, 200.0, 1000.0).unwrap();
+        for tau in [0.05, 0.0333, 0.12] {
+            let cfg = GnssSimConfig {
+                solution_latency_s: tau,
+                with_velocity: true,
+                ..quiet()
+            };
+            let late = simulate_gnss(&tr.truth, &cfg, 1);
+            let now = simulate_gnss(&tr.truth, &quiet(), 1);
+            assert_eq!(late.len(), now.len());
+            let dir = Vector3::new(30f64.to_radians().cos(), 30f64.to_radians().sin(), 0.0);
+            for (a, b) in late.iter().zip(&now).skip(1) {
+                assert_eq!(a.t, b.t, "tags unchanged");
+                let d = a.pos.ned_from(&b.pos);
+                assert!((d + dir * (v * tau)).norm() < 1e-6, "τ {tau}: {d}");
+                assert!((a.v_n.unwrap() - dir * v).norm() < 1e-9);
+            }
+        }
+    }
+
+    /// The correlated share: the marginal σ is the configured one, the lag-1
+    /// correlation at 1 Hz is c·e^{−1/τ}, the white draws are those of the white
+    /// model (so switching it on changes only the error, deterministically).
+    #[test]
+    fn correlated_error_has_the_configured_share_and_time() {
+        let truth = still(0.0, 1.0, 40_000, Euler::default());
+        let (c, tau) = (0.7, 30.0);
+        let cfg = GnssSimConfig {
+            lever_b_m: [0.0; 3],
+            correlated_fraction: c,
+            correlation_time_s: tau,
+            ..GnssSimConfig::consumer()
+        };
+        let cfg = GnssSimConfig {
+            rate_hz: 1.0,
+            ..cfg
+        };
+        let fixes = simulate_gnss(&truth, &cfg, 5);
+        assert_eq!(fixes, simulate_gnss(&truth, &cfg, 5));
+        let e: Vec<f64> = fixes
+            .iter()
+            .map(|f| f.pos.ned_from(&truth[0].pos).y / cfg.sigma_ned_m[1])
+            .collect();
+        let n = e.len() as f64;
+        let var = e.iter().map(|x| x * x).sum::<f64>() / n;
+        let lag1 = e.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / (n - 1.0) / var;
+        eprintln!(
+            "correlated GNSS error: σ ratio {:.3}, lag-1 ρ {lag1:.3}",
+            var.sqrt()
+        );
+        // 40 000 samples of a process correlated over 30 s: ~1300 independent ones.
+        assert!((var.sqrt() - 1.0).abs() < 0.08, "σ ratio {}", var.sqrt());
+        assert!((lag1 - c * (-1.0 / tau).exp()).abs() < 0.05, "ρ₁ {lag1}");
+        // The white part keeps the white model's draws: what is left over is the
+        // correlated part alone, smooth from fix to fix.
+        let white = simulate_gnss(
+            &truth,
+            &GnssSimConfig {
+                correlated_fraction: 0.0,
+                ..cfg.clone()
+            },
+            5,
+        );
+        let g: Vec<f64> = fixes
+            .iter()
+            .zip(&white)
+            .map(|(a, b)| {
+                let (ea, eb) = (a.pos.ned_from(&truth[0].pos), b.pos.ned_from(&truth[0].pos));
+                (ea.y - (1.0 - c).sqrt() * eb.y) / (c.sqrt() * cfg.sigma_ned_m[1])
+            })
+            .collect();
+        let var_g = g.iter().map(|x| x * x).sum::<f64>() / n;
+        let rho_g = g.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / (n - 1.0) / var_g;
+        assert!(
+            (rho_g - (-1.0 / tau).exp()).abs() < 0.01,
+            "ρ₁ of the GM part {rho_g}"
+        );
+    }
+
+    #[test]
+    fn profiles() {
+        let c = GnssSimConfig::consumer();
+        assert_eq!(c.rate_hz, 10.0);
+        let h = c.sigma_ned_m[0].hypot(c.sigma_ned_m[1]);
+        assert!((1.5..=3.0).contains(&h), "horizontal σ {h}");
+        assert!(c.correlated_fraction > 0.5);
+        assert_eq!(GnssSimConfig::profile("consumer"), Some(c));
+        assert!(GnssSimConfig::profile("rtk").is_none());
+        // A profile-free config serialises as before (no new keys).
+        let text = toml::to_string(&GnssSimConfig::default()).unwrap();
+        assert!(!text.contains("solution_latency") && !text.contains("correlated"));
     }
 
     #[test]
