@@ -154,7 +154,10 @@ pub struct DmiConfig {
     /// the encoder's latch) [s].
     pub latency_s: f64,
     /// Estimate the latency online (a filter state; observable while the speed
-    /// changes).
+    /// changes). On by default: a CAN wheel-speed or DMI reading is always some
+    /// milliseconds old, and on the drives measured (seed-sr26, seed-i4 with none,
+    /// mount-ln200 with 15 ms) estimating it never cost more than 0.05 m at an
+    /// outage's end and gained up to 3.4 m.
     pub estimate_latency: bool,
     /// Prior 1σ of the latency [s] (when estimated).
     pub latency_sigma_s: f64,
@@ -173,7 +176,7 @@ impl Default for DmiConfig {
             estimate_lever_arm: false,
             lever_arm_sigma_m: 0.2,
             latency_s: 0.0,
-            estimate_latency: false,
+            estimate_latency: true,
             latency_sigma_s: 0.02,
         }
     }
@@ -365,7 +368,13 @@ pub struct GnssConfig {
     /// whose time tag lags its solution) [s].
     pub latency_s: f64,
     /// Estimate the latency online (a filter state; observable in turns and speed
-    /// changes).
+    /// changes). On by default: an unmodelled 50 ms at 20 m/s is a metre along the
+    /// track that the filter otherwise blames on its attitude (mount-ln200: aided NEES
+    /// 11 and outage ends 2.1 m without it, 3.9 and 0.9 m with it). Its cost where
+    /// a receiver tags its solution exactly: KITTI-00 +0.02 m horizontal RMS (the
+    /// state settles at −37 ms), seed-sr26 +0.02 m, seed-i4 none. Do not estimate it
+    /// together with `nhc.estimate_lever_arm` on a drive without speed changes
+    /// (KITTI-00: +0.18 m).
     pub estimate_latency: bool,
     /// Prior 1σ of the latency [s] (when estimated).
     pub latency_sigma_s: f64,
@@ -385,7 +394,7 @@ impl Default for GnssConfig {
             estimate_lever_arm: false,
             lever_arm_sigma_m: 0.1,
             latency_s: 0.0,
-            estimate_latency: false,
+            estimate_latency: true,
             latency_sigma_s: 0.05,
         }
     }

@@ -212,20 +212,20 @@ fn mount_mems_text_run() {
         "--out",
         path(&b),
     ]);
-    let imu = georef::datasets::read_imu(
-        a.join("imu.txt"),
-        georef::datasets::ImuFormat::KfGins,
-        Some(100.0),
-    )
-    .unwrap();
-    let dts: Vec<f64> = imu.windows(2).map(|w| w[1].t - w[0].t).collect();
+    // The stamps as written (the reader re-times a jittered stream from its cadence).
+    let stamps: Vec<f64> = std::fs::read_to_string(a.join("imu.txt"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect();
+    let dts: Vec<f64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
     let n = dts.len() as f64;
     let mean = dts.iter().sum::<f64>() / n;
     let sd = (dts.iter().map(|d| (d - mean) * (d - mean)).sum::<f64>() / n).sqrt();
     let lost = dts.iter().filter(|d| **d > 0.015).count();
     println!(
         "mount-mems: {} rows, mean step {mean:.5} s, step σ {sd:.5} s, {lost} gaps",
-        imu.len()
+        stamps.len()
     );
     // Two stamps with 1 ms σ each: steps scatter by √2 ms (plus the gaps).
     assert!(lost > 30 && lost < 200, "{lost}");

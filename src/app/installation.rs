@@ -58,6 +58,130 @@ pub struct InstallationArgs {
     /// Also write the smoothed trajectory (KF-GINS text).
     #[arg(long)]
     pub trajectory: Option<PathBuf>,
+    /// The installation's truth (a simulated text run's `truth_installation.toml`; a
+    /// simulated capture carries its own): every parameter is then checked against it.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+}
+
+/// One parameter against the simulator's truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TruthCheck {
+    pub name: String,
+    /// Estimate − truth, in the parameter's printing units (the mounting: the rotation
+    /// between estimate and truth about the vehicle axis [°]).
+    pub error: f64,
+    pub sigma: f64,
+    pub determined: bool,
+}
+
+impl TruthCheck {
+    /// The error is within 3σ (a 99.7 % band for a consistent estimate).
+    pub fn covered(&self) -> bool {
+        self.error.abs() <= 3.0 * self.sigma
+    }
+}
+
+/// What `calibrate installation` found, with the checks against a simulator's truth
+/// when there is one.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    pub calibration: Calibration,
+    pub toml: String,
+    pub stats: crate::fusion::NavStats,
+    pub truth: Vec<TruthCheck>,
+}
+
+/// The mounting error between `c_vb` and `truth` as a rotation about the vehicle axes
+/// (`C_vb,est = Exp(ψ) C_vb,true`) [rad]: the quantity the filter's mounting state
+/// and σ describe. (Roll/pitch/yaw differences mix axes: with roll undetermined and a
+/// 3° pitch, the Euler yaw carries sin 3° of the roll's error.)
+pub fn mount_error_v(
+    c_vb: &nalgebra::Matrix3<f64>,
+    truth: &nalgebra::Matrix3<f64>,
+) -> Vector3<f64> {
+    nalgebra::Rotation3::from_matrix(&(c_vb * truth.transpose())).scaled_axis()
+}
+
+/// Every parameter of `c` against `truth`.
+pub fn check_against_truth(
+    c: &Calibration,
+    truth: &crate::sim::InstallationTruth,
+) -> Vec<TruthCheck> {
+    let est = &c.estimate.estimated;
+    let psi = mount_error_v(&est.c_vb, &truth.c_vb());
+    let mut out = Vec::new();
+    for p in &c.parameters {
+        let n = p.name.as_str();
+        let axis = |s: &str| {
+            ["x", "y", "z"]
+                .iter()
+                .position(|a| n.contains(&format!("lever arm {a}")))
+                .or(["roll", "pitch", "yaw"]
+                    .iter()
+                    .position(|a| s.ends_with(&format!("{a} [°]"))))
+        };
+        let error = if n.starts_with("IMU-to-vehicle") {
+            axis(n).map(|k| psi[k].to_degrees())
+        } else if n.starts_with("NHC point") {
+            axis(n).map(|k| est.nhc_lever_b[k] - truth.nhc_lever_b_m[k])
+        } else if n.starts_with("antenna") {
+            axis(n).map(|k| est.antenna.lever_b[k] - truth.gnss_lever_b_m[k])
+        } else if n.starts_with("DMI wheel") {
+            axis(n).map(|k| est.dmi_lever_b[k] - truth.dmi_lever_b_m[k])
+        } else if n.starts_with("GNSS latency") {
+            Some((est.antenna.latency - truth.gnss_latency_s) * 1e3)
+        } else if n.starts_with("DMI latency") {
+            Some((est.dmi_latency - truth.dmi_latency_s) * 1e3)
+        } else {
+            // The DMI scale drifts (warm-up, load) in the simulator: its truth is not
+            // one number, so it is not checked.
+            None
+        };
+        if let Some(error) = error {
+            out.push(TruthCheck {
+                name: p.name.clone(),
+                error,
+                sigma: p.sigma,
+                determined: p.determined,
+            });
+        }
+    }
+    out
+}
+
+/// The truth checks as text.
+pub fn describe_truth(checks: &[TruthCheck]) -> String {
+    let mut t = String::from(
+        "Against the simulator's truth (error = estimate − truth; the mounting about the vehicle axes):\n",
+    );
+    for c in checks {
+        let _ = writeln!(
+            t,
+            "  {:<28} error {:>+9.4}  1σ {:>8.4}  {:>5.1}σ  {}",
+            c.name,
+            c.error,
+            c.sigma,
+            c.error.abs() / c.sigma.max(1e-12),
+            match (c.determined, c.covered()) {
+                (true, true) => "determined, within 3σ",
+                (true, false) => "determined, OUTSIDE 3σ",
+                (false, true) => "not determined, within 3σ",
+                (false, false) => "not determined, OUTSIDE 3σ",
+            }
+        );
+    }
+    let bad = checks
+        .iter()
+        .filter(|c| c.determined && !c.covered())
+        .count();
+    let _ = writeln!(
+        t,
+        "  {} of {} determined parameters within 3σ of the truth",
+        checks.iter().filter(|c| c.determined).count() - bad,
+        checks.iter().filter(|c| c.determined).count()
+    );
+    t
 }
 
 /// One parameter's result.
@@ -209,6 +333,18 @@ pub fn calibration_config(base: &Config, has_dmi: bool) -> Config {
 }
 
 pub fn run(a: &InstallationArgs) -> Result<()> {
+    let o = calibrate(a)?;
+    print!("{}", describe(&o.calibration));
+    print!("{}", super::capture_tools::describe_consistency(&o.stats));
+    if !o.truth.is_empty() {
+        print!("{}", describe_truth(&o.truth));
+    }
+    println!("written: {}", a.out.display());
+    Ok(())
+}
+
+/// Runs the calibration, writes `--out` (and `--trajectory`).
+pub fn calibrate(a: &InstallationArgs) -> Result<Outcome> {
     let mut opts = ReplayOptions {
         smooth: true,
         progress: true,
@@ -225,6 +361,7 @@ pub fn run(a: &InstallationArgs) -> Result<()> {
         None => None,
     };
     let mut trajectory = Vec::new();
+    let mut truth = None;
     let (report, base, source) = if let Some(cap) = &a.capture {
         let d = decode(cap).with_context(|| format!("reading {}", cap.display()))?;
         let base = match (loaded, &d.config_toml) {
@@ -234,6 +371,9 @@ pub fn run(a: &InstallationArgs) -> Result<()> {
         }
         .with_overrides(&a.set)?;
         capture_aiding(&d, &mut opts, true);
+        if let Some(t) = d.simulator.get("installation_truth") {
+            truth = Some(crate::sim::InstallationTruth::from_toml(t).map_err(anyhow::Error::msg)?);
+        }
         let cfg = calibration_config(&base, !opts.dmi.is_empty());
         let run = replay_capture(d, Some(cfg), &opts, |s| {
             trajectory.push(*s);
@@ -290,13 +430,22 @@ pub fn run(a: &InstallationArgs) -> Result<()> {
         }
         w.finish()?;
     }
-    print!("{}", describe(&cal));
-    print!(
-        "{}",
-        super::capture_tools::describe_consistency(&report.stats)
-    );
-    println!("written: {}", a.out.display());
-    Ok(())
+    if let Some(p) = &a.truth {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        truth = Some(
+            crate::sim::InstallationTruth::from_toml(&text)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+        );
+    }
+    Ok(Outcome {
+        truth: truth
+            .map(|t| check_against_truth(&cal, &t))
+            .unwrap_or_default(),
+        calibration: cal,
+        toml: text,
+        stats: report.stats,
+    })
 }
 
 /// The report: every parameter with its estimate, σ, prior and whether the drive
@@ -364,16 +513,24 @@ pub fn installation_toml(c: &Calibration, base: &Config, source: &str) -> String
             if p.determined { "" } else { ", not determined" }
         );
     }
-    // The mounting, per axis: the estimate where determined.
-    let (a, cm) = (Euler::from_dcm(&est.c_vb), Euler::from_dcm(&cfg.c_vb));
+    // The mounting: the correction the drive determined, about the vehicle axes (the
+    // filter's state), applied to the configured one; an undetermined axis keeps its
+    // configured value. (Copying Euler angles would carry an undetermined roll's error
+    // into the yaw through the pitch.)
     let (sm, pm) = e.sigma_of(Block::Mount);
     let axes = ["roll", "pitch", "yaw"];
+    let mut psi = mount_error_v(&est.c_vb, &cfg.c_vb);
+    for k in 0..3 {
+        if !det(&format!("IMU-to-vehicle {}", axes[k])) {
+            psi[k] = 0.0;
+        }
+    }
+    let written = Euler::from_dcm(&(nalgebra::Rotation3::new(psi).matrix() * cfg.c_vb));
     let mut rpy = [0.0; 3];
     let mut sig = [0.0; 3];
     for k in 0..3 {
         let d = det(&format!("IMU-to-vehicle {}", axes[k]));
-        let (v, c) = ([a.roll, a.pitch, a.yaw][k], [cm.roll, cm.pitch, cm.yaw][k]);
-        rpy[k] = if d { v } else { c }.to_degrees();
+        rpy[k] = [written.roll, written.pitch, written.yaw][k].to_degrees();
         // A floor keeps the next run's prior from freezing the mounting outright.
         sig[k] = if d {
             sm[k].max(0.01f64.to_radians())

@@ -132,6 +132,9 @@ pub struct LoopSummary {
     pub fusion: FusionStats,
     pub nav: NavStats,
     pub week: u32,
+    /// The installation states (mounting, lever arms, latencies) at the end, when the
+    /// navigator had aligned.
+    pub installation: Option<crate::filter::InstallationEstimate>,
 }
 
 /// Which aiding topics the loop takes (a topic whose aiding the navigator would
@@ -279,6 +282,10 @@ fn run(p: &Ports, mut fusion: Fusion, shared: &LoopShared) -> LoopSummary {
         fusion: fusion.stats,
         nav: fusion.nav_stats().clone(),
         week: fusion.week(),
+        installation: fusion
+            .navigator()
+            .filter()
+            .map(|f| f.installation_estimate()),
     }
 }
 

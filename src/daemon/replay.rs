@@ -474,6 +474,10 @@ impl BusRun {
         if let Some(vo) = &self.vo {
             let _ = writeln!(t, "  {}", vo.describe());
         }
+        t.push_str(&crate::app::capture_tools::describe_consistency(s));
+        if let Some(e) = &self.summary.installation {
+            t.push_str(&crate::app::capture_tools::describe_installation(e));
+        }
         let c = &self.latency_counts;
         let q = |x| super::fusion_loop::latency_quantile_us(c, x);
         let _ = writeln!(

@@ -16,6 +16,7 @@
 //! | KITTI-00 (GTSAM export) | [`read_imu`] `kitti00` | [`read_gnss`] `kitti00`, [`read_kitti00_gps`] | [`read_kitti00_truth`] |
 
 mod aiding;
+pub mod cadence;
 mod euroc;
 mod kfgins;
 mod kitti;
@@ -233,7 +234,20 @@ pub fn read_imu(
         ));
     }
     let (samples, rate) = match format {
-        ImuFormat::KfGins => (kfgins::read_imu(path, nominal_rate_hz)?, nominal_rate_hz),
+        ImuFormat::KfGins => {
+            let mut s = kfgins::read_imu(path, nominal_rate_hz)?;
+            if let Some(r) = cadence::retime_from_cadence(&mut s) {
+                tracing::warn!(
+                    path = %path.display(),
+                    jitter_ms = r.jitter_s * 1e3,
+                    period_ms = r.period_s * 1e3,
+                    lost_samples = r.missing,
+                    "IMU stamps jitter about the sensor's cadence (a host's receive stamps): samples re-timed from the cadence, {:.3} ms RMS change; log the device's own sample times if it has them",
+                    r.rms_change_s * 1e3
+                );
+            }
+            (s, nominal_rate_hz)
+        }
         ImuFormat::Euroc => (
             euroc::read_imu(path)?,
             Some(nominal_rate_hz.unwrap_or(euroc::EUROC_IMU_RATE_HZ)),

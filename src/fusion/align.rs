@@ -51,6 +51,19 @@ pub fn coarse_static_attitude(f_b: &Vector3<f64>, w_b: &Vector3<f64>) -> Option<
     ]))
 }
 
+/// The longest span between the two fixes of an in-motion alignment [s] (the older is
+/// the oldest fix within it).
+pub const MOTION_CHORD_S: f64 = 2.5;
+
+/// Without a reported velocity, the chord between those fixes must be at least this
+/// many times its noise (√2 σ_h): the heading's σ from the noise is then ≤ 0.33 rad.
+pub const MIN_CHORD_SIGMAS: f64 = 3.0;
+
+/// The largest heading σ a static alignment may start the filter with (`auto` mode):
+/// beyond it the heading comes from the GNSS track. 10° keeps the attitude error well
+/// inside the small-angle model (sin 10° = 0.174 against 0.175 rad).
+pub const MAX_GYROCOMPASS_YAW_SIGMA: f64 = 10.0 * std::f64::consts::PI / 180.0;
+
 /// 1σ of the static alignment (roll, pitch, yaw) [rad] for averaging time `t` at `lat`.
 pub fn static_alignment_sigma(params: &FilterParams, lat: f64, t: f64) -> Vector3<f64> {
     let g = earth::normal_gravity(lat, 0.0);
@@ -97,7 +110,35 @@ pub fn from_static(
 
 /// Builds the filter from two GNSS fixes of a moving vehicle (`older` before `newer`),
 /// starting at `newer.t` with the IMU below the antenna by the lever arm.
-pub fn from_motion(params: &FilterParams, older: &GnssFix, newer: &GnssFix) -> Option<NavFilter> {
+/// What a stop told about the gyro when it could not find north: the mean rate over
+/// `averaged_s` ending at `t_end` (the bias plus an unknown share of the Earth's rate).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RestGyro {
+    pub t_end: f64,
+    pub mean_rate_b: Vector3<f64>,
+    pub averaged_s: f64,
+}
+
+impl RestGyro {
+    /// The gyro bias it gives and its 1σ per axis [rad/s]: the Earth's rate is in the
+    /// mean with a heading not yet known, so it bounds what the stop can tell.
+    pub fn bias(&self, params: &FilterParams) -> (Vector3<f64>, f64) {
+        let sigma = OMEGA_IE
+            .hypot(params.arw / self.averaged_s.max(1.0).sqrt())
+            .hypot(params.gyro_bias_instability);
+        (self.mean_rate_b, sigma)
+    }
+}
+
+/// How long after a stop its gyro mean still seeds an in-motion alignment [s].
+pub const REST_GYRO_MAX_AGE_S: f64 = 120.0;
+
+pub fn from_motion(
+    params: &FilterParams,
+    older: &GnssFix,
+    newer: &GnssFix,
+    rest: Option<&RestGyro>,
+) -> Option<NavFilter> {
     let dt = newer.t - older.t;
     if dt <= 0.0 {
         return None;
@@ -106,6 +147,14 @@ pub fn from_motion(params: &FilterParams, older: &GnssFix, newer: &GnssFix) -> O
     let v_n = newer.v_n.unwrap_or(chord / dt);
     let v_h = v_n.xy().norm();
     if v_h < 1e-3 {
+        return None;
+    }
+    // Without a reported velocity the track is the chord between two noisy fixes: it
+    // must be long against their noise (a consumer receiver at 10 Hz moves 1.4 m per
+    // epoch at 50 km/h against 2 m of noise), or the "heading" is the noise's.
+    if newer.v_n.is_none()
+        && chord.xy().norm() < MIN_CHORD_SIGMAS * 2f64.sqrt() * newer.sigma_ned.xy().norm()
+    {
         return None;
     }
     // The track gives the vehicle's heading and pitch (it rolls along its x axis);
@@ -136,7 +185,21 @@ pub fn from_motion(params: &FilterParams, older: &GnssFix, newer: &GnssFix) -> O
         &att_sigma,
     );
     couple_attitude_to_mounting(&mut cov, params, &q_nv, &att_sigma);
-    let mut f = NavFilter::new(nav, ImuErrors::default(), cov, params.clone());
+    let mut errors = ImuErrors::default();
+    if let Some(r) = rest.filter(|r| newer.t - r.t_end <= REST_GYRO_MAX_AGE_S) {
+        let (b_g, sigma) = r.bias(params);
+        let current = cov.sigma3(crate::filter::Block::GyroBias);
+        if sigma < current.max() {
+            errors.b_g = b_g;
+            let m = nalgebra::Matrix3::from_diagonal_element(sigma * sigma);
+            cov.set_block3(
+                crate::filter::Block::GyroBias,
+                crate::filter::Block::GyroBias,
+                &m,
+            );
+        }
+    }
+    let mut f = NavFilter::new(nav, errors, cov, params.clone());
     // The position is the newer fix's: its error includes the receiver's correlated
     // error at that epoch.
     f.couple_alignment_to_receiver_error(&newer.sigma_ned, 0.0);

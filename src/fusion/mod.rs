@@ -197,6 +197,8 @@ pub struct Navigator {
     filter: Option<NavFilter>,
     detector: StationarityDetector,
     static_acc: StaticAccumulator,
+    /// The gyro's mean over the last stop that could not align (a MEMS gyro).
+    rest_gyro: Option<align::RestGyro>,
     /// Last GNSS fixes seen before alignment (newest last).
     fixes: [Option<GnssFix>; 2],
     /// Fixes averaged for the static-alignment position.
@@ -245,6 +247,7 @@ impl Clone for Navigator {
             filter: self.filter.clone(),
             detector: self.detector.clone(),
             static_acc: self.static_acc.clone(),
+            rest_gyro: self.rest_gyro.clone(),
             fixes: self.fixes.clone(),
             static_pos_sum: self.static_pos_sum.clone(),
             stationary: self.stationary.clone(),
@@ -275,6 +278,7 @@ impl Clone for Navigator {
         self.filter.clone_from(&src.filter);
         self.detector.clone_from(&src.detector);
         self.static_acc = src.static_acc.clone();
+        self.rest_gyro = src.rest_gyro;
         self.fixes = src.fixes.clone();
         self.static_pos_sum = src.static_pos_sum.clone();
         self.stationary = src.stationary.clone();
@@ -333,6 +337,7 @@ impl Navigator {
             filter: None,
             detector,
             static_acc: StaticAccumulator::default(),
+            rest_gyro: None,
             fixes: [None, None],
             static_pos_sum: (
                 Vector3::zeros(),
@@ -587,7 +592,13 @@ impl Navigator {
         }
         let Some(filter) = self.filter.as_mut() else {
             self.stats.gnss_before_alignment += 1;
-            self.fixes = [self.fixes[1], Some(*fix)];
+            // The older slot keeps the oldest fix of the last MOTION_CHORD_S, so a
+            // 10 Hz receiver's track is measured over seconds, not over its own noise.
+            let older = match self.fixes {
+                [Some(o), _] if fix.t - o.t <= align::MOTION_CHORD_S => Some(o),
+                [_, n] => n.filter(|n| fix.t - n.t <= align::MOTION_CHORD_S),
+            };
+            self.fixes = [older, Some(*fix)];
             self.accumulate_static_position(fix);
             self.try_motion_alignment();
             return;
@@ -1017,6 +1028,32 @@ impl Navigator {
             return; // no position yet: keep averaging until a fix arrives
         }
         let antenna = origin.offset_ned(&(sum / n as f64));
+        if self.params.alignment.mode == AlignmentMode::Auto {
+            // A gyro whose bias dwarfs the Earth's rate (MEMS: ~0.2 °/s against
+            // 15 °/h) cannot find north at rest; a heading with σ of tens of degrees
+            // would break the filter's small-angle error model. Wait for the GNSS
+            // track instead (the in-motion alignment).
+            let yaw_sigma =
+                align::static_alignment_sigma(&self.params, antenna.lat, self.static_acc.time).z;
+            if yaw_sigma > align::MAX_GYROCOMPASS_YAW_SIGMA {
+                log_event!(
+                    self,
+                    info,
+                    t,
+                    heading_sigma_deg = yaw_sigma.to_degrees(),
+                    gyro_bias_deg_h = self.params.gyro_bias_sigma.to_degrees() * 3600.0,
+                    "gyrocompassing cannot find the heading with this gyro: aligning in motion from the GNSS track once the vehicle drives"
+                );
+                self.rest_gyro = Some(align::RestGyro {
+                    t_end: t,
+                    mean_rate_b: self.static_acc.dtheta_b / self.static_acc.time,
+                    averaged_s: self.static_acc.time,
+                });
+                self.static_acc.clear();
+                self.static_pos_sum.1 = 0;
+                return;
+            }
+        }
         let sigma = self.fixes[1]
             .map(|f| f.sigma_ned / (n as f64).sqrt())
             .unwrap_or(Vector3::repeat(1.0));
@@ -1066,7 +1103,7 @@ impl Navigator {
         let [Some(older), Some(newer)] = self.fixes else {
             return;
         };
-        if self.stationary || newer.t - older.t > 2.5 {
+        if self.stationary || newer.t - older.t > align::MOTION_CHORD_S {
             return;
         }
         let speed = newer
@@ -1076,7 +1113,7 @@ impl Navigator {
         if speed < self.params.alignment.motion_min_speed_mps {
             return;
         }
-        if let Some(f) = align::from_motion(&self.params, &older, &newer) {
+        if let Some(f) = align::from_motion(&self.params, &older, &newer, self.rest_gyro.as_ref()) {
             let e = crate::attitude::Euler::from_quaternion(&f.nav().q_nb);
             log_event!(
                 self,

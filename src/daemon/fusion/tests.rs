@@ -107,10 +107,12 @@ fn late_fixes_at_10_hz_skip_the_rollback_for_decimated_ones_and_stay_exact() {
     let latency = |k: usize| 0.02 + 0.07 * ((k * 37) % 11) as f64 / 10.0;
     let fusion = check_against_offline(&imu, &gnss, &params, latency);
     let (applied, decimated) = (fusion.stats.late_applied, fusion.stats.late_decimated);
-    // Once aligned, one fix in ten is used and rolled back for.
+    // Before the alignment every fix is taken (the static alignment averages them);
+    // once aligned, one fix in ten is used and rolled back for.
+    let before = fusion.nav_stats().gnss_before_alignment;
     assert!(
-        decimated > 7 * applied,
-        "{applied} applied, {decimated} decimated"
+        decimated > 7 * (applied - before.min(applied)),
+        "{applied} applied ({before} before the alignment), {decimated} decimated"
     );
     assert!(applied > 0);
 }
