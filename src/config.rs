@@ -368,13 +368,13 @@ pub struct GnssConfig {
     /// whose time tag lags its solution) [s].
     pub latency_s: f64,
     /// Estimate the latency online (a filter state; observable in turns and speed
-    /// changes). On by default: an unmodelled 50 ms at 20 m/s is a metre along the
-    /// track that the filter otherwise blames on its attitude (mount-ln200: aided NEES
-    /// 11 and outage ends 2.1 m without it, 3.9 and 0.9 m with it). Its cost where
-    /// a receiver tags its solution exactly: KITTI-00 +0.02 m horizontal RMS (the
-    /// state settles at −37 ms), seed-sr26 +0.02 m, seed-i4 none. Do not estimate it
-    /// together with `nhc.estimate_lever_arm` on a drive without speed changes
-    /// (KITTI-00: +0.18 m).
+    /// changes). Off by default, by evidence: a receiver tags its solution with the
+    /// epoch it is valid at, and where the true latency is zero the state costs
+    /// accuracy and consistency: highway-a (1 Hz, constant speed) 0.29 → 0.59 m
+    /// horizontal RMS and NEES 3.0 → 6.2, KITTI-00 +0.02 m (it settles at −37 ms),
+    /// seed-sr26 +0.02 m. Where a receiver does lag (mount-ln200: 50 ms) it is what
+    /// `calibrate installation` measures (47 ± 4 ms there), and `--installation` then
+    /// applies it.
     pub estimate_latency: bool,
     /// Prior 1σ of the latency [s] (when estimated).
     pub latency_sigma_s: f64,
@@ -394,7 +394,7 @@ impl Default for GnssConfig {
             estimate_lever_arm: false,
             lever_arm_sigma_m: 0.1,
             latency_s: 0.0,
-            estimate_latency: true,
+            estimate_latency: false,
             latency_sigma_s: 0.05,
         }
     }

@@ -59,6 +59,9 @@ pub const MOTION_CHORD_S: f64 = 2.5;
 /// many times its noise (√2 σ_h): the heading's σ from the noise is then ≤ 0.33 rad.
 pub const MIN_CHORD_SIGMAS: f64 = 3.0;
 
+/// 1σ of a road's grade when the track cannot tell it (5 %).
+pub const ROAD_GRADE_SIGMA: f64 = 0.05;
+
 /// The largest heading σ a static alignment may start the filter with (`auto` mode):
 /// beyond it the heading comes from the GNSS track. 10° keeps the attitude error well
 /// inside the small-angle model (sin 10° = 0.174 against 0.175 rad).
@@ -144,7 +147,7 @@ pub fn from_motion(
         return None;
     }
     let chord = newer.pos.ned_from(&older.pos);
-    let v_n = newer.v_n.unwrap_or(chord / dt);
+    let mut v_n = newer.v_n.unwrap_or(chord / dt);
     let v_h = v_n.xy().norm();
     if v_h < 1e-3 {
         return None;
@@ -160,6 +163,19 @@ pub fn from_motion(
     // The track gives the vehicle's heading and pitch (it rolls along its x axis);
     // the IMU is turned from it by the configured mounting, C_nb = C_nv C_vb.
     let yaw = v_n.y.atan2(v_n.x);
+    // The chord's climb is as noisy as the fixes' heights (a consumer receiver's 3 m
+    // over 2.5 s is 2 m/s, 8° of "pitch" at 50 km/h): where that noise exceeds what
+    // a road's grade spans, the road is taken as level with a grade's σ instead.
+    let climb_sigma = if newer.v_n.is_some() {
+        0.2
+    } else {
+        2f64.sqrt() * newer.sigma_ned.z / dt
+    };
+    let mut pitch_sigma = (climb_sigma / v_h).atan().hypot(1f64.to_radians());
+    if pitch_sigma > ROAD_GRADE_SIGMA {
+        v_n.z = 0.0;
+        pitch_sigma = ROAD_GRADE_SIGMA;
+    }
     let pitch = (-v_n.z).atan2(v_h);
     let q_nv = Euler::new(0.0, pitch, yaw).to_quaternion();
     let q_nb = q_nv * nalgebra::UnitQuaternion::from_matrix(&params.c_vb);
@@ -169,7 +185,11 @@ pub fn from_motion(
     let yaw_sigma = (2f64.sqrt() * sigma_h / dist)
         .hypot(2f64.to_radians())
         .min(std::f64::consts::FRAC_PI_2);
-    let att_sigma = Vector3::new(2f64.to_radians(), 2f64.to_radians(), yaw_sigma);
+    let att_sigma = Vector3::new(
+        2f64.to_radians(),
+        pitch_sigma.max(2f64.to_radians()),
+        yaw_sigma,
+    );
     let pos = newer.pos.offset_ned(&(-(q_nb * params.gnss_lever_b)));
     let nav = NavState {
         t: newer.t,
@@ -177,7 +197,18 @@ pub fn from_motion(
         v_n,
         q_nb,
     };
-    let vel_sigma = Vector3::repeat(if newer.v_n.is_some() { 0.2 } else { 1.0 });
+    // A chord's velocity is the mean over the chord (an accelerating car's differs
+    // from the end's by a·dt/2) and carries the fixes' noise.
+    let vel_sigma = if newer.v_n.is_some() {
+        Vector3::repeat(0.2)
+    } else {
+        let n = (2f64.sqrt() / dt) * newer.sigma_ned;
+        Vector3::new(
+            n.x.hypot(1.0),
+            n.y.hypot(1.0),
+            n.z.hypot(1.0).max(v_h * ROAD_GRADE_SIGMA),
+        )
+    };
     let mut cov = NavFilter::initial_covariance(
         params,
         &newer.sigma_ned.add_scalar(0.5),
