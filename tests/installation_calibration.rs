@@ -13,12 +13,14 @@ use std::process::Command;
 
 fn simulate(dir: &Path) -> std::path::PathBuf {
     let file = dir.join("mount-ln200.mcap");
-    let sc = Scenario::shipped("mount-ln200").unwrap().unwrap();
+    let sc = Scenario::shipped("mount-ln200")
+        .and_then(Result::ok)
+        .unwrap_or_else(|| panic!("the shipped mount-ln200 scenario"));
     let opts = CaptureSimOptions {
         no_camera: true,
         ..Default::default()
     };
-    simulate_capture(&sc, &opts, &file).unwrap();
+    simulate_capture(&sc, &opts, &file).unwrap_or_else(|e| panic!("simulate: {e}"));
     file
 }
 
@@ -28,7 +30,7 @@ fn replay(args: &[&str]) -> String {
         .args(args)
         .env("GEOREF_LOG", "warn")
         .output()
-        .unwrap();
+        .unwrap_or_else(|e| panic!("georef replay: {e}"));
     let text = format!(
         "{}{}",
         String::from_utf8_lossy(&o.stdout),

@@ -119,6 +119,48 @@ pub fn retime_from_cadence(samples: &mut [ImuSample]) -> Option<Retimed> {
     })
 }
 
+/// Rows after lost samples (a logger that dropped rows: the device's increments for
+/// the missing periods are gone, the next row holds its own period only) get their
+/// rate held over the whole gap, as the navigator's gap model assumes, instead of
+/// losing the gap's motion: at rest that loss is g × the gap of vertical velocity
+/// (0.1 m/s per lost 100 Hz row), far outside the covariance the gap adds. A row
+/// whose velocity increment is about `k` times its neighbours' already spans the
+/// gap (a device that accumulates) and is left alone. Returns the rows held.
+pub fn hold_lost_samples(samples: &mut [ImuSample]) -> u64 {
+    if samples.len() < 5 {
+        return 0;
+    }
+    let mut dts: Vec<f64> = samples.windows(2).map(|w| w[1].t - w[0].t).collect();
+    let period = median(&mut dts);
+    if !(period.is_finite() && period > 0.0) {
+        return 0;
+    }
+    let mut held = 0;
+    for i in 1..samples.len() - 1 {
+        let k = (samples[i].dt / period).round();
+        if k < 2.0 {
+            continue;
+        }
+        // The neighbours' increments per period: the row before, and the row after
+        // unless it follows a gap of its own.
+        let next = &samples[i + 1];
+        let mut per_period = samples[i - 1].dvel_b.norm();
+        if (next.dt / period).round() <= 1.0 {
+            per_period = 0.5 * (per_period + next.dvel_b.norm());
+        }
+        if per_period < 1e-9 {
+            continue;
+        }
+        let periods_in_row = samples[i].dvel_b.norm() / per_period;
+        if (periods_in_row - 1.0).abs() < (periods_in_row - k).abs() {
+            samples[i].dtheta_b *= k;
+            samples[i].dvel_b *= k;
+            held += 1;
+        }
+    }
+    held
+}
+
 /// For every row, the value at `x[i]` of the least-squares line through the rows whose
 /// `x` is within `half` of it (and `keep`), from prefix sums: O(n).
 fn moving_line_fit(x: &[f64], y: &[f64], half: f64, keep: Option<&[bool]>) -> Vec<f64> {
@@ -213,6 +255,30 @@ mod tests {
             .sqrt();
         assert!(rms < 1e-4, "re-timed stamps {rms:e} s from the truth");
         assert!(s.windows(2).all(|w| w[1].t > w[0].t));
+    }
+
+    /// A lost row's period is held at its neighbour's rate; a row that already spans
+    /// its gap (a device that accumulates) is left alone.
+    #[test]
+    fn lost_rows_hold_their_neighbours_rate() {
+        let mut s: Vec<ImuSample> = (0..20)
+            .map(|k| ImuSample {
+                t: k as f64 * 0.01,
+                dt: 0.01,
+                dtheta_b: Vector3::new(0.0, 0.0, 0.002),
+                dvel_b: Vector3::new(0.0, 0.0, -0.098),
+            })
+            .collect();
+        s.remove(5); // the logger lost row 5: row 6 holds its own period
+        s[5].dt = 0.02;
+        s[10].dt = 0.03; // row 11 (after s.remove) spans two lost periods itself
+        s[10].dvel_b *= 3.0;
+        s[10].dtheta_b *= 3.0;
+        assert_eq!(hold_lost_samples(&mut s), 1);
+        assert!((s[5].dvel_b.z + 0.196).abs() < 1e-12 && (s[5].dtheta_b.z - 0.004).abs() < 1e-12);
+        assert!((s[10].dvel_b.z + 0.294).abs() < 1e-12);
+        let total: f64 = s.iter().map(|x| x.dtheta_b.z).sum();
+        assert!((total - 0.002 * 22.0).abs() < 1e-12, "{total}");
     }
 
     /// Regular stamps (a device-timed log) are left exactly as they are.

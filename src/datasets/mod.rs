@@ -246,6 +246,14 @@ pub fn read_imu(
                     r.rms_change_s * 1e3
                 );
             }
+            let held = cadence::hold_lost_samples(&mut s);
+            if held > 0 {
+                tracing::warn!(
+                    path = %path.display(),
+                    rows = held,
+                    "IMU rows after lost samples hold their own period only: their rate is held over the gap (the logger lost rows; log at the device's rate or keep its accumulated increments)"
+                );
+            }
             (s, nominal_rate_hz)
         }
         ImuFormat::Euroc => (

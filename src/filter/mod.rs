@@ -105,6 +105,34 @@ pub struct Installation {
 }
 
 impl Installation {
+    /// Subtracts the installation blocks' error estimates (estimated − true) of `dx`:
+    /// the filter's feedback and the smoother's both. Returns the mounting correction
+    /// ψ (vehicle axes) when the layout has it, for the covariance's reset.
+    pub fn correct(&mut self, layout: &Layout, dx: &StateVector) -> Option<Vector3<f64>> {
+        let get3 = |b: Block| layout.offset(b).map(|o| dx.fixed_rows::<3>(o).into_owned());
+        let get1 = |b: Block| layout.offset(b).map(|o| dx[o]);
+        let psi = get3(Block::Mount);
+        if let Some(psi) = psi {
+            self.c_vb = quat_from_rotvec(&psi).to_rotation_matrix().into_inner() * self.c_vb;
+        }
+        if let Some(v) = get3(Block::NhcLever) {
+            self.nhc_lever_b -= v;
+        }
+        if let Some(v) = get3(Block::GnssLever) {
+            self.antenna.lever_b -= v;
+        }
+        if let Some(v) = get1(Block::GnssLatency) {
+            self.antenna.latency -= v;
+        }
+        if let Some(v) = get3(Block::DmiLever) {
+            self.dmi_lever_b -= v;
+        }
+        if let Some(v) = get1(Block::DmiLatency) {
+            self.dmi_latency -= v;
+        }
+        psi
+    }
+
     /// The configured installation.
     pub fn configured(p: &FilterParams) -> Self {
         Self {
@@ -716,25 +744,8 @@ impl NavFilter {
             self.gnss_bias -= v;
         }
         self.cov.reset_attitude_at(Block::Att, &dphi);
-        let inst = &mut self.installation;
-        if let Some(psi) = get3(Block::Mount) {
-            inst.c_vb = quat_from_rotvec(&psi).to_rotation_matrix().into_inner() * inst.c_vb;
+        if let Some(psi) = self.installation.correct(&layout, dx) {
             self.cov.reset_attitude_at(Block::Mount, &psi);
-        }
-        if let Some(v) = get3(Block::NhcLever) {
-            inst.nhc_lever_b -= v;
-        }
-        if let Some(v) = get3(Block::GnssLever) {
-            inst.antenna.lever_b -= v;
-        }
-        if let Some(v) = get1(Block::GnssLatency) {
-            inst.antenna.latency -= v;
-        }
-        if let Some(v) = get3(Block::DmiLever) {
-            inst.dmi_lever_b -= v;
-        }
-        if let Some(v) = get1(Block::DmiLatency) {
-            inst.dmi_latency -= v;
         }
         if let Some(cam) = self.camera.as_mut() {
             if let Some(psi) = get3(Block::CamAtt) {

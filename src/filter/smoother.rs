@@ -88,25 +88,7 @@ impl Nominal {
         if let Some(v) = get3(Block::GnssBias) {
             n.gnss_bias -= v;
         }
-        let inst = &mut n.installation;
-        if let Some(psi) = get3(Block::Mount) {
-            inst.c_vb = rotated(&psi, &inst.c_vb);
-        }
-        if let Some(v) = get3(Block::NhcLever) {
-            inst.nhc_lever_b -= v;
-        }
-        if let Some(v) = get3(Block::GnssLever) {
-            inst.antenna.lever_b -= v;
-        }
-        if let Some(v) = get1(Block::GnssLatency) {
-            inst.antenna.latency -= v;
-        }
-        if let Some(v) = get3(Block::DmiLever) {
-            inst.dmi_lever_b -= v;
-        }
-        if let Some(v) = get1(Block::DmiLatency) {
-            inst.dmi_latency -= v;
-        }
+        n.installation.correct(layout, dx);
         if let (Some(c), Some(dr), Some(dphi_c)) = (
             n.clone.as_mut(),
             get3(Block::ClonePos),
