@@ -466,6 +466,8 @@ pub fn describe(c: &Calibration) -> String {
     for p in &c.parameters {
         let verdict = if p.determined {
             "determined".to_owned()
+        } else if let Some(why) = p.needs.strip_prefix("nothing: ") {
+            format!("not determinable on any drive ({why})")
         } else {
             format!("not determined by this drive (needs {})", p.needs)
         };
