@@ -1,7 +1,7 @@
 //! `georef calibrate camera` end to end: 15 simulated views of a 7 × 9 circle grid
 //! through the DVC-1310C model (Table 7), rendered at half resolution (650 × 515,
 //! focal lengths halved, the same normalized distortion) to keep the test short;
-//! the full 1300 × 1030 figures are in the README.
+//! the full 1300 × 1030 figures are in docs/aided-navigation.md.
 //! Acceptance: fx, fy, cx, cy within 0.1 %, distortion recovered, RMS ≤ 0.1 px.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers: a panic is the failure report
 

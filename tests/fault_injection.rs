@@ -12,7 +12,7 @@
 //!   after the heading has settled.
 //!
 //! Run with `cargo test --release --test fault_injection -- --nocapture` to see the
-//! figures of each fault (the README's fault table).
+//! figures of each fault (the fault table in docs/reliability.md).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 

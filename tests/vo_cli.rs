@@ -236,7 +236,7 @@ fn lines_and_points_jointly_are_no_worse_than_points_and_plots_are_drawn() {
         section(&report, "lines"),
     );
     let median = |s: &str| figure(s, "rotation error median");
-    // Measured: see the README's line-feature table for this drive.
+    // Measured: see the line-feature table in docs/vision.md for this drive.
     assert!(median(both) <= 1.1 * median(points), "{report}");
     assert!(
         median(lines) <= LINES_SHORT_DRIVE_MEDIAN_MAX_DEG,
@@ -256,7 +256,7 @@ fn lines_and_points_jointly_are_no_worse_than_points_and_plots_are_drawn() {
 }
 
 /// The lines-alone median rotation error on the short drive must stay below this
-/// [deg] (measured value in the README).
+/// [deg] (measured value in docs/vision.md).
 const LINES_SHORT_DRIVE_MEDIAN_MAX_DEG: f64 = 0.06;
 
 #[test]

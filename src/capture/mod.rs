@@ -1,7 +1,7 @@
 //! Recorded captures: MCAP files holding exactly the bytes each device sent.
 //!
 //! One channel per device, raw bytes in read order, `log_time` = host receive time
-//! [ns since the Unix epoch, UTC]. Channels and encodings (the README lists them too):
+//! [ns since the Unix epoch, UTC]. Channels and encodings (docs/captures.md lists them too):
 //!
 //! | topic | message encoding | schema | content |
 //! |---|---|---|---|

@@ -102,7 +102,7 @@ pub struct MotionOptions {
     /// normalised image coordinates, i.e. a shift common to all tracks]. The
     /// residual-based covariance assumes independent track errors; the shared part
     /// (texture, exposure and pyramid effects that move every track alike) does not
-    /// average out with the number of tracks. See `rotation_floor_px` in the README
+    /// average out with the number of tracks. See `rotation_floor_px` in docs/vision.md
     /// for how it was measured.
     pub rotation_sigma_floor: f64,
 }
