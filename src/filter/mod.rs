@@ -36,6 +36,19 @@ pub struct ImuErrors {
 }
 
 impl ImuErrors {
+    /// Subtracts the IMU blocks' error estimates (estimated − true) of `dx`: the
+    /// filter's feedback and the smoother's both.
+    pub fn feed_back(&mut self, layout: &Layout, dx: &StateVector) {
+        self.b_g -= dx.fixed_rows::<3>(layout::BG);
+        self.b_a -= dx.fixed_rows::<3>(layout::BA);
+        if let Some(o) = layout.offset(Block::GyroScale) {
+            self.s_g -= dx.fixed_rows::<3>(o);
+        }
+        if let Some(o) = layout.offset(Block::AccelScale) {
+            self.s_a -= dx.fixed_rows::<3>(o);
+        }
+    }
+
     /// Removes the estimated errors from a raw body-frame sample.
     pub fn correct(&self, raw: &ImuSample) -> ImuSample {
         let one = Vector3::repeat(1.0);
@@ -729,14 +742,7 @@ impl NavFilter {
         let dphi: Vector3<f64> = dx.fixed_rows::<3>(layout::ATT).into_owned();
         nav.q_nb = quat_from_rotvec(&dphi) * nav.q_nb;
         self.ins.set_nav(nav);
-        self.imu_errors.b_g -= dx.fixed_rows::<3>(layout::BG);
-        self.imu_errors.b_a -= dx.fixed_rows::<3>(layout::BA);
-        if let Some(v) = get3(Block::GyroScale) {
-            self.imu_errors.s_g -= v;
-        }
-        if let Some(v) = get3(Block::AccelScale) {
-            self.imu_errors.s_a -= v;
-        }
+        self.imu_errors.feed_back(&layout, dx);
         if let Some(v) = get1(Block::DmiScale) {
             self.dmi_scale -= v;
         }

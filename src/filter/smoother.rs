@@ -74,14 +74,7 @@ impl Nominal {
         n.nav.v_n -= dx.fixed_rows::<3>(super::layout::VEL);
         let dphi: Vector3<f64> = dx.fixed_rows::<3>(super::layout::ATT).into_owned();
         n.nav.q_nb = quat_from_rotvec(&dphi) * n.nav.q_nb;
-        n.imu.b_g -= dx.fixed_rows::<3>(super::layout::BG);
-        n.imu.b_a -= dx.fixed_rows::<3>(super::layout::BA);
-        if let Some(v) = get3(Block::GyroScale) {
-            n.imu.s_g -= v;
-        }
-        if let Some(v) = get3(Block::AccelScale) {
-            n.imu.s_a -= v;
-        }
+        n.imu.feed_back(layout, dx);
         if let Some(v) = get1(Block::DmiScale) {
             n.dmi_scale -= v;
         }
